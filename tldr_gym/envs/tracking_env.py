@@ -1,0 +1,288 @@
+"""The tracking task on a MuJoCo chain with randomised physics: the base of every tldr-gym env."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from tldr_gym.envs.reference import ReferenceSpec, SinusoidReference
+from tldr_gym.envs.simulation import Link, apply_links, chain_xml
+from tldr_gym.physics.parameters import PhysicalParams, check_split
+from tldr_gym.physics.system import DynamicalSystem
+
+TIMESTEP = 0.01
+VELOCITY_WEIGHT = 0.1
+EFFORT_WEIGHT = 1e-3
+_REFERENCE_BLOCK = 1024
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles mapped to [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Track a smooth reference with a MuJoCo chain whose physics are redrawn every episode.
+
+    Subclasses set the closed-form system, the joints that are actuated and tracked, the torque
+    limits, the default reference and how parameters map to links (:meth:`links`).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": int(1 / TIMESTEP)}
+
+    tracked_joints: ClassVar[tuple[int, ...]]
+    torque_limits: ClassVar[tuple[float, ...]]
+    default_reference: ClassVar[ReferenceSpec]
+    start_noise: ClassVar[float] = 0.05
+
+    def __init__(
+        self,
+        split: str = "train",
+        params: Mapping[str, float] | None = None,
+        reference: ReferenceSpec | None = None,
+        gravity: float = 9.81,
+        max_velocity: float = 50.0,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+    ):
+        self.split = check_split(split)
+        self.system = self.make_system(gravity)
+        self.fixed_params = dict(params or {})
+        self.system.params_cls.from_mapping(self.fixed_params, base=self.system.distribution.mean())
+        self.reference_spec = reference if reference is not None else self.default_reference
+        if not (np.isfinite(gravity) and gravity >= 0):
+            raise ValueError(f"gravity = {gravity!r} is invalid; valid range is [0, inf)")
+        if not (np.isfinite(max_velocity) and max_velocity > 0):
+            raise ValueError(f"max_velocity = {max_velocity!r} is invalid; valid range is (0, inf)")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode = {render_mode!r} is not supported; valid modes are "
+                f"{self.metadata['render_modes']} or None"
+            )
+        self.gravity = float(gravity)
+        self.max_velocity = float(max_velocity)
+        self.render_mode = render_mode
+        self.width, self.height = int(width), int(height)
+
+        nominal = self.system.distribution.mean()
+        ood_reach = sum(
+            r.ood_high for name, r in self.system.distribution.ranges.items() if name.startswith("length")
+        )
+        self.model = mujoco.MjModel.from_xml_string(self.xml(nominal, view_reach=ood_reach))
+        self.data = mujoco.MjData(self.model)
+        self.dt = float(self.model.opt.timestep)
+        self.n_dof = self.model.nv
+        self._site_target = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "target")
+        self._renderer: mujoco.Renderer | None = None
+        self._bind_views()
+
+        limits = np.asarray(self.torque_limits, dtype=np.float64)
+        self._limits = limits
+        self._limit_list = limits.tolist()
+        self._inv_dt = 1.0 / self.dt
+        self._actuated = list(self.system.actuated)
+        self._fully_actuated = self._actuated == list(range(self.n_dof))
+        # the tracked joints are contiguous: a slice indexes faster than a list
+        self._tracked = slice(self.tracked_joints[0], self.tracked_joints[-1] + 1)
+        k = len(self.tracked_joints)
+        self.action_space = gym.spaces.Box(-limits, limits, dtype=np.float32)
+        n = self.n_dof
+        low = np.concatenate([-np.ones(2 * n), np.full(n + 3 * k, -np.inf)])
+        self.observation_space = gym.spaces.Box(low, -low, dtype=np.float64)
+
+        self.params: PhysicalParams | None = None
+        self.true_weights: np.ndarray | None = None
+        self.reference: SinusoidReference | None = None
+        self._step_count = 0
+        self._ref_block = -1
+        self._ref_table = np.empty((0, 3, k))
+
+    # -- what subclasses define -------------------------------------------------------------
+    @classmethod
+    def make_system(cls, gravity: float) -> DynamicalSystem:
+        raise NotImplementedError
+
+    @staticmethod
+    def links(params: PhysicalParams) -> list[Link]:
+        raise NotImplementedError
+
+    # -- model ------------------------------------------------------------------------------
+    def xml(self, params: PhysicalParams, view_reach: float | None = None) -> str:
+        """The MJCF of this env's chain at ``params`` (what a fresh compile would see)."""
+        return chain_xml(
+            self.links(params),
+            self.system.actuated,
+            self.torque_limits,
+            TIMESTEP,
+            self.gravity,
+            type(self).__name__,
+            view_reach,
+        )
+
+    def true_features(self, x: np.ndarray) -> np.ndarray:
+        """The closed-form features ``V*(x)``, shape ``(..., n_dof, r)``."""
+        return self.system.features(x)
+
+    @property
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles and velocities (copies)."""
+        return self.data.qpos.copy(), self.data.qvel.copy()
+
+    # -- Gymnasium API ----------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - {"params"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; valid options are ['params']")
+        rng = self.np_random
+        drawn = self.system.distribution.sample(rng, self.split)
+        overrides = {**self.fixed_params, **dict(options.get("params") or {})}
+        params = self.system.params_cls.from_mapping(overrides, base=drawn)
+
+        self.params = params
+        self.true_weights = self.system.weights(params)
+        self.true_weights.flags.writeable = False
+        apply_links(self.model, self.data, self.links(params))
+        mujoco.mj_resetData(self.model, self.data)
+
+        self.reference = self.reference_spec.sample(rng, len(self.tracked_joints))
+        self._step_count = 0
+        self._ref_block = -1
+        ref = self._reference_at(0)
+        qpos = rng.uniform(-self.start_noise, self.start_noise, size=self.n_dof)
+        qvel = np.zeros(self.n_dof)
+        qpos[self._tracked] += ref[0]
+        qvel[self._tracked] = ref[1]
+        self.data.qpos[:], self.data.qvel[:] = qpos, qvel
+        mujoco.mj_forward(self.model, self.data)
+        return self._observation(ref, qpos.tolist(), qvel.tolist()), self._info(ref, diverged=False)
+
+    def step(self, action):
+        # The state has one or two joints: Python floats beat NumPy calls (~1 us each) here,
+        # which keeps a step within a few times the cost of mj_step itself.
+        if self.params is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self._limits.shape:
+            raise ValueError(f"action must have shape {self._limits.shape}, got shape {a.shape}")
+        requested = a.tolist()
+        if not all(map(math.isfinite, requested)):
+            raise ValueError(f"action must be finite, got {requested}")
+        tau = [min(max(u, -lim), lim) for u, lim in zip(requested, self._limit_list)]
+        q0, v0 = self._qpos.tolist(), self._qvel.tolist()
+        sin0, cos0 = self._sin, self._cos
+        self._ctrl[:] = tau
+        mujoco.mj_step(self.model, self.data)
+        self._step_count += 1
+        q1, v1 = self._qpos.tolist(), self._qvel.tolist()
+        inv_dt = self._inv_dt
+        qacc = [(b - a) * inv_dt for a, b in zip(v0, v1)]
+        diverged = not (max(map(abs, v1)) <= self.max_velocity and all(map(math.isfinite, q1)))
+        if diverged:  # keep the last finite state, so no NaN ever reaches an observation
+            self._qpos[:], self._qvel[:] = q0, v0
+            mujoco.mj_forward(self.model, self.data)
+            q1, v1 = q0, v0
+        ref = self._reference_at(self._step_count)
+        ref_q, ref_qd = ref[0].tolist(), ref[1].tolist()
+        tracked = self._tracked
+        err = [(q - r + math.pi) % (2 * math.pi) - math.pi for q, r in zip(q1[tracked], ref_q)]
+        verr = [qd - r for qd, r in zip(v1[tracked], ref_qd)]
+        cost = sum(e * e for e in err) + VELOCITY_WEIGHT * sum(e * e for e in verr)
+        cost += EFFORT_WEIGHT * sum((u / lim) ** 2 for u, lim in zip(tau, self._limit_list))
+        obs = self._observation(ref, q1, v1)
+        joint_torque = [0.0] * self.n_dof
+        for j, u in zip(self._actuated, tau):
+            joint_torque[j] = u
+        info = self._info(ref, diverged)
+        info["qacc"] = np.array(qacc)
+        info["applied_torque"] = np.array(tau)
+        info["joint_torque"] = np.array(joint_torque)
+        info["model_input"] = np.array(sin0 + cos0 + v0 + qacc)
+        info["tracking_error"] = np.array(err)
+        return obs, -cost, False, diverged, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+        self.model.site_pos[self._site_target] = self._reference_tip()
+        self._renderer.update_scene(self.data, camera="side")
+        return self._renderer.render()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _reference_at(self, step: int) -> np.ndarray:
+        block, i = divmod(step, _REFERENCE_BLOCK)
+        if block != self._ref_block:
+            assert self.reference is not None
+            t = (block * _REFERENCE_BLOCK + np.arange(_REFERENCE_BLOCK)) * self.dt
+            self._ref_table = self.reference(t)
+            self._ref_block = block
+        return self._ref_table[i]
+
+    def _observation(self, ref: np.ndarray, q: list[float], qd: list[float]) -> np.ndarray:
+        self._sin, self._cos = [math.sin(a) for a in q], [math.cos(a) for a in q]
+        return np.array(self._cos + self._sin + qd + ref.ravel().tolist())
+
+    def _info(self, ref: np.ndarray, diverged: bool) -> dict[str, Any]:
+        return {
+            "params": self.params,
+            "true_weights": self.true_weights.copy(),
+            "reference": ref.copy(),
+            "time": self._step_count * self.dt,
+            "diverged": diverged,
+        }
+
+    def _reference_tip(self) -> np.ndarray:
+        """Where the chain's tip would be with the tracked joints at their reference."""
+        q = self.data.qpos.copy()
+        q[self._tracked] = self._reference_at(self._step_count)[0]
+        assert self.params is not None
+        lengths = [link.length for link in self.links(self.params)]
+        phi = np.cumsum(q)
+        return np.array([-np.dot(lengths, np.sin(phi)), 0.0, -np.dot(lengths, np.cos(phi))])
+
+    def _bind_views(self) -> None:
+        self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        for view in ("_renderer", "_qpos", "_qvel", "_ctrl"):
+            state.pop(view, None)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._renderer = None
+        self._bind_views()
+
+
+def parameter_docs(env_cls: type[TrackingEnv]) -> type[TrackingEnv]:
+    """Fill ``{param_table}`` in the class docstring with the live parameter ranges."""
+    dist = env_cls.make_system(9.81).distribution
+    env_cls.__doc__ = (env_cls.__doc__ or "").replace("{param_table}", dist.table())
+    return env_cls
+
+
+def state_from_observation(obs: np.ndarray, n_dof: int) -> tuple[np.ndarray, np.ndarray]:
+    """Recover ``(q, qd)`` (angles in [-pi, pi)) from an observation."""
+    obs = np.asarray(obs)
+    if obs.shape[-1] < 3 * n_dof:
+        raise ValueError(f"observation of shape {obs.shape} holds no {n_dof}-joint state")
+    cos, sin, qd = obs[..., :n_dof], obs[..., n_dof : 2 * n_dof], obs[..., 2 * n_dof : 3 * n_dof]
+    return np.arctan2(sin, cos), qd.copy()
+
+
+__all__: Sequence[str] = ["TrackingEnv", "wrap_angle", "state_from_observation", "parameter_docs"]
