@@ -1,0 +1,41 @@
+"""The ``tldr-gym`` command line: one module per group of subcommands.
+
+Each module in :data:`COMMAND_MODULES` has ``add_commands(subparsers)``, which adds its
+subcommands and sets ``func`` on each; heavy imports happen inside the ``func``, so
+``tldr-gym --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMAND_MODULES = (
+    "tldr_gym.cli.envs",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tldr-gym",
+        description="Task-linear deep representations for adaptive control: envs, meta-learners, "
+        "controllers and benchmarks.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).add_commands(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as exc:  # bad input: a clear message, not a traceback
+        print(f"tldr-gym {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
