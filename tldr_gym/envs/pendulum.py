@@ -59,7 +59,10 @@ class PendulumEnv(TrackingEnv):
     ## Simulation
     Euler integration with ``eulerdamp`` disabled at dt = 0.01 s, one MuJoCo step per env step,
     so ``info["qacc"] = (q'_{t+1} - q'_t) / dt`` satisfies the inverse dynamics at
-    ``(q_t, q'_t)`` exactly: ``V*(info["model_input"]) w* == info["joint_torque"]``.
+    ``(q_t, q'_t)`` exactly: ``V*(info["model_input"]) w* == info["joint_torque"]``. The position
+    update uses the new velocity (semi-implicit Euler), so on a smooth trajectory the velocity
+    state lags half a step: a tracking law that compares it with ``q'_ref(t - dt/2)`` tracks
+    with the true model to about 1e-5 rad.
 
     ## Arguments
     ``split`` (``"train" | "test" | "ood"``), ``params`` (fixed parameter overrides for every

@@ -91,7 +91,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         # the tracked joints are contiguous: a slice indexes faster than a list
         self._tracked = slice(self.tracked_joints[0], self.tracked_joints[-1] + 1)
         k = len(self.tracked_joints)
-        self.action_space = gym.spaces.Box(-limits, limits, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-limits.astype(np.float32), limits.astype(np.float32), dtype=np.float32)
         n = self.n_dof
         low = np.concatenate([-np.ones(2 * n), np.full(n + 3 * k, -np.inf)])
         self.observation_space = gym.spaces.Box(low, -low, dtype=np.float64)
