@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-LINK_RADIUS = 0.035
+LINK_RADIUS = 0.05
 _MINOR_INERTIA = 1e-3  # inertia about the link axis: never excited by a planar hinge
 
 
@@ -67,7 +67,7 @@ def chain_xml(
         f'ctrlrange="{-lim!r} {lim!r}"/>'
         for j, lim in zip(actuated, torque_limits)
     )
-    distance = 2.6 * (view_reach or reach) + 0.5
+    distance = 2.5 * (view_reach or reach)
     return f"""<mujoco model="{name}">
   <compiler angle="radian" inertiafromgeom="false"/>
   <option timestep="{timestep!r}" gravity="0 0 {-gravity!r}" integrator="Euler">

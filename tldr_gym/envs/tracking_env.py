@@ -71,10 +71,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.width, self.height = int(width), int(height)
 
         nominal = self.system.distribution.mean()
-        ood_reach = sum(
-            r.ood_high for name, r in self.system.distribution.ranges.items() if name.startswith("length")
+        view_reach = 1.1 * sum(
+            r.high for name, r in self.system.distribution.ranges.items() if name.startswith("length")
         )
-        self.model = mujoco.MjModel.from_xml_string(self.xml(nominal, view_reach=ood_reach))
+        self.model = mujoco.MjModel.from_xml_string(self.xml(nominal, view_reach=view_reach))
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)
         self.n_dof = self.model.nv
