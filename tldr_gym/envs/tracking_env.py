@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -272,7 +273,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 def parameter_docs(env_cls: type[TrackingEnv]) -> type[TrackingEnv]:
     """Fill ``{param_table}`` in the class docstring with the live parameter ranges."""
     dist = env_cls.make_system(9.81).distribution
-    env_cls.__doc__ = (env_cls.__doc__ or "").replace("{param_table}", dist.table())
+    table = textwrap.indent(dist.table(), "    ").lstrip()
+    env_cls.__doc__ = (env_cls.__doc__ or "").replace("{param_table}", table)
     return env_cls
 
 
