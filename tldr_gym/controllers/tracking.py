@@ -1,0 +1,237 @@
+"""Tracking controllers: computed torque, collocated PFL for the acrobot, PD, and the PD fallback.
+
+Computed torque (fully actuated chains, every joint tracked):
+
+.. math::
+   v = \\ddot q_{ref} + K_d (\\dot q_{ref} - \\dot q) + K_p\\, \\mathrm{wrap}(q_{ref} - q), \\qquad
+   \\tau = f(q, \\dot q, v)
+
+with ``f`` any inverse-dynamics model (:class:`~tldr_gym.meta.base.Predictor` on the input
+``x = (sin q, cos q, q', q'')``). With the true ``f`` the error obeys ``e'' + K_d e' + K_p e = 0``.
+
+Collocated partial feedback linearisation (Spong 1995; the acrobot, elbow actuated and tracked):
+the model's two rows are ``(tau_1, tau_2) = f(q, q', (a_1, v))`` with ``tau_1 = 0`` (the
+shoulder is passive). Row 1 is solved for the shoulder acceleration ``a_1`` by Newton steps with a
+finite-difference slope (row 1 is affine in ``a_1`` for rigid bodies, so one step is exact for
+the true model and nearly so for a learned one); row 2 at ``(a_1, v)`` is the elbow torque.
+
+A model output that is not finite (or a PFL solve that fails) makes the controller apply the PD
+law for that step instead and count it in :attr:`TrackingController.fallbacks`: no NaN torque
+ever reaches the env.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from tldr_gym.controllers.adaptation import OnlineModel
+from tldr_gym.controllers.gains import Gains, design_gains
+from tldr_gym.physics.system import DynamicalSystem
+
+LAWS = ("computed_torque", "pfl", "pd")
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def default_pd_gains(system: DynamicalSystem, gains: Gains, joints: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """PD gains in torque units (N m/rad, N m s/rad): the error-dynamics gains scaled by the
+    diagonal of the nominal mass matrix at ``q = 0``."""
+    nominal = system.distribution.mean()
+    m = system.mass_matrix(nominal, np.zeros(system.n_dof))
+    inertia = np.array([m[j, j] for j in joints])
+    return gains.kp * inertia, gains.kd * inertia
+
+
+class TrackingController:
+    """Track a reference with an online inverse-dynamics model (or PD alone).
+
+    Parameters
+    ----------
+    system
+        The closed-form system of the env (its ``n_dof`` and ``actuated`` joints; its nominal
+        parameters set the PD gains).
+    model
+        The online model (:mod:`tldr_gym.controllers.adaptation`); None for PD only.
+    tracked_joints
+        The joints whose reference is tracked (the env's ``tracked_joints``).
+    torque_limits
+        Symmetric limits of the actuated joints' torques (N m); the output is clipped to them.
+    gains
+        Error-dynamics gains of the tracked joints (default: :func:`design_gains` at
+        ``bandwidth``).
+    law
+        ``"computed_torque"``, ``"pfl"`` or ``"pd"``; default: computed torque when every joint
+        is actuated, PFL otherwise, PD when ``model`` is None.
+    pd_gains
+        ``(kp, kd)`` in torque units for the PD law and the fallback (default:
+        :func:`default_pd_gains`).
+    newton_steps
+        Maximum Newton steps of the PFL solve.
+    sample_time
+        The control period ``dt`` (s) of a semi-implicit Euler simulation (the tldr-gym envs):
+        the velocity reference is taken at the midpoint, ``q'_ref - dt/2 q''_ref``, which makes
+        the sampled loop follow the reference to ``O(dt^3)`` per step with the true model
+        (the continuous-time law leaves a steady error of order ``dt K_d q''_ref / K_p``).
+        0 or None: the continuous-time law.
+    """
+
+    def __init__(
+        self,
+        system: DynamicalSystem,
+        model: OnlineModel | None,
+        tracked_joints: Sequence[int],
+        torque_limits: Sequence[float],
+        gains: Gains | None = None,
+        bandwidth: float = 10.0,
+        law: str | None = None,
+        pd_gains: tuple[np.ndarray, np.ndarray] | None = None,
+        newton_steps: int = 3,
+        sample_time: float | None = None,
+    ):
+        self.system = system
+        self.n_dof = int(system.n_dof)
+        self.actuated = tuple(int(j) for j in system.actuated)
+        self.tracked = tuple(int(j) for j in tracked_joints)
+        self.limits = np.asarray(torque_limits, dtype=np.float64)
+        if self.limits.shape != (len(self.actuated),):
+            raise ValueError(
+                f"torque_limits must have one entry per actuated joint {self.actuated}, got {list(self.limits)}"
+            )
+        if law is None:
+            law = "pd" if model is None else ("computed_torque" if len(self.actuated) == self.n_dof else "pfl")
+        if law not in LAWS:
+            raise ValueError(f"unknown control law {law!r}; valid laws are {', '.join(LAWS)}")
+        if law != "pd" and model is None:
+            raise ValueError(f"law {law!r} needs a model")
+        if law == "computed_torque" and (self.tracked != tuple(range(self.n_dof)) or len(self.actuated) != self.n_dof):
+            raise ValueError("computed torque needs every joint actuated and tracked; use law='pfl'")
+        if law == "pfl" and (self.n_dof != 2 or self.actuated != (1,) or self.tracked != (1,)):
+            raise ValueError("collocated PFL is implemented for a two-link chain with the elbow actuated and tracked")
+        if law == "pd" and self.tracked != self.actuated:
+            raise ValueError("the PD law needs the tracked joints to be the actuated ones")
+        self.law = law
+        self.model = model
+        self.gains = gains if gains is not None else design_gains(len(self.tracked), bandwidth)
+        if self.gains.n_joints != len(self.tracked):
+            raise ValueError(f"gains are for {self.gains.n_joints} joints, {len(self.tracked)} are tracked")
+        if pd_gains is None:
+            pd_gains = default_pd_gains(system, self.gains, self.actuated)
+        self.pd_kp, self.pd_kd = (np.asarray(g, dtype=np.float64).reshape(len(self.actuated)) for g in pd_gains)
+        self.newton_steps = int(newton_steps)
+        if sample_time is not None and not (np.isfinite(sample_time) and sample_time >= 0):
+            raise ValueError(f"sample_time = {sample_time!r} is invalid; valid range is [0, inf) s or None")
+        self.sample_time = float(sample_time or 0.0)
+        self.reset()
+
+    # -- episode ---------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Start an episode: the model back to its prior, counters to zero."""
+        if self.model is not None:
+            self.model.reset()
+        self.fallbacks = 0
+        self.steps = 0
+        self._a1 = 0.0
+
+    def observe(self, info: Mapping[str, Any]) -> None:
+        """Feed the transition of the last env step (its ``info``) to the online model."""
+        if self.model is not None and "model_input" in info:
+            self.model.observe(info["model_input"], info["joint_torque"], info)
+
+    # -- control ---------------------------------------------------------------------------
+    def act(self, q: np.ndarray, qd: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """The actuated joints' torques (N m) for state ``(q, qd)`` (each ``(n_dof,)``) and the
+        tracked joints' reference ``(3, k)`` (angle, velocity, acceleration)."""
+        q = np.asarray(q, dtype=np.float64)
+        qd = np.asarray(qd, dtype=np.float64)
+        ref = np.asarray(reference, dtype=np.float64)
+        if q.shape != (self.n_dof,) or qd.shape != (self.n_dof,):
+            raise ValueError(
+                f"state must be q and qd of shape ({self.n_dof},), got {q.shape} and {qd.shape}"
+            )
+        k = len(self.tracked)
+        if ref.shape != (3, k):
+            raise ValueError(f"reference must have shape (3, {k}), got {ref.shape}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(ref))):
+            raise ValueError("state and reference must be finite")
+        self.steps += 1
+        tr = list(self.tracked)
+        err = _wrap(ref[0] - q[tr])
+        # semi-implicit Euler advances q with the end-of-step velocity: track the velocity
+        # reference half a step back, so the sampled loop follows q_ref to O(dt^3) per step
+        derr = ref[1] - (0.5 * self.sample_time) * ref[2] - qd[tr]
+        if self.law == "pd":
+            return self._clip(self.pd_kp * err + self.pd_kd * derr)
+        v = ref[2] + self.gains.kd * derr + self.gains.kp * err
+        tau = self._computed_torque(q, qd, v) if self.law == "computed_torque" else self._pfl(q, qd, v)
+        if tau is None or not np.all(np.isfinite(tau)):
+            self.fallbacks += 1
+            tau = self.pd_kp * err + self.pd_kd * derr
+        return self._clip(tau)
+
+    def act_observation(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`act` from an env observation ``(cos q, sin q, q', q_ref, q'_ref, q''_ref)``."""
+        obs = np.asarray(obs, dtype=np.float64)
+        n, k = self.n_dof, len(self.tracked)
+        if obs.shape != (3 * n + 3 * k,):
+            raise ValueError(f"observation must have shape ({3 * n + 3 * k},), got {obs.shape}")
+        q = np.arctan2(obs[n : 2 * n], obs[:n])
+        return self.act(q, obs[2 * n : 3 * n], obs[3 * n :].reshape(3, k))
+
+    __call__ = act_observation
+
+    def _clip(self, tau: np.ndarray) -> np.ndarray:
+        return np.clip(tau, -self.limits, self.limits)
+
+    def _inputs(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.sin(q), np.cos(q), qd, qdd], axis=-1)
+
+    def _computed_torque(self, q, qd, v) -> np.ndarray | None:
+        with np.errstate(all="ignore"):
+            y = self.model.predictor.predict(self._inputs(q, qd, v)[None])  # type: ignore[union-attr]
+        y = np.asarray(y, dtype=np.float64).reshape(-1)
+        if y.shape[0] != self.n_dof:
+            raise ValueError(f"the model must predict {self.n_dof} joint torques, got shape {y.shape}")
+        return y[list(self.actuated)]
+
+    def _pfl(self, q, qd, v) -> np.ndarray | None:
+        predict = self.model.predictor.predict  # type: ignore[union-attr]
+        v2 = float(v[0])
+        sq, cq = np.sin(q), np.cos(q)
+        head = np.concatenate([sq, cq, qd])
+
+        def rows(a1s: Sequence[float]) -> np.ndarray:
+            x = np.empty((len(a1s), 8))
+            x[:, :6] = head
+            x[:, 6] = a1s
+            x[:, 7] = v2
+            with np.errstate(all="ignore"):
+                y = np.asarray(predict(x), dtype=np.float64)
+            if y.shape != (len(a1s), 2):
+                raise ValueError(f"PFL needs a model of both rows (N, 2), got shape {y.shape}")
+            return y
+
+        h = 1.0
+        a0 = self._a1 if math.isfinite(self._a1) else 0.0
+        y = rows([a0, a0 + h])
+        f0, f1 = y[0, 0], y[1, 0]
+        a, fa = a0, f0
+        for _ in range(max(self.newton_steps, 1)):
+            slope = (f1 - f0) / h
+            if not (math.isfinite(slope) and abs(slope) > 1e-9 and math.isfinite(fa)):
+                return None
+            a_new = a - fa / slope
+            ya = rows([a_new])[0]
+            if not np.all(np.isfinite(ya)):
+                return None
+            h, f0, f1 = a_new - a, fa, ya[0]
+            a, fa = a_new, ya[0]
+            if abs(fa) <= 1e-8 or abs(h) < 1e-12:
+                break
+        self._a1 = a
+        return np.array([ya[1]])
