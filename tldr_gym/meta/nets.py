@@ -1,0 +1,123 @@
+"""Small functional MLPs shared by every learner: seeded init, a torch and a NumPy forward pass.
+
+Parameters live in a plain ``dict[str, Tensor]`` (``layer{i}.weight``, ``layer{i}.bias``), so
+MAML can call the network with adapted parameters (``torch.func``-style) and TLDR can export an
+identical NumPy forward pass for control loops. Inputs are standardised by fixed statistics
+(``input_mean``, ``input_std``) stored with the parameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+
+ACTIVATIONS = ("tanh", "relu", "softplus")
+
+
+def check_activation(name: str) -> str:
+    if name not in ACTIVATIONS:
+        raise ValueError(f"unknown activation {name!r}; valid activations are {', '.join(ACTIVATIONS)}")
+    return name
+
+
+def layer_sizes(input_dim: int, hidden: Sequence[int], output_dim: int) -> list[int]:
+    for name, v in (("input_dim", input_dim), ("output_dim", output_dim)):
+        if not (isinstance(v, (int, np.integer)) and v >= 1):
+            raise ValueError(f"{name} = {v!r} is invalid; valid range is integers >= 1")
+    hidden = list(hidden)
+    if not all(isinstance(h, (int, np.integer)) and h >= 1 for h in hidden):
+        raise ValueError(f"hidden = {hidden!r} is invalid; every width must be an integer >= 1")
+    return [int(input_dim), *map(int, hidden), int(output_dim)]
+
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def torch_dtype(name: str) -> torch.dtype:
+    if name not in DTYPES:
+        raise ValueError(f"unknown dtype {name!r}; valid dtypes are {', '.join(DTYPES)}")
+    return DTYPES[name]
+
+
+def init_mlp(sizes: Sequence[int], generator: torch.Generator, dtype: torch.dtype = torch.float64) -> dict[str, torch.Tensor]:
+    """Glorot-uniform weights and zero biases, every draw from ``generator``."""
+    params: dict[str, torch.Tensor] = {}
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        bound = float(np.sqrt(6.0 / (fan_in + fan_out)))
+        w = (torch.rand(fan_out, fan_in, generator=generator, dtype=torch.float64) * 2 - 1) * bound
+        params[f"layer{i}.weight"] = w.to(dtype)
+        params[f"layer{i}.bias"] = torch.zeros(fan_out, dtype=dtype)
+    return params
+
+
+def n_layers(params: Mapping[str, object]) -> int:
+    return sum(1 for k in params if k.startswith("layer") and k.endswith(".weight"))
+
+
+def _torch_act(name: str):
+    return {"tanh": torch.tanh, "relu": torch.relu, "softplus": torch.nn.functional.softplus}[name]
+
+
+def _np_act(name: str):
+    if name == "tanh":
+        return np.tanh
+    if name == "relu":
+        return lambda z: np.maximum(z, 0.0)
+    return lambda z: np.logaddexp(0.0, z)
+
+
+def mlp_forward(
+    params: Mapping[str, torch.Tensor],
+    x: torch.Tensor,
+    activation: str,
+    input_mean: torch.Tensor,
+    input_std: torch.Tensor,
+) -> torch.Tensor:
+    """The network's output for ``x`` (..., d): shape (..., output_dim)."""
+    act = _torch_act(activation)
+    lead = x.shape[:-1]
+    h = ((x - input_mean) / input_std).reshape(-1, x.shape[-1])
+    k = n_layers(params)
+    for i in range(k):
+        h = torch.addmm(params[f"layer{i}.bias"], h, params[f"layer{i}.weight"].T)
+        if i < k - 1:
+            h = act(h)
+    return h.reshape(*lead, h.shape[-1])
+
+
+class NumpyMLP:
+    """A frozen NumPy copy of an MLP: the same maths as :func:`mlp_forward`, no torch."""
+
+    def __init__(self, params: Mapping[str, torch.Tensor | np.ndarray], activation: str,
+                 input_mean: np.ndarray, input_std: np.ndarray):
+        k = n_layers(params)
+        as_np = lambda t: t.detach().cpu().numpy().astype(np.float64) if isinstance(t, torch.Tensor) else np.asarray(t, np.float64)  # noqa: E731
+        self.weights = [np.ascontiguousarray(as_np(params[f"layer{i}.weight"]).T) for i in range(k)]
+        self.biases = [as_np(params[f"layer{i}.bias"]).copy() for i in range(k)]
+        self.activation = check_activation(activation)
+        self._act = _np_act(activation)
+        self.input_mean = np.asarray(as_np(input_mean), np.float64).copy()
+        self.inv_std = 1.0 / np.asarray(as_np(input_std), np.float64)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        h = (x - self.input_mean) * self.inv_std
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w + b
+            if i < last:
+                h = self._act(h)
+        return h
+
+
+def input_statistics(x: np.ndarray, min_std: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation per input column (a floor keeps constant columns finite)."""
+    mean = x.mean(axis=0)
+    std = x.std(axis=0)
+    scale = max(float(np.max(std)), 1.0)
+    return mean, np.maximum(std, min_std * scale)
+
+
+def n_parameters(params: Mapping[str, torch.Tensor]) -> int:
+    return int(sum(p.numel() for p in params.values()))
