@@ -15,7 +15,11 @@ transitions, adapts:
      S = \\lambda I + V P V^T,\\quad K = P V^T S^{-1},\\quad
      w \\leftarrow w + K (y - V w),\\quad P \\leftarrow (P - K V P) / \\lambda
 
-  with ``P`` bounded by the prior covariance's trace (no wind-up when the excitation fades).
+  with ``P`` bounded by the prior covariance's trace (no wind-up when the excitation fades),
+  and reset to the prior covariance when a transition's normalised innovation
+  ``(y - V w)^T S^-1 (y - V w) / noise_var`` exceeds ``reset_factor`` times its running mean
+  (covariance resetting: an abrupt parameter change, such as a payload, is re-learned at once
+  instead of at the pace of the forgetting factor).
 - :class:`GradientModel`: a learner whose ``adapt`` takes gradient steps (MAML, ANIL, CoDA);
   adapts on the first ``shots`` transitions and, optionally, again every ``readapt_every``
   transitions on the latest ``window``.
@@ -114,6 +118,9 @@ class LinearRLSModel(OnlineModel):
         RLS forgetting factor ``lambda`` in (0, 1]; 1 keeps every transition.
     noise_var
         Variance of the torque residual assumed by the fit (N^2 m^2).
+    reset_factor
+        Reset the covariance to the prior when the normalised innovation exceeds this many
+        times its running mean (None: never).
     """
 
     def __init__(
@@ -124,6 +131,7 @@ class LinearRLSModel(OnlineModel):
         shots: int,
         forgetting: float = 0.995,
         noise_var: float = 1e-4,
+        reset_factor: float | None = 100.0,
     ):
         w0 = np.array(prior_weights, dtype=np.float64).reshape(-1)
         r = w0.shape[0]
@@ -140,6 +148,9 @@ class LinearRLSModel(OnlineModel):
         self.shots = _check_shots(shots)
         self.forgetting = float(forgetting)
         self.noise_var = float(noise_var)
+        if reset_factor is not None and not (np.isfinite(reset_factor) and reset_factor > 1):
+            raise ValueError(f"reset_factor = {reset_factor!r} is invalid; valid range is (1, inf) or None")
+        self.reset_factor = reset_factor
         self.prior_weights = w0
         # symmetrise and floor the prior so its precision exists
         p0 = 0.5 * (p0 + p0.T) + 1e-9 * np.eye(r) * max(np.trace(p0) / r, 1e-12)
@@ -169,6 +180,9 @@ class LinearRLSModel(OnlineModel):
         self._ys: list[np.ndarray] = []
         self._adapted = False
         self.n_updates = 0
+        self.n_resets = 0
+        self._nis_mean: float | None = None
+        self._since_reset = 0
 
     def observe(self, x, y, info=None) -> None:
         x = np.asarray(x, dtype=np.float64)
@@ -202,11 +216,24 @@ class LinearRLSModel(OnlineModel):
 
     def _rls(self, x: np.ndarray, y: np.ndarray) -> None:
         v = self.features(x[None])[0]  # (m, r)
+        innovation = y - v @ self._model.weights
         p = self._p
         pv = p @ v.T
         s = self.forgetting * np.eye(v.shape[0]) + v @ pv
+        nis = float(innovation @ np.linalg.solve(s, innovation)) / self.noise_var
+        self._since_reset += 1
+        if self.reset_factor is not None and np.isfinite(nis):
+            if (self._nis_mean is not None and self._since_reset > self.shots
+                    and nis > self.reset_factor * max(self._nis_mean, float(v.shape[0]))):
+                p = self._p_prior.copy()
+                pv = p @ v.T
+                s = self.forgetting * np.eye(v.shape[0]) + v @ pv
+                self.n_resets += 1
+                self._since_reset = 0
+            else:
+                self._nis_mean = nis if self._nis_mean is None else 0.98 * self._nis_mean + 0.02 * nis
         k = np.linalg.solve(s, pv.T).T
-        w = self._model.weights + k @ (y - v @ self._model.weights)
+        w = self._model.weights + k @ innovation
         p = (p - k @ pv.T) / self.forgetting
         p = 0.5 * (p + p.T)
         tr = np.trace(p)
