@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = (
     "tldr_gym.cli.envs",
     "tldr_gym.cli.rollout",
+    "tldr_gym.cli.control",
 )
 
 
