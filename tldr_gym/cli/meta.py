@@ -1,0 +1,122 @@
+"""``tldr-gym train | fewshot | identify | paper``: meta-learning experiments on the closed-form systems."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+SYSTEMS = ("dipole", "pendulum", "acrobot", "arm")
+METHODS = ("tldr", "maml", "anil", "coda")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--system", required=True, choices=SYSTEMS, help="closed-form system")
+    p.add_argument("--out", required=True, help="output directory (JSON, CSV, PNG, checkpoints, configs)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the data and initialisation")
+    p.add_argument("--steps", type=int, default=None, help="override the meta-training steps of the presets")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for these small nets)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="meta-train one learner on a system's training tasks and write its checkpoint")
+    _common(p)
+    p.add_argument("--method", required=True, choices=METHODS, help="meta-learner")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=JSON",
+                   help="config overrides, e.g. --set hidden=[16,16] lr=0.003")
+    p.set_defaults(func=train)
+
+    p = sub.add_parser("fewshot", help="few-shot relative test MSE per method and shots (the paper's Figure 2; Figure 1 for the dipole)")
+    _common(p)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="meta-learners")
+    p.add_argument("--shots", nargs="+", type=int, default=[1, 2, 3, 5, 10, 20, 50], help="support-set sizes")
+    p.add_argument("--draws", type=int, default=5, help="random support sets per test task and shot count")
+    p.set_defaults(func=fewshot)
+
+    p = sub.add_parser("identify", help="feature and parameter identification errors across training (the paper's Figure 3)")
+    _common(p)
+    p.add_argument("--every", type=int, default=250, help="evaluate every this many training steps")
+    p.add_argument("--shots", type=int, default=10, help="shots per test task for identifying new tasks")
+    p.set_defaults(func=identify)
+
+    p = sub.add_parser("paper", help="regenerate Figures 1-3 for the dipole and the acrobot into --out")
+    p.add_argument("--out", default="docs/results", help="output directory")
+    p.add_argument("--systems", nargs="+", default=["dipole", "acrobot"], choices=SYSTEMS)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=paper)
+
+
+def _setup(args) -> None:
+    import torch
+
+    if args.threads < 1:
+        raise ValueError(f"--threads = {args.threads} is invalid; valid range is integers >= 1")
+    torch.set_num_threads(args.threads)
+
+
+def _overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects FIELD=JSON, got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def train(args) -> int:
+    _setup(args)
+    from pathlib import Path
+
+    from tldr_gym.meta import config_class
+    from tldr_gym.meta.common import config_from_dict
+    from tldr_gym.meta.experiments import learner_config, train_learner
+
+    overrides = _overrides(args.set)
+    cfg = learner_config(args.system, args.method, overrides, args.steps)
+    cfg.pop("rank", None)
+    config_from_dict(config_class(args.method), {k: v for k, v in cfg.items()})  # validate before work
+    learner, _ = train_learner(args.system, args.method, args.seed, not args.no_progress, overrides, args.steps)
+    path = learner.save(Path(args.out), metadata={"system": args.system, "seed": args.seed})
+    print(f"wrote {path}")
+    return 0
+
+
+def fewshot(args) -> int:
+    _setup(args)
+    from tldr_gym.meta.experiments import FewShotConfig, run_fewshot, summary_lines
+
+    cfg = FewShotConfig(system=args.system, methods=tuple(args.methods), shots=tuple(args.shots),
+                        draws=args.draws, seed=args.seed, steps=args.steps)
+    if args.draws < 1:
+        raise ValueError(f"--draws = {args.draws} is invalid; valid range is integers >= 1")
+    payload = run_fewshot(cfg, args.out, progress=not args.no_progress)
+    print("\n".join(summary_lines(fewshot=payload)))
+    print(f"wrote {args.out}/fewshot.json, fewshot.csv, fewshot.png")
+    return 0
+
+
+def identify(args) -> int:
+    _setup(args)
+    from tldr_gym.meta.experiments import IdentifyConfig, run_identify, summary_lines
+
+    if args.every < 1:
+        raise ValueError(f"--every = {args.every} is invalid; valid range is integers >= 1")
+    cfg = IdentifyConfig(system=args.system, seed=args.seed, every=args.every, shots=args.shots, steps=args.steps)
+    payload = run_identify(cfg, args.out, progress=not args.no_progress)
+    print("\n".join(summary_lines(ident=payload)))
+    print(f"wrote {args.out}/identification.json, identification.csv, identification.png")
+    return 0
+
+
+def paper(args) -> int:
+    _setup(args)
+    from tldr_gym.meta.experiments import reproduce_paper
+
+    reproduce_paper(args.out, tuple(args.systems), seed=args.seed, progress=not args.no_progress)
+    return 0

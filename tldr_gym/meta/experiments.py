@@ -1,0 +1,387 @@
+"""The paper's experiments: few-shot adaptation (Figures 1 and 2) and identification (Figure 3).
+
+Each runner trains what it needs, measures, writes JSON, CSV and PNG into ``out`` together with
+the configs it used, and returns the results. Every draw is seeded.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tldr_gym.meta import METHODS, check_method, make_learner
+from tldr_gym.meta.common import config_to_dict
+from tldr_gym.meta.data import check_system_name, draw_shots, experiment_system, grid_tasks, relative_mse
+
+#: Configs of the committed results. The networks are the paper's 2 x 8 tanh for the dipole and
+#: 2 x 32 for the acrobot (2 x 8 cannot fit its products such as cos q2 q1''; a learner of every
+#: method gets the same network). TLDR refines its 5000 Adam steps with L-BFGS; MAML and ANIL,
+#: second order and some 20x slower per step, train for 2000 outer steps.
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "dipole": {
+        "tldr": {"lbfgs_steps": 1000},
+        "maml": {"steps": 2000},
+        "anil": {"steps": 2000},
+        "coda": {},
+    },
+    "pendulum": {
+        "tldr": {"lbfgs_steps": 1000, "hidden": (16, 16)},
+        "maml": {"steps": 2000, "hidden": (16, 16)},
+        "anil": {"steps": 2000, "hidden": (16, 16)},
+        "coda": {"hidden": (16, 16)},
+    },
+    "acrobot": {
+        "tldr": {"lbfgs_steps": 1000, "hidden": (32, 32)},
+        "maml": {"steps": 2000, "hidden": (32, 32)},
+        "anil": {"steps": 2000, "hidden": (32, 32)},
+        "coda": {"hidden": (32, 32)},
+    },
+    "arm": {
+        "tldr": {"lbfgs_steps": 1000, "hidden": (32, 32)},
+        "maml": {"steps": 2000, "hidden": (32, 32)},
+        "anil": {"steps": 2000, "hidden": (32, 32)},
+        "coda": {"hidden": (32, 32)},
+    },
+}
+
+
+@dataclass
+class FewShotConfig:
+    """What ``tldr-gym fewshot`` runs."""
+
+    system: str = "dipole"
+    """closed-form system: dipole, pendulum, acrobot or arm"""
+    methods: tuple[str, ...] = METHODS
+    """meta-learners to compare"""
+    shots: tuple[int, ...] = (1, 2, 3, 5, 10, 20, 50)
+    """support-set sizes"""
+    draws: int = 5
+    """random support sets per test task and shot count (each task's figure is their median)"""
+    seed: int = 0
+    """seed of the data and of the support draws"""
+    steps: int | None = None
+    """override every method's meta-training steps (None: the presets)"""
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """per-method config overrides on top of the presets"""
+
+
+def learner_config(system: str, method: str, overrides: dict[str, Any] | None = None,
+                   steps: int | None = None) -> dict[str, Any]:
+    cfg = dict(PRESETS[check_system_name(system)][check_method(method)])
+    if steps is not None:
+        cfg["steps"] = steps
+    cfg.update(overrides or {})
+    return cfg
+
+
+def train_learner(system: str, method: str, seed: int = 0, progress: bool = False,
+                  overrides: dict[str, Any] | None = None, steps: int | None = None):
+    """A learner of ``method`` meta-trained on ``system``'s training tasks; returns it and the tasks."""
+    sys_ = experiment_system(system)
+    tasks = grid_tasks(system, "train", seed=seed)
+    learner = make_learner(method, sys_.input_dim, sys_.n_outputs, sys_.rank,
+                           **learner_config(system, method, overrides, steps))
+    learner.meta_train(tasks, progress=progress)
+    return learner, tasks
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) -> dict[str, Any]:
+    """Relative test MSE after adaptation on ``shots`` points, per method (the paper's Figure 2)."""
+    system = check_system_name(config.system)
+    for m in config.methods:
+        check_method(m)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    test = grid_tasks(system, "test", seed=config.seed + 1)
+    n_min = min(t.x.shape[0] for t in test)
+    bad = [s for s in config.shots if not (isinstance(s, int) and 1 <= s <= n_min)]
+    if bad:
+        raise ValueError(f"shots {bad} are invalid; valid range is integers in [1, {n_min}]")
+    results, learners, timings, configs = [], {}, {}, {}
+    for method in config.methods:
+        t0 = time.perf_counter()
+        learner, _ = train_learner(system, method, config.seed, progress,
+                                   config.overrides.get(method), config.steps)
+        timings[method] = time.perf_counter() - t0
+        learners[method] = learner
+        configs[method] = config_to_dict(learner.config)
+        learner.save(out / "checkpoints" / method, metadata={"system": system})
+        rng = np.random.default_rng(config.seed + 2)
+        for shots in config.shots:
+            per_task = []
+            for task in test:
+                errs = []
+                for _ in range(config.draws):
+                    idx = draw_shots(rng, task.x.shape[0], shots)
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", RuntimeWarning)
+                        pred = learner.adapt(task.x[idx], task.y[idx]).predict(task.x)
+                    errs.append(relative_mse(pred, task.y))
+                per_task.append(float(np.median(errs)))
+            results.append({
+                "method": method, "shots": int(shots), "min": float(np.min(per_task)),
+                "median": float(np.median(per_task)), "max": float(np.max(per_task)),
+            })
+        if progress:
+            print(f"{method}: trained in {timings[method]:.1f} s", flush=True)
+    prior = {m: float(np.median([relative_mse(learners[m].prior().predict(t.x), t.y) for t in test]))
+             for m in config.methods}
+    payload = {
+        "system": system,
+        "results": results,
+        "prior_median": prior,
+        "rank": experiment_system(system).rank,
+        "n_test_tasks": len(test),
+        "train_seconds": timings,
+        "fewshot_config": config_to_dict(config),
+        "learner_configs": configs,
+        "metric": "relative test MSE: MSE over the test grid / mean squared target; min, median, max "
+                  "over test tasks of each task's median over draws",
+    }
+    (out / "fewshot.json").write_text(json.dumps(payload, indent=2) + "\n")
+    _write_csv(out / "fewshot.csv", results)
+    plot_fewshot(payload, out / "fewshot.png")
+    if system == "dipole" and "tldr" in learners and "maml" in learners:
+        plot_dipole(learners["tldr"], learners["maml"], test, out / "figure1.png", seed=config.seed)
+    return payload
+
+
+def plot_fewshot(payload: dict[str, Any], path: Path) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for method in dict.fromkeys(r["method"] for r in payload["results"]):
+        rows = [r for r in payload["results"] if r["method"] == method]
+        s = [r["shots"] for r in rows]
+        ax.plot(s, [r["median"] for r in rows], marker="o", label=method.upper())
+        ax.fill_between(s, [r["min"] for r in rows], [r["max"] for r in rows], alpha=0.2)
+    ax.axvline(payload["rank"], color="gray", ls=":", lw=1)
+    ax.set(xscale="log", yscale="log", xlabel="shots", ylabel="relative test MSE",
+           title=f"{payload['system']}: few-shot adaptation (r = {payload['rank']})")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _field(predict, x: np.ndarray, h: float = 1e-4) -> np.ndarray:
+    """``E = -grad f`` by central differences of a scalar predictor."""
+    grads = []
+    for j in range(x.shape[1]):
+        e = np.zeros(x.shape[1])
+        e[j] = h
+        grads.append((predict(x + e)[:, 0] - predict(x - e)[:, 0]) / (2 * h))
+    return -np.stack(grads, axis=-1)
+
+
+def plot_dipole(tldr, maml, test, path: Path, seed: int = 0, n_shots: int = 2, task_ids=(0, 3)) -> None:
+    """The paper's Figure 1: two-shot adapted potential and field, TLDR against MAML."""
+    from tldr_gym.physics import Dipole
+
+    plt = _plt()
+    system = Dipole()
+    rng = np.random.default_rng(seed + 3)
+    n = 25
+    g1, g2 = np.meshgrid(np.linspace(-1.1, 1.1, n), np.linspace(0.2, 1.1, n), indexing="ij")
+    xg = np.stack([g1.ravel(), g2.ravel()], -1)
+    fig, axes = plt.subplots(len(task_ids), 3, figsize=(12, 3.6 * len(task_ids)), squeeze=False)
+    for row, t in enumerate(task_ids):
+        task = test[t]
+        idx = draw_shots(rng, task.x.shape[0], n_shots)
+        preds = {
+            "truth": lambda x, p=task.params: system.targets(p, x),
+            "TLDR": tldr.adapt(task.x[idx], task.y[idx]).predict,
+            "MAML": maml.adapt(task.x[idx], task.y[idx]).predict,
+        }
+        truth = preds["truth"](xg)[:, 0]
+        levels = np.linspace(truth.min(), truth.max(), 15)
+        for col, (label, f) in enumerate(preds.items()):
+            ax = axes[row, col]
+            pot = f(xg)[:, 0]
+            ax.contourf(g1, g2, pot.reshape(n, n), levels=levels, cmap="viridis", extend="both")
+            E = _field(f, xg)
+            ax.quiver(xg[::2, 0], xg[::2, 1], E[::2, 0], E[::2, 1], color="white", scale=60, width=0.003)
+            ax.scatter(task.x[idx, 0], task.x[idx, 1], c="red", s=40, marker="x", label="shots")
+            err = relative_mse(f(task.x), task.y)
+            title = f"{label}" + ("" if label == "truth" else f", rel. MSE {err:.1e}")
+            p = task.params
+            ax.set_title(f"U={p.U:g}, p={p.p:g}: {title}", fontsize=9)
+            ax.set_xlabel("x1")
+            ax.set_ylabel("x2")
+    fig.suptitle(f"Dipole potential and field after {n_shots} shots (red crosses)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+@dataclass
+class IdentifyConfig:
+    """What ``tldr-gym identify`` runs."""
+
+    system: str = "dipole"
+    """closed-form system: dipole, pendulum, acrobot or arm"""
+    seed: int = 0
+    """seed of the data"""
+    every: int = 250
+    """evaluate the identification errors every this many training steps"""
+    shots: int = 10
+    """shots per test task when identifying new tasks' weights"""
+    steps: int | None = None
+    """override TLDR's Adam steps (None: the preset)"""
+    overrides: dict[str, Any] = field(default_factory=dict)
+    """TLDR config overrides on top of the preset"""
+
+
+def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False) -> dict[str, Any]:
+    """Feature and parameter identification errors across training (the paper's Figure 3)."""
+    from tldr_gym.meta.identify import identify, identify_task, physical_parameters, relative_error
+
+    system_name = check_system_name(config.system)
+    system = experiment_system(system_name)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    train = grid_tasks(system_name, "train", seed=config.seed)
+    test = grid_tasks(system_name, "test", seed=config.seed + 1)
+    x_eval = np.concatenate([t.x for t in test])
+    curve: list[dict[str, float]] = []
+
+    def callback(step, learner):
+        ident = identify(learner, system, train, x_eval)
+        curve.append({"step": int(step), "feature_error": ident.feature_error,
+                      "parameter_error": ident.parameter_error})
+
+    cfg = learner_config(system_name, "tldr", config.overrides, config.steps)
+    learner = make_learner("tldr", system.input_dim, system.n_outputs, system.rank, **cfg)
+    t0 = time.perf_counter()
+    learner.meta_train(train, progress=progress, callback=callback, callback_every=config.every)
+    seconds = time.perf_counter() - t0
+    learner.save(out / "checkpoints" / "tldr", metadata={"system": system_name})
+    ident = identify(learner, system, train, x_eval)
+    rng = np.random.default_rng(config.seed + 2)
+    test_rows = []
+    for task in test:
+        idx = draw_shots(rng, task.x.shape[0], config.shots)
+        w_hat = identify_task(learner, ident.P, task.x[idx], task.y[idx])
+        test_rows.append({
+            "true": physical_parameters(system, task.true_weights),
+            "identified": physical_parameters(system, w_hat),
+            "relative_error": relative_error(w_hat, task.true_weights),
+        })
+    payload = {
+        "system": system_name,
+        "rank": system.rank,
+        "weight_names": list(system.weight_names),
+        "feature_error": ident.feature_error,
+        "parameter_error": ident.parameter_error,
+        "test_parameter_error_median": float(np.median([r["relative_error"] for r in test_rows])),
+        "P": ident.P.tolist(),
+        "condition_number": ident.condition_number,
+        "curve": curve,
+        "test_tasks": test_rows,
+        "train_seconds": seconds,
+        "identify_config": config_to_dict(config),
+        "learner_config": config_to_dict(learner.config),
+        "definitions": {
+            "feature_error": "|V(x) P^-1 - V*(x)|_F / |V*(x)|_F over the test inputs",
+            "parameter_error": "|W P^T - W*|_F / |W*|_F over the training tasks",
+            "test_parameter_error_median": f"median over test tasks of |P w - w*| / |w*|, w adapted from {config.shots} shots",
+        },
+    }
+    (out / "identification.json").write_text(json.dumps(payload, indent=2) + "\n")
+    _write_csv(out / "identification.csv", curve)
+    plot_identification(payload, out / "identification.png")
+    return payload
+
+
+def plot_identification(payload: dict[str, Any], path: Path) -> None:
+    plt = _plt()
+    steps = [c["step"] for c in payload["curve"]]
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.plot(steps, [c["feature_error"] for c in payload["curve"]], label="feature error")
+    ax.plot(steps, [c["parameter_error"] for c in payload["curve"]], label="parameter error")
+    adam = payload["learner_config"]["steps"]
+    if payload["learner_config"].get("lbfgs_steps", 0):
+        ax.axvline(adam, color="gray", ls=":", lw=1, label="Adam -> L-BFGS")
+    ax.set(yscale="log", xlabel="training step", ylabel="relative error",
+           title=f"{payload['system']}: identification (r = {payload['rank']})")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def summary_lines(fewshot: dict[str, Any] | None = None, ident: dict[str, Any] | None = None) -> list[str]:
+    lines = []
+    if fewshot is not None:
+        lines.append(f"{fewshot['system']}: median relative test MSE (r = {fewshot['rank']})")
+        shots = sorted({r["shots"] for r in fewshot["results"]})
+        lines.append("  method " + " ".join(f"{s:>9d}" for s in shots))
+        for m in dict.fromkeys(r["method"] for r in fewshot["results"]):
+            vals = {r["shots"]: r["median"] for r in fewshot["results"] if r["method"] == m}
+            lines.append(f"  {m:<6} " + " ".join(f"{vals[s]:9.2e}" for s in shots))
+    if ident is not None:
+        lines.append(
+            f"{ident['system']}: feature error {ident['feature_error']:.2e}, parameter error "
+            f"{ident['parameter_error']:.2e}, test-task parameter error {ident['test_parameter_error_median']:.2e}"
+        )
+    return lines
+
+
+def methods_arg(methods: Sequence[str]) -> tuple[str, ...]:
+    for m in methods:
+        check_method(m)
+    return tuple(methods)
+
+
+def reproduce_paper(out: str | Path = "docs/results", systems: Sequence[str] = ("dipole", "acrobot"),
+                    seed: int = 0, progress: bool = False) -> dict[str, Any]:
+    """Figures 1-3 for ``systems``: ``out/<system>/fewshot.*`` (and ``figure1.png`` for the
+    dipole) and ``out/<system>/identification.*``, plus ``out/summary.json`` and ``summary.md``."""
+    out = Path(out)
+    summary: dict[str, Any] = {}
+    lines = []
+    for system in systems:
+        t0 = time.perf_counter()
+        few = run_fewshot(FewShotConfig(system=system, seed=seed), out / system, progress)
+        ident = run_identify(IdentifyConfig(system=system, seed=seed), out / system, progress)
+        r = few["rank"]
+        at_r = {row["method"]: row["median"] for row in few["results"] if row["shots"] == r}
+        summary[system] = {
+            "rank": r,
+            "median_at_r_shots": at_r,
+            "feature_error": ident["feature_error"],
+            "parameter_error": ident["parameter_error"],
+            "test_parameter_error_median": ident["test_parameter_error_median"],
+            "seconds": time.perf_counter() - t0,
+        }
+        lines += summary_lines(few, ident)
+        if progress:
+            print("\n".join(summary_lines(few, ident)), flush=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.md").write_text("```\n" + "\n".join(lines) + "\n```\n")
+    return summary
