@@ -13,6 +13,7 @@ import sys
 
 COMMAND_MODULES = (
     "tldr_gym.cli.envs",
+    "tldr_gym.cli.meta",
     "tldr_gym.cli.rollout",
     "tldr_gym.cli.control",
 )
