@@ -121,6 +121,9 @@ class LinearRLSModel(OnlineModel):
     reset_factor
         Reset the covariance to the prior when the normalised innovation exceeds this many
         times its running mean (None: never).
+    bias
+        An optional fixed term ``b(x)`` ((N, d) -> (N, m)) added to ``V(x) w``; the fits see
+        ``y - b(x)``.
     """
 
     def __init__(
@@ -132,6 +135,7 @@ class LinearRLSModel(OnlineModel):
         forgetting: float = 0.995,
         noise_var: float = 1e-4,
         reset_factor: float | None = 100.0,
+        bias: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         w0 = np.array(prior_weights, dtype=np.float64).reshape(-1)
         r = w0.shape[0]
@@ -157,7 +161,8 @@ class LinearRLSModel(OnlineModel):
         self._p_prior = p0 / self.noise_var  # normalised: in units of noise_var
         self._precision_prior = np.linalg.inv(self._p_prior)
         self._max_trace = float(np.trace(self._p_prior))
-        self._model = LinearModel(features, w0)
+        self.bias = bias
+        self._model = LinearModel(features, w0, bias)
         self.reset()
 
     @property
@@ -189,6 +194,8 @@ class LinearRLSModel(OnlineModel):
         y = np.asarray(y, dtype=np.float64)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             return
+        if self.bias is not None:
+            y = y - np.asarray(self.bias(x[None]), dtype=np.float64).reshape(y.shape)
         if not self._adapted:
             self._xs.append(x)
             self._ys.append(y)

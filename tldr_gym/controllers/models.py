@@ -17,14 +17,17 @@ FeatureMap = Callable[[np.ndarray], np.ndarray]
 
 
 class LinearModel(Predictor):
-    """``y = V(x) w``: a feature map ``V`` ((N, d) -> (N, m, r)) and weights ``w`` (r,)."""
+    """``y = V(x) w (+ b(x))``: a feature map ``V`` ((N, d) -> (N, m, r)), weights ``w`` (r,)
+    and an optional task-independent term ``b`` ((N, d) -> (N, m); TLDR's affine variant)."""
 
-    def __init__(self, features: FeatureMap, weights: np.ndarray):
+    def __init__(self, features: FeatureMap, weights: np.ndarray,
+                 bias: Callable[[np.ndarray], np.ndarray] | None = None):
         w = np.array(weights, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(w)):
             raise ValueError(f"weights must be finite, got {w}")
         self.features = features
         self.weights = w
+        self.bias = bias
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         v = self.features(np.asarray(x, dtype=np.float64))
@@ -32,7 +35,8 @@ class LinearModel(Predictor):
             raise ValueError(
                 f"features must have shape (N, m, {self.weights.shape[0]}), got {v.shape}"
             )
-        return v @ self.weights
+        y = v @ self.weights
+        return y if self.bias is None else y + self.bias(x)
 
 
 class TorqueFunction(Predictor):

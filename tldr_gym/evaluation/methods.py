@@ -130,8 +130,11 @@ def tldr_model(learner: Any, shots: int, forgetting: float) -> LinearRLSModel:
     """TLDR's online model: its NumPy features, the prior weights and covariance, LS then RLS."""
     prior = learner.prior()
     cov = getattr(prior, "covariance", None)
-    features = getattr(prior, "features", None) or learner.features
-    return LinearRLSModel(features, prior.weights, cov, shots, forgetting=forgetting)
+    noise_var = float(getattr(prior, "noise_var", None) or getattr(learner, "noise_var", None) or 1e-4)
+    config = getattr(learner, "config", None)
+    bias = learner.bias_feature if getattr(config, "affine", False) else None
+    return LinearRLSModel(learner.features, prior.weights, cov, shots, forgetting=forgetting,
+                          noise_var=max(noise_var, 1e-8), bias=bias)
 
 
 def make_policy(
@@ -143,14 +146,24 @@ def make_policy(
     forgetting: float = 0.995,
     readapt_every: int | None = 100,
     window: int | None = None,
+    checkpoint: str | Path | None = None,
 ) -> ControllerPolicy | RLPolicy:
-    """The policy of ``method`` for ``env`` (a tldr-gym env, wrapped or not)."""
+    """The policy of ``method`` for ``env`` (a tldr-gym env, wrapped or not).
+
+    Learned and RL methods load ``checkpoint`` (that method's own directory) if given, else
+    ``<checkpoints>/<method>``.
+    """
     check_methods([method])
     base = env.unwrapped
     if method in CLASSICAL_METHODS:
         ctrl = classical_controller(method, env, shots=shots, forgetting=forgetting, bandwidth=bandwidth)
         return ControllerPolicy(ctrl, shots)
-    path = checkpoint_path(method, checkpoints)
+    if checkpoint is not None:
+        path = Path(checkpoint)
+        if not (path / "model.zip" if method in RL_METHODS else path).exists():
+            raise ValueError(f"method {method!r}: no checkpoint at {path}")
+    else:
+        path = checkpoint_path(method, checkpoints)
     if method in RL_METHODS:
         return RLPolicy(_load_rl(method, str(path)), base.torque_limits)
     learner = _load_learner(str(path))

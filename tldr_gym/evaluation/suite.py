@@ -1,0 +1,233 @@
+"""``tldr-gym benchmark`` (``make benchmark``): the default suite.
+
+For each env (Pendulum-v0, TwoLinkArm-v0, Acrobot-v0) it collects seeded multisine rollouts of
+the training split, meta-trains TLDR, MAML and CoDA and trains SAC (each skipped when a
+checkpoint of the same configuration exists), evaluates every method on the test and ood splits
+and a payload scenario, prints the summary tables and checks the issue's targets. Everything
+lands under ``out``; a rerun reuses finished checkpoints and episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+SUITE_ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
+SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "maml", "coda", "sac")
+META_METHODS = ("tldr", "maml", "coda")
+
+
+@dataclass
+class SuiteConfig:
+    """The default benchmark's budgets (saved as ``out/suite.json``)."""
+
+    out: str = "runs/benchmark"
+    """output directory"""
+    episodes: int = 20
+    """test episodes per method, env and split"""
+    payload_episodes: int = 10
+    """episodes of the payload scenario (TwoLinkArm-v0, test split)"""
+    n_tasks: int = 30
+    """meta-training tasks per env (seeded rollouts of the train split)"""
+    steps_per_task: int = 300
+    """transitions per meta-training task"""
+    hidden: tuple[int, ...] = (32, 32)
+    """hidden widths of every meta-learner's network"""
+    tldr_steps: int = 2000
+    """TLDR Adam steps (then L-BFGS)"""
+    tldr_lbfgs_steps: int = 300
+    """TLDR L-BFGS refinement steps"""
+    maml_steps: int = 300
+    """MAML outer steps (second order; ~20x a TLDR step)"""
+    coda_steps: int = 2000
+    """CoDA Adam steps"""
+    rl_steps: int | None = None
+    """SAC training steps per env (None: 4000; quick: 64)"""
+    bandwidth: float = 5.0
+    """error-dynamics bandwidth (rad/s)"""
+    n_jobs: int = 2
+    """worker processes"""
+    quick: bool = False
+    """tiny budgets (a smoke test of the pipeline, not a benchmark)"""
+    seed: int = 0
+    """seed of the training data, the learners and SAC"""
+    envs: tuple[str, ...] = SUITE_ENVS
+    """envs of the suite"""
+    methods: tuple[str, ...] = SUITE_METHODS
+    """methods evaluated"""
+    splits: tuple[str, ...] = ("test", "ood")
+    """splits evaluated"""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """free-form notes saved with the config"""
+
+    def budgets(self) -> "SuiteConfig":
+        if not self.quick:
+            if self.rl_steps is None:
+                self.rl_steps = 4000
+            return self
+        self.episodes = min(self.episodes, 2)
+        self.payload_episodes = min(self.payload_episodes, 1)
+        self.n_tasks, self.steps_per_task = 4, 60
+        self.hidden = (8, 8)
+        self.tldr_steps, self.tldr_lbfgs_steps, self.maml_steps, self.coda_steps = 30, 0, 5, 30
+        self.rl_steps = 64 if self.rl_steps is None else self.rl_steps
+        return self
+
+
+def env_name(env_id: str) -> str:
+    return env_id.split("/")[-1]
+
+
+def learner_spec(cfg: SuiteConfig, env_id: str, method: str) -> dict[str, Any]:
+    from tldr_gym.envs import env_class
+
+    system = env_class(env_id).make_system(9.81)
+    common = {"hidden": tuple(cfg.hidden), "seed": cfg.seed}
+    config = {
+        "tldr": {**common, "steps": cfg.tldr_steps, "lbfgs_steps": cfg.tldr_lbfgs_steps},
+        "maml": {**common, "steps": cfg.maml_steps},
+        "coda": {**common, "steps": cfg.coda_steps},
+    }[method]
+    return {
+        "env_id": env_id, "method": method, "rank": system.rank, "config": config,
+        "data": {"n_tasks": cfg.n_tasks, "steps_per_task": cfg.steps_per_task, "seed": cfg.seed,
+                 "rows": "both"},
+    }
+
+
+def _done(directory: Path, spec: dict[str, Any], marker: str) -> bool:
+    f = directory / "suite_spec.json"
+    return (directory / marker).exists() and f.exists() and json.loads(f.read_text()) == json.loads(json.dumps(spec))
+
+
+def train_learner(spec: dict[str, Any], directory: str) -> dict[str, Any]:
+    """Meta-train one learner on its env's training rollouts and save it (a joblib job)."""
+    import torch
+
+    from tldr_gym.meta import make_learner
+    from tldr_gym.meta.data import env_tasks
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    d = spec["data"]
+    tasks = env_tasks(spec["env_id"], d["n_tasks"], d["steps_per_task"], d["seed"], split="train", rows=d["rows"])
+    x0, y0 = tasks[0].x, tasks[0].y
+    learner = make_learner(spec["method"], x0.shape[1], y0.shape[1], spec["rank"], **spec["config"])
+    learner.meta_train(tasks)
+    out = Path(directory)
+    learner.save(out)
+    wall = time.perf_counter() - t0
+    (out / "suite_spec.json").write_text(json.dumps(spec, indent=1))
+    return {"env_id": spec["env_id"], "method": spec["method"], "wall_time": wall}
+
+
+def train_sac(env_id: str, steps: int, seed: int, directory: str) -> dict[str, Any]:
+    from tldr_gym.evaluation.rl import RLConfig, train_rl
+
+    spec = {"env_id": env_id, "algo": "sac", "steps": steps, "seed": seed}
+    meta = train_rl(RLConfig(env_id, "sac", steps, directory, seed), progress=False)
+    (Path(directory) / "suite_spec.json").write_text(json.dumps(spec, indent=1))
+    return {"env_id": env_id, "method": "sac", "wall_time": meta["wall_time"]}
+
+
+def check_targets(summary: list[dict[str, Any]], shots: int) -> list[str]:
+    """The issue's targets, each line PASS or FAIL with the numbers."""
+    s = {row["method"]: row for row in summary}
+    lines = []
+    if "tldr" not in s:
+        return lines
+
+    def line(ok: bool, text: str) -> None:
+        lines.append(f"{'PASS' if ok else 'FAIL'}  {text}")
+
+    t = s["tldr"]
+    if "oracle" in s:
+        bound = 1.5 * s["oracle"]["median_rmse_after_adaptation"] + 1e-3
+        line(t["median_rmse_after_adaptation"] <= bound,
+             f"tldr median rmse_after_adaptation {t['median_rmse_after_adaptation']:.2e} <= 1.5 x oracle + 1e-3 = {bound:.2e} (K = {shots})")
+    if "nominal" in s:
+        line(5 * t["median_rmse"] <= s["nominal"]["median_rmse"],
+             f"tldr median rmse {t['median_rmse']:.2e} at least 5x below nominal {s['nominal']['median_rmse']:.2e}")
+    for m in ("maml", "coda", "pd", "sac"):
+        if m in s:
+            line(t["median_rmse"] < s[m]["median_rmse"],
+                 f"tldr median rmse {t['median_rmse']:.2e} below {m} {s[m]['median_rmse']:.2e}")
+    if "regressor" in s:
+        line(t["median_rmse"] <= 2 * s["regressor"]["median_rmse"],
+             f"tldr median rmse {t['median_rmse']:.2e} within 2x of regressor {s['regressor']['median_rmse']:.2e}")
+    return lines
+
+
+def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
+    from joblib import Parallel, delayed
+
+    from tldr_gym.envs import env_class
+    from tldr_gym.evaluation.harness import EvaluateConfig, evaluate
+    from tldr_gym.evaluation.methods import check_methods
+
+    cfg = cfg.budgets()
+    for e in cfg.envs:
+        env_class(e)
+    check_methods(list(cfg.methods))
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "suite.json").write_text(json.dumps(asdict(cfg), indent=1))
+    t0 = time.perf_counter()
+
+    # 1. training jobs that are not done yet, two at a time
+    jobs = []
+    for env_id in cfg.envs:
+        ck = out / "checkpoints" / env_name(env_id)
+        for m in META_METHODS:
+            if m in cfg.methods:
+                spec = learner_spec(cfg, env_id, m)
+                if not _done(ck / m, spec, "config.json") and not _done(ck / m, spec, "meta.json"):
+                    jobs.append(delayed(train_learner)(spec, str(ck / m)))
+        if "sac" in cfg.methods:
+            spec = {"env_id": env_id, "algo": "sac", "steps": cfg.rl_steps, "seed": cfg.seed}
+            if not _done(ck / "sac", spec, "model.zip"):
+                jobs.append(delayed(train_sac)(env_id, cfg.rl_steps, cfg.seed, str(ck / "sac")))
+    print(f"benchmark: {len(jobs)} training job(s) to run", flush=True)
+    timings = []
+    if jobs:
+        from tqdm.auto import tqdm
+
+        with tqdm(total=len(jobs), desc="meta-train / RL") as bar:
+            for r in Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(jobs):
+                timings.append(r)
+                bar.update(1)
+                bar.write(f"  trained {r['method']} on {r['env_id']} in {r['wall_time']:.0f} s")
+    t_train = time.perf_counter() - t0
+
+    # 2. evaluation
+    tables, checks, docs = [], [], {}
+    runs = [(e, s, "none") for e in cfg.envs for s in cfg.splits]
+    if "tldr_gym/TwoLinkArm-v0" in cfg.envs and cfg.payload_episodes > 0:
+        runs.append(("tldr_gym/TwoLinkArm-v0", "test", "payload"))
+    for env_id, split, scenario in runs:
+        ck = out / "checkpoints" / env_name(env_id)
+        methods = list(cfg.methods)
+        if scenario == "payload":
+            methods = [m for m in methods if m not in ("pd", "sac")]
+        sub = out / env_name(env_id) / (split if scenario == "none" else f"{split}-{scenario}")
+        doc = evaluate(EvaluateConfig(
+            env_id=env_id, methods=methods, out=str(sub),
+            episodes=cfg.episodes if scenario == "none" else cfg.payload_episodes,
+            split=split, scenario=scenario, checkpoints=str(ck), bandwidth=cfg.bandwidth, n_jobs=cfg.n_jobs,
+        ))
+        docs[f"{env_name(env_id)}/{sub.name}"] = doc["summary"]
+        tables.append(doc["table"])
+        target_lines = check_targets(doc["summary"], doc["shots"]) if scenario == "none" else []
+        if target_lines:
+            checks.append(f"**{env_id}, {split}**\n\n" + "\n".join(f"    {ln}" for ln in target_lines))
+        print("\n" + doc["table"] + ("\n\n" + "\n".join(target_lines) if target_lines else ""), flush=True)
+    wall = time.perf_counter() - t0
+    text = "\n\n".join(tables) + "\n\n## Targets\n\n" + "\n\n".join(checks) + (
+        f"\n\nTraining {t_train:.0f} s, total {wall:.0f} s.\n")
+    (out / "summary.md").write_text(text)
+    (out / "summary.json").write_text(json.dumps({"summaries": docs, "training": timings, "wall_time": wall}, indent=1))
+    print(f"\nbenchmark: done in {wall:.0f} s (training {t_train:.0f} s); wrote {out}/summary.md")
+    return {"summaries": docs, "wall_time": wall}
