@@ -49,7 +49,8 @@ def main() -> None:
     import torch
 
     import tldr_gym  # noqa: F401
-    from tldr_gym.evaluation.methods import ControllerPolicy, make_policy, tldr_model
+    from tldr_gym.controllers import tldr_model
+    from tldr_gym.evaluation.methods import ControllerPolicy, make_policy
     from tldr_gym.controllers.baselines import make_controller
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])

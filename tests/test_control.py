@@ -155,16 +155,19 @@ def test_rls_forgetting_tracks_a_weight_change():
     def feats(x):
         return x[:, None, :]
 
-    fast = LinearRLSModel(feats, np.zeros(2), np.eye(2), shots=3, forgetting=0.95)
-    slow = LinearRLSModel(feats, np.zeros(2), np.eye(2), shots=3, forgetting=1.0)
+    fast = LinearRLSModel(feats, np.zeros(2), np.eye(2), shots=3, forgetting=0.95, reset_factor=None)
+    slow = LinearRLSModel(feats, np.zeros(2), np.eye(2), shots=3, forgetting=1.0, reset_factor=None)
+    resetting = LinearRLSModel(feats, np.zeros(2), np.eye(2), shots=3, forgetting=1.0)
     for t in range(400):
         w = np.array([1.0, 1.0]) if t < 200 else np.array([2.0, 0.0])
         x = rng.normal(size=2)
-        for m in (fast, slow):
+        for m in (fast, slow, resetting):
             m.observe(x, np.array([x @ w]))
-    err_fast = np.abs(fast.predictor.weights - [2.0, 0.0]).max()
-    err_slow = np.abs(slow.predictor.weights - [2.0, 0.0]).max()
-    assert err_fast < 1e-3 < err_slow
+    err = {name: np.abs(m.predictor.weights - [2.0, 0.0]).max()
+           for name, m in (("fast", fast), ("slow", slow), ("resetting", resetting))}
+    assert err["fast"] < 1e-3 < err["slow"]
+    # covariance resetting re-learns the abrupt change even without forgetting
+    assert resetting.n_resets >= 1 and err["resetting"] < 1e-3
 
 
 def test_gradient_model_adapts_on_the_first_k_transitions_then_every_n():

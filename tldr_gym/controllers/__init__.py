@@ -5,7 +5,8 @@
   and the PD fallback for non-finite torques).
 - :mod:`~tldr_gym.controllers.adaptation`: online models (fixed, oracle, least squares + RLS,
   gradient-step learners).
-- :mod:`~tldr_gym.controllers.baselines`: the controllers of every benchmark method for an env.
+- :mod:`~tldr_gym.controllers.baselines`: the classical methods' controllers for an env.
+- :mod:`~tldr_gym.controllers.learned`: a meta-learned model as an adaptive controller.
 """
 
 from tldr_gym.controllers.adaptation import (
@@ -16,6 +17,7 @@ from tldr_gym.controllers.adaptation import (
     TrueModel,
 )
 from tldr_gym.controllers.gains import GAIN_METHODS, Gains, design_gains
+from tldr_gym.controllers.learned import adaptive_controller, gradient_model, online_model, tldr_model
 from tldr_gym.controllers.models import LinearModel, TorqueFunction
 from tldr_gym.controllers.tracking import LAWS, TrackingController, default_pd_gains
 
@@ -31,6 +33,10 @@ __all__ = [
     "TorqueFunction",
     "TrackingController",
     "TrueModel",
+    "adaptive_controller",
     "default_pd_gains",
+    "gradient_model",
+    "online_model",
+    "tldr_model",
     "design_gains",
 ]

@@ -29,7 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from tldr_gym.controllers.adaptation import GradientModel, LinearRLSModel, TrueModel
+from tldr_gym.controllers.adaptation import TrueModel
+from tldr_gym.controllers.learned import gradient_model, tldr_model
 from tldr_gym.controllers.baselines import classical_controller, make_controller
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.evaluation.names import ADAPTIVE_METHODS, CLASSICAL_METHODS, LEARNED_METHODS, METHODS, RL_METHODS
@@ -126,17 +127,6 @@ class RLPolicy:
         pass
 
 
-def tldr_model(learner: Any, shots: int, forgetting: float) -> LinearRLSModel:
-    """TLDR's online model: its NumPy features, the prior weights and covariance, LS then RLS."""
-    prior = learner.prior()
-    cov = getattr(prior, "covariance", None)
-    noise_var = float(getattr(prior, "noise_var", None) or getattr(learner, "noise_var", None) or 1e-4)
-    config = getattr(learner, "config", None)
-    bias = learner.bias_feature if getattr(config, "affine", False) else None
-    return LinearRLSModel(learner.features, prior.weights, cov, shots, forgetting=forgetting,
-                          noise_var=max(noise_var, 1e-8), bias=bias)
-
-
 def make_policy(
     method: str,
     env: Any,
@@ -170,8 +160,7 @@ def make_policy(
     if method == "tldr":
         model = tldr_model(learner, shots, forgetting)
     else:
-        model = GradientModel(learner.prior(), learner.adapt, shots, readapt_every=readapt_every,
-                              window=window or max(shots, 50))
+        model = gradient_model(learner, shots, readapt_every, window)
     return ControllerPolicy(make_controller(env, model, bandwidth), shots)
 
 

@@ -36,13 +36,13 @@ class SuiteConfig:
     """transitions per meta-training task"""
     hidden: tuple[int, ...] = (32, 32)
     """hidden widths of every meta-learner's network"""
-    tldr_steps: int = 2000
+    tldr_steps: int = 1500
     """TLDR Adam steps (then L-BFGS)"""
-    tldr_lbfgs_steps: int = 300
+    tldr_lbfgs_steps: int = 200
     """TLDR L-BFGS refinement steps"""
     maml_steps: int = 300
     """MAML outer steps (second order; ~20x a TLDR step)"""
-    coda_steps: int = 2000
+    coda_steps: int = 1500
     """CoDA Adam steps"""
     rl_steps: int | None = None
     """SAC training steps per env (None: 4000; quick: 64)"""

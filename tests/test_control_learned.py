@@ -1,0 +1,79 @@
+"""Learned models in the loop: TLDR's least squares + RLS path, gradient learners, checkpoints."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from tldr_gym.cli import main
+from tldr_gym.controllers.baselines import make_controller, run_episode
+from tldr_gym.evaluation import EvaluateConfig, evaluate
+from tldr_gym.controllers import tldr_model
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")
+
+
+class TrueFeatureLearner:
+    """A stand-in TLDR whose learned features are the true ones: the wiring must then match the
+    true-regressor baseline."""
+
+    def __init__(self, system, rank_scale=1.0):
+        self.system = system
+        rng = np.random.default_rng(0)
+        ws = np.stack([system.weights(system.distribution.sample(rng, "train")) for _ in range(200)])
+        self._mu, self._cov = ws.mean(0), np.cov(ws, rowvar=False)
+
+    def features(self, x):
+        return self.system.features(x)
+
+    def prior(self):
+        class P:
+            weights, covariance, noise_var = self._mu, self._cov, 1e-4
+        return P()
+
+
+@pytest.mark.parametrize("env_id", ["tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0"])
+def test_tldr_path_with_exact_features_tracks_like_the_oracle(env_id):
+    env = gym.make(env_id, split="ood")
+    learner = TrueFeatureLearner(env.unwrapped.system)
+    ctrl = make_controller(env, tldr_model(learner, shots=14, forgetting=0.995))
+    out = run_episode(env, ctrl, seed=21, max_steps=400)
+    assert ctrl.fallbacks == 0
+    assert np.sqrt(np.mean(out["errors"][250:] ** 2)) < 1e-4
+    np.testing.assert_allclose(ctrl.model.predictor.weights, env.unwrapped.true_weights, rtol=2e-2, atol=2e-3)
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoints(tmp_path_factory):
+    """Tiny TLDR, MAML and CoDA checkpoints for the pendulum (a few optimiser steps each)."""
+    from tldr_gym.meta import make_learner
+    from tldr_gym.meta.data import env_tasks
+
+    root = tmp_path_factory.mktemp("ck")
+    tasks = env_tasks("tldr_gym/Pendulum-v0", 4, 60, seed=0, rows="both")
+    for method, cfg in (("tldr", {"steps": 40}), ("maml", {"steps": 3}), ("coda", {"steps": 20})):
+        learner = make_learner(method, 4, 1, 3, **cfg)
+        learner.meta_train(tasks)
+        learner.save(root / method)
+    return root
+
+
+def test_learned_methods_run_on_the_same_episodes_and_never_send_nan(tiny_checkpoints, tmp_path):
+    doc = evaluate(EvaluateConfig("tldr_gym/Pendulum-v0", ["oracle", "tldr", "maml", "coda"], str(tmp_path / "ev"),
+                                  episodes=1, checkpoints=str(tiny_checkpoints), n_jobs=1, progress=False))
+    rows = {r["method"]: r for r in doc["results"]}
+    assert {r["seed"] for r in rows.values()} == {rows["oracle"]["seed"]}
+    for m in ("tldr", "maml", "coda"):
+        assert rows[m]["adapted"]
+        assert np.isfinite(rows[m]["rmse"]) and rows[m]["effort"] > 0
+    data = json.loads((tmp_path / "ev" / "tracking.json").read_text())
+    assert [s["method"] for s in data["summary"]] == ["oracle", "tldr", "maml", "coda"]
+
+
+def test_rollout_with_a_learned_method(tiny_checkpoints, tmp_path, capsys):
+    plot = tmp_path / "ro.png"
+    assert main(["rollout", "--env", "tldr_gym/Pendulum-v0", "--method", "tldr", "--checkpoint",
+                 str(tiny_checkpoints / "tldr"), "--steps", "50", "--plot", str(plot)]) == 0
+    assert plot.stat().st_size > 0
+    assert "tldr" in capsys.readouterr().out
