@@ -31,12 +31,16 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="meta-learners")
     p.add_argument("--shots", nargs="+", type=int, default=[1, 2, 3, 5, 10, 20, 50], help="support-set sizes")
     p.add_argument("--draws", type=int, default=5, help="random support sets per test task and shot count")
+    p.add_argument("--set", nargs="*", default=[], metavar="METHOD.FIELD=JSON",
+                   help="config overrides per method, e.g. --set tldr.lbfgs_steps=0 maml.inner_lr=0.05")
     p.set_defaults(func=fewshot)
 
     p = sub.add_parser("identify", help="feature and parameter identification errors across training (the paper's Figure 3)")
     _common(p)
     p.add_argument("--every", type=int, default=250, help="evaluate every this many training steps")
     p.add_argument("--shots", type=int, default=10, help="shots per test task for identifying new tasks")
+    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=JSON",
+                   help="TLDR config overrides, e.g. --set lbfgs_steps=0")
     p.set_defaults(func=identify)
 
     p = sub.add_parser("paper", help="regenerate Figures 1-3 for the dipole and the acrobot into --out")
@@ -91,8 +95,14 @@ def fewshot(args) -> int:
     _setup(args)
     from tldr_gym.meta.experiments import FewShotConfig, run_fewshot, summary_lines
 
+    per_method: dict = {}
+    for key, value in _overrides(args.set).items():
+        method, dot, name = key.partition(".")
+        if not dot or method not in METHODS:
+            raise ValueError(f"--set expects METHOD.FIELD=JSON with METHOD in {', '.join(METHODS)}, got {key!r}")
+        per_method.setdefault(method, {})[name] = value
     cfg = FewShotConfig(system=args.system, methods=tuple(args.methods), shots=tuple(args.shots),
-                        draws=args.draws, seed=args.seed, steps=args.steps)
+                        draws=args.draws, seed=args.seed, steps=args.steps, overrides=per_method)
     if args.draws < 1:
         raise ValueError(f"--draws = {args.draws} is invalid; valid range is integers >= 1")
     payload = run_fewshot(cfg, args.out, progress=not args.no_progress)
@@ -107,7 +117,8 @@ def identify(args) -> int:
 
     if args.every < 1:
         raise ValueError(f"--every = {args.every} is invalid; valid range is integers >= 1")
-    cfg = IdentifyConfig(system=args.system, seed=args.seed, every=args.every, shots=args.shots, steps=args.steps)
+    cfg = IdentifyConfig(system=args.system, seed=args.seed, every=args.every, shots=args.shots, steps=args.steps,
+                         overrides=_overrides(args.set))
     payload = run_identify(cfg, args.out, progress=not args.no_progress)
     print("\n".join(summary_lines(ident=payload)))
     print(f"wrote {args.out}/identification.json, identification.csv, identification.png")

@@ -266,7 +266,8 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
     out.mkdir(parents=True, exist_ok=True)
     train = grid_tasks(system_name, "train", seed=config.seed)
     test = grid_tasks(system_name, "test", seed=config.seed + 1)
-    x_eval = np.concatenate([t.x for t in test])
+    x_eval = np.concatenate([t.x for t in train])  # the training grid (inputs of all training tasks)
+    x_test = np.concatenate([t.x for t in test])
     curve: list[dict[str, float]] = []
 
     def callback(step, learner):
@@ -296,6 +297,7 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
         "rank": system.rank,
         "weight_names": list(system.weight_names),
         "feature_error": ident.feature_error,
+        "feature_error_test_inputs": identify(learner, system, train, x_test).feature_error,
         "parameter_error": ident.parameter_error,
         "test_parameter_error_median": float(np.median([r["relative_error"] for r in test_rows])),
         "P": ident.P.tolist(),
@@ -306,7 +308,8 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
         "identify_config": config_to_dict(config),
         "learner_config": config_to_dict(learner.config),
         "definitions": {
-            "feature_error": "|V(x) P^-1 - V*(x)|_F / |V*(x)|_F over the test inputs",
+            "feature_error": "|V(x) P^-1 - V*(x)|_F / |V*(x)|_F over the training grid",
+            "feature_error_test_inputs": "the same over the test tasks' inputs (extrapolation for the dipole)",
             "parameter_error": "|W P^T - W*|_F / |W*|_F over the training tasks",
             "test_parameter_error_median": f"median over test tasks of |P w - w*| / |w*|, w adapted from {config.shots} shots",
         },

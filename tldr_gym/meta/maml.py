@@ -195,7 +195,14 @@ class MAML(MetaLearner):
         adapted = {k: self.params[k].detach() for k in names}
         fixed = {k: v.detach() for k, v in self.params.items() if k not in adapted}
         with torch.no_grad():
-            adapted = self._inner(adapted, fixed, xt, yt, steps, create_graph=False)
+            for step in range(steps):
+                new = self._inner(adapted, fixed, xt, yt, 1, create_graph=False)
+                if not all(bool(torch.all(torch.isfinite(v))) for v in new.values()):
+                    warnings.warn(f"{self.name} adaptation diverged at step {step + 1} of {steps} "
+                                  "(inner_lr too large for this support set): keeping the last finite "
+                                  "parameters", RuntimeWarning, stacklevel=2)
+                    break
+                adapted = new
             loss = float(self._support_loss(adapted, fixed, xt, yt))
         return self._predictor({**fixed, **adapted}, loss)
 

@@ -183,6 +183,7 @@ class TLDR(MetaLearner):
         self.noise_var = 1.0
         self.singular_values = np.zeros(0)
         self.history: list[dict[str, float]] = []
+        self._head_decay = 0.0
         self._np: NumpyMLP | None = None
         self._reset_network(self.rank)
 
@@ -251,10 +252,12 @@ class TLDR(MetaLearner):
         W = torch.randn(T, self.rank, generator=self._gen, dtype=torch.float64).to(self._dtype)
         self.history = []
         wd = cfg.auto_weight_decay if auto else cfg.weight_decay
+        self._head_decay = wd if auto else 0.0
         W = self._optimise(X, Y, M, W, cfg.steps, wd, progress, callback, callback_every, offset=0)
+        self._head_decay = 0.0
         total = cfg.steps
         if auto:
-            W = self._truncate_rank(W)
+            W = self._truncate_rank(W, X, M)
             W = self._optimise(X, Y, M, W, cfg.auto_finetune_steps, cfg.weight_decay, progress, callback,
                                callback_every, offset=total)
             total += cfg.auto_finetune_steps
@@ -321,6 +324,12 @@ class TLDR(MetaLearner):
         loss = sq / self.output_scale**2
         if wd > 0 and self.config.inner == "adam":
             loss = loss + wd * (W**2).sum(-1).mean()
+        if self._head_decay > 0:
+            # with the L2 on W, the L2 on the head balances the factorisation V(x) W^T: the sum
+            # of both penalties is minimised by a low-rank product (a nuclear-norm penalty)
+            last = self._last_layer()
+            A = self.params[f"layer{last}.weight"].reshape(self.n_outputs, self._n_columns(self.rank), -1)
+            loss = loss + self._head_decay * (A[:, : self.rank] ** 2).sum()
         return loss, sq, W
 
     def _optimise(self, X, Y, M, W, steps, wd, progress, callback, callback_every, offset):
@@ -358,15 +367,33 @@ class TLDR(MetaLearner):
         self.train_weights = W_used.detach().to(torch.float64).numpy().copy()
         floor = 1e-12 * self.output_scale**2
         self.noise_var = float(self.config.noise_var) if self.config.noise_var is not None else max(float(sq), floor)
-        self.singular_values = np.linalg.svd(self.train_weights, compute_uv=False)
+        if self.config.rank != "auto":  # auto keeps the whitened values its truncation used
+            self.singular_values = np.linalg.svd(self.train_weights, compute_uv=False)
         self._np = None
 
-    def _truncate_rank(self, W: torch.Tensor) -> torch.Tensor:
-        """Keep the singular directions of W above ``rank_tol``: fold them into the last layer."""
-        U, S, Vt = torch.linalg.svd(W, full_matrices=False)
+    def _last_layer(self) -> int:
+        return max(int(n[5:].split(".")[0]) for n in self.params if n.endswith(".weight"))
+
+    def _truncate_rank(self, W: torch.Tensor, X: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+        """Keep the singular directions of W above ``rank_tol``: fold them into the last layer.
+
+        The singular values are those of ``W L`` with ``L L^T`` the Gram matrix of the learned
+        features over the training inputs: the singular values of the predictions ``W V(x)^T``,
+        which do not change when the network rescales a feature and its weight inversely.
+        """
+        with torch.no_grad():
+            V = self._torch_columns(self.params, X)[..., : self.rank].to(torch.float64)
+            Vm = (V * M[..., None, None].to(torch.float64)).reshape(-1, self.rank)
+            G = Vm.T @ Vm / M.sum().to(torch.float64)
+            G = G + 1e-12 * torch.trace(G) * torch.eye(self.rank, dtype=torch.float64)
+            L = torch.linalg.cholesky(G)
+            U, S, Qt = torch.linalg.svd(W.to(torch.float64) @ L, full_matrices=False)
         k = max(1, int((S > self.config.rank_tol * S[0]).sum()))
-        self.singular_values = S.to(torch.float64).numpy().copy()
-        last = max(int(n[5:].split(".")[0]) for n in self.params if n.endswith(".weight"))
+        self.singular_values = S.numpy().copy()
+        # V' = V L^-T Q_k, W' = U_k S_k
+        Vt = torch.linalg.solve_triangular(L.T, Qt.T[:, :k], upper=True).T.to(self._dtype)
+        U, S = U.to(self._dtype), S.to(self._dtype)
+        last = self._last_layer()
         A, b = self.params[f"layer{last}.weight"], self.params[f"layer{last}.bias"]
         cols = self._n_columns(self.rank)
         A3, b3 = A.reshape(self.n_outputs, cols, -1), b.reshape(self.n_outputs, cols)

@@ -1,0 +1,137 @@
+"""Task data, identification and the command line on tiny budgets."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from tldr_gym.cli import main
+from tldr_gym.meta import make_learner
+from tldr_gym.meta.data import env_tasks, experiment_system, grid_tasks
+from tldr_gym.meta.identify import fit_linear_map, identify, identify_task, physical_parameters
+from tldr_gym.physics import acrobot
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    # tiny networks: one thread is fastest, and two would oversubscribe a shared 2-core machine
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("system", ["dipole", "pendulum", "acrobot", "arm"])
+def test_grid_tasks_are_exact_and_seeded(system):
+    tasks = grid_tasks(system, "train", n_points=64, seed=3)
+    sys_ = experiment_system(system)
+    assert len(tasks) == {"dipole": 9, "pendulum": 9, "acrobot": 9, "arm": 8}[system]
+    for t in tasks:
+        assert t.x.shape == (64, sys_.input_dim) and t.y.shape == (64, sys_.n_outputs)
+        np.testing.assert_allclose(sys_.features(t.x) @ t.true_weights, t.y, atol=1e-12)
+    again = grid_tasks(system, "train", n_points=64, seed=3)
+    np.testing.assert_array_equal(tasks[-1].y, again[-1].y)
+
+
+def test_paper_ranks():
+    assert [experiment_system(s).rank for s in ("dipole", "pendulum", "acrobot", "arm")] == [2, 3, 3, 5]
+    assert grid_tasks("acrobot", "train", n_points=4, rows="both")[0].y.shape == (4, 2)
+
+
+def test_grid_tasks_bad_input():
+    with pytest.raises(ValueError, match="valid systems"):
+        grid_tasks("cartpole")
+    with pytest.raises(ValueError, match="valid splits"):
+        grid_tasks("dipole", "validation")
+    with pytest.raises(ValueError, match="square"):
+        grid_tasks("dipole", n_points=50)
+    with pytest.raises(ValueError, match="rows"):
+        grid_tasks("acrobot", rows="shoulder")
+
+
+@pytest.mark.parametrize("env_id,rows,m", [
+    ("tldr_gym/Acrobot-v0", "elbow", 1), ("tldr_gym/Acrobot-v0", "both", 2),
+    ("tldr_gym/Pendulum-v0", "elbow", 1), ("tldr_gym/TwoLinkArm-v0", "both", 2),
+])
+def test_env_tasks_match_closed_form(env_id, rows, m):
+    from tldr_gym.envs import env_class
+
+    tasks = env_tasks(env_id, 2, 150, seed=1, rows=rows)
+    system = env_class(env_id).make_system(9.81)
+    if env_id.endswith("Acrobot-v0") and rows == "elbow":
+        system = acrobot(damping=True, rows="elbow")
+    assert len(tasks) == 2
+    for t in tasks:
+        assert t.x.shape == (150, system.input_dim) and t.y.shape == (150, m)
+        np.testing.assert_allclose(system.features(t.x) @ t.true_weights, t.y, atol=1e-9)
+    if rows == "both" and env_id.endswith("Acrobot-v0"):
+        np.testing.assert_array_equal(tasks[0].y[:, 0], 0.0)  # the passive row is data
+    again = env_tasks(env_id, 2, 150, seed=1, rows=rows)
+    np.testing.assert_array_equal(tasks[1].x, again[1].x)
+    assert not np.array_equal(tasks[0].x, tasks[1].x)
+
+
+def test_env_tasks_bad_input():
+    with pytest.raises(ValueError, match="valid envs"):
+        env_tasks("tldr_gym/Cartpole-v0", 1, 10, 0)
+    with pytest.raises(ValueError, match="steps_per_task"):
+        env_tasks("tldr_gym/Pendulum-v0", 1, 0, 0)
+
+
+def test_fit_linear_map_recovers_a_known_map():
+    rng = np.random.default_rng(0)
+    W = rng.normal(size=(9, 3))
+    P = rng.normal(size=(3, 3))
+    np.testing.assert_allclose(fit_linear_map(W, W @ P.T), P, atol=1e-12)
+    with pytest.raises(ValueError, match="s >= r"):
+        fit_linear_map(W[:2], (W @ P.T)[:2])
+
+
+def test_identification_on_the_pendulum_improves_with_training():
+    train = grid_tasks("pendulum", "train", n_points=200)
+    system = experiment_system("pendulum")
+    x = np.concatenate([t.x for t in train])
+    errors = []
+    for steps in (20, 1500):
+        learner = make_learner("tldr", 4, 1, 3, steps=steps, hidden=(16, 16)).meta_train(train)
+        errors.append(identify(learner, system, train, x))
+    assert errors[1].feature_error < errors[0].feature_error
+    assert errors[1].parameter_error < errors[0].parameter_error
+    assert errors[1].parameter_error < 0.05
+    test = grid_tasks("pendulum", "test", n_tasks=1, n_points=50, seed=5)[0]
+    w = identify_task(learner, errors[1].P, test.x, test.y)
+    named = physical_parameters(system, w)
+    assert set(named) >= {"inertia_pivot", "m_g_com", "damping"}
+    assert abs(named["m_g_com"] - test.true_weights[1]) / test.true_weights[1] < 0.05
+
+
+def test_cli_rejects_unknown_names_before_work(capsys):
+    with pytest.raises(SystemExit):
+        main(["fewshot", "--system", "cartpole", "--out", "x"])
+    with pytest.raises(SystemExit):
+        main(["train", "--system", "dipole", "--method", "reptile", "--out", "x"])
+    assert "invalid choice" in capsys.readouterr().err
+
+
+def test_cli_train_fewshot_identify(tmp_path):
+    assert main(["train", "--system", "dipole", "--method", "tldr", "--steps", "50", "--out",
+                 str(tmp_path / "ck"), "--no-progress"]) == 0
+    assert (tmp_path / "ck" / "model.safetensors").is_file()
+    assert main(["train", "--system", "dipole", "--method", "tldr", "--set", "hiden=[4]",
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert main(["fewshot", "--system", "dipole", "--methods", "tldr", "coda", "--shots", "1", "2", "5",
+                 "--steps", "40", "--draws", "1", "--set", "tldr.lbfgs_steps=0", "--out", str(tmp_path / "fs"),
+                 "--no-progress"]) == 0
+    payload = json.loads((tmp_path / "fs" / "fewshot.json").read_text())
+    assert payload["system"] == "dipole"
+    rows = payload["results"]
+    assert {(r["method"], r["shots"]) for r in rows} == {(m, s) for m in ("tldr", "coda") for s in (1, 2, 5)}
+    assert all(r["min"] <= r["median"] <= r["max"] for r in rows)
+    assert (tmp_path / "fs" / "fewshot.png").stat().st_size > 1000
+    assert main(["identify", "--system", "dipole", "--steps", "60", "--every", "20", "--set", "lbfgs_steps=0",
+                 "--out", str(tmp_path / "id"), "--no-progress"]) == 0
+    ident = json.loads((tmp_path / "id" / "identification.json").read_text())
+    assert {"feature_error", "parameter_error", "curve"} <= set(ident)
+    assert [c["step"] for c in ident["curve"]][:3] == [20, 40, 60]
+    assert (tmp_path / "id" / "identification.png").is_file()
