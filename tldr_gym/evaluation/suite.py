@@ -34,6 +34,12 @@ class SuiteConfig:
     """meta-training tasks per env (seeded rollouts of the train split)"""
     steps_per_task: int = 300
     """transitions per meta-training task"""
+    data: str = "multisine"
+    """meta-training rollouts: "closed_loop" (nominal computed torque tracking the env's seeded
+    references plus a small multisine torque perturbation: the states the controllers visit) or
+    "multisine" (open-loop multisine torques, :func:`tldr_gym.meta.data.env_tasks`)"""
+    perturbation: float = 0.05
+    """closed-loop data: multisine perturbation amplitude as a fraction of the torque limits"""
     hidden: tuple[int, ...] = (32, 32)
     """hidden widths of every meta-learner's network"""
     tldr_steps: int = 1500
@@ -94,13 +100,51 @@ def learner_spec(cfg: SuiteConfig, env_id: str, method: str) -> dict[str, Any]:
     return {
         "env_id": env_id, "method": method, "rank": system.rank, "config": config,
         "data": {"n_tasks": cfg.n_tasks, "steps_per_task": cfg.steps_per_task, "seed": cfg.seed,
-                 "rows": "both"},
+                 "rows": "both", "source": cfg.data, "perturbation": cfg.perturbation},
     }
 
 
 def _done(directory: Path, spec: dict[str, Any], marker: str) -> bool:
     f = directory / "suite_spec.json"
     return (directory / marker).exists() and f.exists() and json.loads(f.read_text()) == json.loads(json.dumps(spec))
+
+
+def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
+                      perturbation: float = 0.05) -> list:
+    """Training tasks from the control regime: the nominal computed-torque controller tracks each
+    train-split episode's seeded reference while a multisine torque of ``perturbation`` x the
+    limits excites the dynamics. ``x`` = ``info["model_input"]``, ``y`` = ``info["joint_torque"]``
+    (both rows; the acrobot's passive row is 0), ``true_weights`` the env's."""
+    import gymnasium as gym
+    import numpy as np
+
+    import tldr_gym  # noqa: F401
+    from tldr_gym.controllers.baselines import classical_controller
+    from tldr_gym.meta.base import TaskData
+    from tldr_gym.meta.data import Multisine
+
+    env = gym.make(env_id, split="train")
+    ctrl = classical_controller("nominal", env)
+    limits = np.asarray(env.unwrapped.torque_limits, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    tasks = []
+    for _ in range(n_tasks):
+        obs, info = env.reset(seed=int(rng.integers(2**31)))
+        ctrl.reset()
+        torque = Multisine(amplitude=perturbation).sample(rng, limits)
+        xs, ys = [], []
+        for t in range(steps_per_task):
+            action = np.clip(ctrl.act_observation(obs) + torque(t * env.unwrapped.dt), -limits, limits)
+            obs, _, _, truncated, info = env.step(action)
+            if info["diverged"]:
+                break
+            xs.append(info["model_input"])
+            ys.append(info["joint_torque"])
+            if truncated:
+                break
+        tasks.append(TaskData(np.array(xs), np.array(ys), np.asarray(info["true_weights"]).copy(), info["params"]))
+    env.close()
+    return tasks
 
 
 def train_learner(spec: dict[str, Any], directory: str) -> dict[str, Any]:
@@ -113,7 +157,10 @@ def train_learner(spec: dict[str, Any], directory: str) -> dict[str, Any]:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     d = spec["data"]
-    tasks = env_tasks(spec["env_id"], d["n_tasks"], d["steps_per_task"], d["seed"], split="train", rows=d["rows"])
+    if d.get("source", "multisine") == "closed_loop":
+        tasks = closed_loop_tasks(spec["env_id"], d["n_tasks"], d["steps_per_task"], d["seed"], d["perturbation"])
+    else:
+        tasks = env_tasks(spec["env_id"], d["n_tasks"], d["steps_per_task"], d["seed"], split="train", rows=d["rows"])
     x0, y0 = tasks[0].x, tasks[0].y
     learner = make_learner(spec["method"], x0.shape[1], y0.shape[1], spec["rank"], **spec["config"])
     learner.meta_train(tasks)
