@@ -59,6 +59,7 @@ def tiny_checkpoints(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_learned_methods_run_on_the_same_episodes_and_never_send_nan(tiny_checkpoints, tmp_path):
     doc = evaluate(EvaluateConfig("tldr_gym/Pendulum-v0", ["oracle", "tldr", "maml", "coda"], str(tmp_path / "ev"),
                                   episodes=1, checkpoints=str(tiny_checkpoints), n_jobs=1, progress=False))
@@ -71,6 +72,7 @@ def test_learned_methods_run_on_the_same_episodes_and_never_send_nan(tiny_checkp
     assert [s["method"] for s in data["summary"]] == ["oracle", "tldr", "maml", "coda"]
 
 
+@pytest.mark.slow
 def test_rollout_with_a_learned_method(tiny_checkpoints, tmp_path, capsys):
     plot = tmp_path / "ro.png"
     assert main(["rollout", "--env", "tldr_gym/Pendulum-v0", "--method", "tldr", "--checkpoint",
