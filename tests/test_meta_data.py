@@ -123,6 +123,9 @@ def test_cli_train_fewshot_identify(tmp_path):
     assert main(["fewshot", "--system", "dipole", "--methods", "tldr", "coda", "--shots", "1", "2", "5",
                  "--steps", "40", "--draws", "1", "--set", "tldr.lbfgs_steps=0", "--out", str(tmp_path / "fs"),
                  "--no-progress"]) == 0
+    assert main(["fewshot", "--system", "dipole", "--methods", "tldr", "coda", "--set", "coda.bogus=1",
+                 "--out", str(tmp_path / "fs2")]) == 2
+    assert not (tmp_path / "fs2" / "checkpoints").exists()  # rejected before any training
     payload = json.loads((tmp_path / "fs" / "fewshot.json").read_text())
     assert payload["system"] == "dipole"
     rows = payload["results"]

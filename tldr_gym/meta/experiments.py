@@ -121,6 +121,10 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
     bad = [s for s in config.shots if not (isinstance(s, int) and 1 <= s <= n_min)]
     if bad:
         raise ValueError(f"shots {bad} are invalid; valid range is integers in [1, {n_min}]")
+    sys_ = experiment_system(system)
+    for method in config.methods:  # every config is validated before any training starts
+        make_learner(method, sys_.input_dim, sys_.n_outputs, sys_.rank,
+                     **learner_config(system, method, config.overrides.get(method), config.steps))
     results, learners, timings, configs = [], {}, {}, {}
     for method in config.methods:
         t0 = time.perf_counter()
