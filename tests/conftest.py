@@ -2,6 +2,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import torch  # noqa: E402
+
+# Two pytest-xdist workers share two cores: more torch threads per worker only oversubscribe.
+torch.set_num_threads(1)
+
 import tldr_gym  # noqa: E402,F401  (registers the envs)
 from tldr_gym.envs import ENV_IDS  # noqa: E402
 
