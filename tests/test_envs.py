@@ -242,3 +242,23 @@ def test_info_reports_ground_truth():
     assert {"params", "true_weights", "qacc", "applied_torque", "reference", "diverged"} <= set(info)
     np.testing.assert_allclose(info["true_weights"], env.unwrapped.system.weights(info["params"]))
     assert info["reference"].shape == (3, 2)
+
+
+def test_set_params_mid_episode_keeps_state_and_matches_fresh_reset():
+    env = gym.make("tldr_gym/TwoLinkArm-v0")
+    env.reset(seed=0)
+    for _ in range(20):
+        env.step(np.array([3.0, -1.0]))
+    u = env.unwrapped
+    q, qd = u.state
+    new = u.set_params({"mass2": 1.8})
+    assert new.mass2 == 1.8 and u.params == new
+    np.testing.assert_array_equal(u.state[0], q)
+    np.testing.assert_array_equal(u.state[1], qd)
+    _, _, _, _, info = env.step(np.array([3.0, -1.0]))
+    assert info["params"].mass2 == 1.8
+    np.testing.assert_allclose(u.true_features(info["model_input"]) @ info["true_weights"], info["joint_torque"], atol=1e-8)
+    fresh = mujoco.MjModel.from_xml_string(u.xml(new))
+    np.testing.assert_allclose(u.model.body_subtreemass, fresh.body_subtreemass)
+    with pytest.raises(ValueError, match="'mass2' = -1.0 is invalid"):
+        u.set_params({"mass2": -1.0})

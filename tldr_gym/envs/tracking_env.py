@@ -130,6 +130,28 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         """The closed-form features ``V*(x)``, shape ``(..., n_dof, r)``."""
         return self.system.features(x)
 
+    def set_params(self, params: PhysicalParams | Mapping[str, float]) -> PhysicalParams:
+        """Change the physical parameters mid-episode (a payload, wear), keeping the state.
+
+        ``params`` is a parameter dataclass or a mapping of the fields to change; the model is
+        updated exactly as at reset, and ``info`` reports the new ``params``/``true_weights``
+        from the next step on. Returns the new parameters."""
+        if self.params is None:
+            raise RuntimeError("call reset() before set_params()")
+        if not isinstance(params, self.system.params_cls):
+            params = self.system.params_cls.from_mapping(dict(params), base=self.params)
+        q, qd = self.state
+        self._apply_params(params)
+        self._qpos[:], self._qvel[:] = q, qd
+        mujoco.mj_forward(self.model, self.data)
+        return params
+
+    def _apply_params(self, params: PhysicalParams) -> None:
+        self.params = params
+        self.true_weights = self.system.weights(params)
+        self.true_weights.flags.writeable = False
+        apply_links(self.model, self.data, self.links(params))
+
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint angles and velocities (copies)."""
@@ -147,10 +169,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         overrides = {**self.fixed_params, **dict(options.get("params") or {})}
         params = self.system.params_cls.from_mapping(overrides, base=drawn)
 
-        self.params = params
-        self.true_weights = self.system.weights(params)
-        self.true_weights.flags.writeable = False
-        apply_links(self.model, self.data, self.links(params))
+        self._apply_params(params)
         mujoco.mj_resetData(self.model, self.data)
 
         self.reference = self.reference_spec.sample(rng, len(self.tracked_joints))

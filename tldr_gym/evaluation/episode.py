@@ -51,25 +51,8 @@ def distal_mass_field(params: Any) -> str:
 
 
 def apply_params(env: Any, params: Any) -> None:
-    """Change a running tldr-gym env's physical parameters in place, keeping the state.
-
-    The envs have no public setter yet: this writes the links exactly as ``reset`` does
-    (:func:`tldr_gym.envs.simulation.apply_links`) and updates ``params``/``true_weights`` so
-    ``info`` and the oracle see the new values.
-    """
-    from tldr_gym.envs.simulation import apply_links
-
-    base = env.unwrapped
-    q, qd = base.data.qpos.copy(), base.data.qvel.copy()
-    apply_links(base.model, base.data, base.links(params))
-    base.data.qpos[:], base.data.qvel[:] = q, qd
-    import mujoco
-
-    mujoco.mj_forward(base.model, base.data)
-    base.params = params
-    w = base.system.weights(params)
-    w.flags.writeable = False
-    base.true_weights = w
+    """Change a running tldr-gym env's physical parameters in place, keeping the state."""
+    env.unwrapped.set_params(params)
 
 
 @functools.lru_cache(maxsize=8)
