@@ -21,8 +21,12 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -m "not slow" tests
 
+# The main job: env speed, meta-learner speed, then the control suite (meta-trains or reuses
+# checkpoints under runs/benchmark, evaluates every method on every env and split).
 benchmark: $(STAMP)
-	$(BIN)/python benchmarks/env_speed.py --out benchmarks/results
+	$(BIN)/python benchmarks/env_speed.py --out runs/benchmark
+	$(BIN)/python benchmarks/meta_speed.py --out runs/benchmark/meta_speed.json
+	$(BIN)/tldr-gym benchmark --out runs/benchmark
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -30,19 +30,21 @@ class SuiteConfig:
     """test episodes per method, env and split"""
     payload_episodes: int = 10
     """episodes of the payload scenario (TwoLinkArm-v0, test split)"""
-    n_tasks: int = 30
+    n_tasks: int = 100
     """meta-training tasks per env (seeded rollouts of the train split)"""
-    steps_per_task: int = 300
-    """transitions per meta-training task"""
-    data: str = "multisine"
+    steps_per_task: int = 1000
+    """transitions per meta-training rollout (a whole episode)"""
+    subsample: int = 5
+    """keep every n-th transition of a rollout (neighbours at dt = 0.01 s are nearly collinear)"""
+    data: str = "closed_loop"
     """meta-training rollouts: "closed_loop" (nominal computed torque tracking the env's seeded
     references plus a small multisine torque perturbation: the states the controllers visit) or
     "multisine" (open-loop multisine torques, :func:`tldr_gym.meta.data.env_tasks`)"""
     perturbation: float = 0.05
     """closed-loop data: multisine perturbation amplitude as a fraction of the torque limits"""
-    hidden: tuple[int, ...] = (32, 32)
+    hidden: tuple[int, ...] = (64, 64)
     """hidden widths of every meta-learner's network"""
-    tldr_steps: int = 1500
+    tldr_steps: int = 3000
     """TLDR Adam steps (then L-BFGS)"""
     tldr_lbfgs_steps: int = 200
     """TLDR L-BFGS refinement steps"""
@@ -76,7 +78,7 @@ class SuiteConfig:
             return self
         self.episodes = min(self.episodes, 2)
         self.payload_episodes = min(self.payload_episodes, 1)
-        self.n_tasks, self.steps_per_task = 4, 60
+        self.n_tasks, self.steps_per_task, self.subsample = 4, 60, 1
         self.hidden = (8, 8)
         self.tldr_steps, self.tldr_lbfgs_steps, self.maml_steps, self.coda_steps = 30, 0, 5, 30
         self.rl_steps = 64 if self.rl_steps is None else self.rl_steps
@@ -100,7 +102,8 @@ def learner_spec(cfg: SuiteConfig, env_id: str, method: str) -> dict[str, Any]:
     return {
         "env_id": env_id, "method": method, "rank": system.rank, "config": config,
         "data": {"n_tasks": cfg.n_tasks, "steps_per_task": cfg.steps_per_task, "seed": cfg.seed,
-                 "rows": "both", "source": cfg.data, "perturbation": cfg.perturbation},
+                 "rows": "both", "source": cfg.data, "perturbation": cfg.perturbation,
+                 "subsample": cfg.subsample},
     }
 
 
@@ -152,6 +155,7 @@ def train_learner(spec: dict[str, Any], directory: str) -> dict[str, Any]:
     import torch
 
     from tldr_gym.meta import make_learner
+    from tldr_gym.meta.base import TaskData
     from tldr_gym.meta.data import env_tasks
 
     torch.set_num_threads(1)
@@ -161,6 +165,8 @@ def train_learner(spec: dict[str, Any], directory: str) -> dict[str, Any]:
         tasks = closed_loop_tasks(spec["env_id"], d["n_tasks"], d["steps_per_task"], d["seed"], d["perturbation"])
     else:
         tasks = env_tasks(spec["env_id"], d["n_tasks"], d["steps_per_task"], d["seed"], split="train", rows=d["rows"])
+    k = d.get("subsample", 1)
+    tasks = [TaskData(t.x[::k], t.y[::k], t.true_weights, t.params) for t in tasks]
     x0, y0 = tasks[0].x, tasks[0].y
     learner = make_learner(spec["method"], x0.shape[1], y0.shape[1], spec["rank"], **spec["config"])
     learner.meta_train(tasks)
