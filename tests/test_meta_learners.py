@@ -211,3 +211,45 @@ def test_multi_output_arm():
     assert tldr.features(tasks[0].x).shape == (60, 2, 5)
     with pytest.warns(RuntimeWarning, match="4 equations for r = 5"):
         tldr.adapt(tasks[0].x[:2], tasks[0].y[:2])
+
+
+def test_tldr_refine_mode_is_validated():
+    with pytest.raises(ValueError, match="valid modes are joint, projected"):
+        make_learner("tldr", 2, 1, 2, refine="newton")
+
+
+def test_tldr_projected_refinement_improves_the_fit(dipole_tasks):
+    train, _ = dipole_tasks
+    cfg = {"steps": 200, "dtype": "float64"}
+    adam = make_learner("tldr", 2, 1, 2, **cfg).meta_train(train)
+    proj = make_learner("tldr", 2, 1, 2, refine="projected", lbfgs_steps=150, **cfg).meta_train(train)
+    fit = lambda L: np.median([relative_mse(L.features(t.x)[:, 0] @ w, t.y[:, 0])  # noqa: E731
+                               for t, w in zip(train, L.train_weights)])
+    assert fit(proj) < 0.5 * fit(adam)
+    # the projected training weights are the (1e-8 ridge) least-squares weights of the final features
+    for t, w in zip(train, proj.train_weights):
+        w_ls, *_ = np.linalg.lstsq(proj.features(t.x)[:, 0], t.y[:, 0], rcond=None)
+        assert np.allclose(w, w_ls, rtol=1e-4, atol=1e-8)
+    # and the reported training fit is the fit of those weights
+    assert proj.history[-1]["relative_mse"] == pytest.approx(
+        np.mean([np.mean((proj.features(t.x)[:, 0] @ w - t.y[:, 0]) ** 2) for t, w in zip(train, proj.train_weights)])
+        / np.mean(np.concatenate([t.y for t in train]) ** 2), rel=1e-6)
+
+
+def test_tldr_callback_does_not_change_the_model(dipole_tasks):
+    train, _ = dipole_tasks
+    cfg = {"steps": 60, "lbfgs_steps": 300, "refine": "projected", "dtype": "float64"}
+    steps = []
+    a = make_learner("tldr", 2, 1, 2, **cfg).meta_train(train, callback=lambda s, L: steps.append(s), callback_every=20)
+    b = make_learner("tldr", 2, 1, 2, **cfg).meta_train(train)
+    assert np.array_equal(a.train_weights, b.train_weights)
+    assert steps == [20, 40, 60, 310, 360]  # Adam steps, then every L-BFGS chunk (250) and the end
+
+
+def test_tldr_masked_loss_matches_the_plain_mean():
+    # tasks of unequal sizes are padded and masked: the loss must equal the plain MSE over real rows
+    full = grid_tasks("dipole", "train", n_points=100)
+    tasks = [TaskData(t.x[: 40 + 10 * i], t.y[: 40 + 10 * i], t.true_weights, t.params) for i, t in enumerate(full)]
+    L = make_learner("tldr", 2, 1, 2, steps=30, dtype="float64").meta_train(tasks)
+    mse = np.mean(np.concatenate([(L.features(t.x)[:, 0] @ w - t.y[:, 0]) ** 2 for t, w in zip(tasks, L.train_weights)]))
+    assert L.noise_var == pytest.approx(mse, rel=1e-9)

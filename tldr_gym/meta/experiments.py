@@ -23,14 +23,18 @@ from tldr_gym.meta.data import check_system_name, draw_shots, experiment_system,
 
 #: Configs of the committed results. The networks are the paper's 2 x 8 tanh for the dipole and
 #: 2 x 32 for the acrobot (2 x 8 cannot fit its products such as cos q2 q1''; a learner of every
-#: method gets the same network). TLDR refines its 5000 Adam steps with L-BFGS; MAML and ANIL,
-#: second order and some 20x slower per step, train for 2000 outer steps.
+#: method gets the same network). TLDR refines its 5000 Adam steps with L-BFGS by variable
+#: projection (the task weights solved by least squares at every evaluation), in float64; its
+#: features then fit the training tasks to a relative MSE of about 1e-6, which the identification
+#: needs (the acrobot's training weights span a weakly excited direction, see docs/results).
+#: CoDA gets 15000 Adam steps, about TLDR's training time; MAML and ANIL, second order and some
+#: 20x slower per step, train for 2000 outer steps.
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "dipole": {
-        "tldr": {"lbfgs_steps": 1000},
+        "tldr": {"lbfgs_steps": 3000, "refine": "projected", "dtype": "float64"},
         "maml": {"steps": 2000},
         "anil": {"steps": 2000},
-        "coda": {},
+        "coda": {"steps": 15000},
     },
     "pendulum": {
         "tldr": {"lbfgs_steps": 1000, "hidden": (16, 16)},
@@ -39,10 +43,10 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "coda": {"hidden": (16, 16)},
     },
     "acrobot": {
-        "tldr": {"lbfgs_steps": 1000, "hidden": (32, 32)},
+        "tldr": {"lbfgs_steps": 6000, "refine": "projected", "dtype": "float64", "hidden": (32, 32)},
         "maml": {"steps": 2000, "hidden": (32, 32)},
         "anil": {"steps": 2000, "hidden": (32, 32)},
-        "coda": {"hidden": (32, 32)},
+        "coda": {"steps": 15000, "hidden": (32, 32)},
     },
     "arm": {
         "tldr": {"lbfgs_steps": 1000, "hidden": (32, 32)},
@@ -296,9 +300,21 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
             "identified": physical_parameters(system, w_hat),
             "relative_error": relative_error(w_hat, task.true_weights),
         })
+    # diagnostics: the error of each estimated feature, and how strongly the training tasks
+    # excite each direction of the weights (the feature error along a direction with a small
+    # singular value of W* is the fit error amplified by about s_max / s)
+    V_true = system.features(x_eval)
+    V_est = learner.features(x_eval) @ np.linalg.pinv(ident.P)
+    per_feature = {name: relative_error(V_est[..., j], V_true[..., j]) for j, name in enumerate(system.weight_names)}
+    W_star = np.stack([t.true_weights for t in train])
+    _, sv, weak = np.linalg.svd(W_star)
     payload = {
         "system": system_name,
         "rank": system.rank,
+        "feature_error_per_feature": per_feature,
+        "true_weight_singular_values": sv.tolist(),
+        "weakest_weight_direction": weak[-1].tolist(),
+        "final_train_relative_mse": learner.history[-1]["relative_mse"],
         "weight_names": list(system.weight_names),
         "feature_error": ident.feature_error,
         "feature_error_test_inputs": identify(learner, system, train, x_test).feature_error,

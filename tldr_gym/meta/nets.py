@@ -76,15 +76,20 @@ def mlp_forward(
     input_std: torch.Tensor,
 ) -> torch.Tensor:
     """The network's output for ``x`` (..., d): shape (..., output_dim)."""
-    act = _torch_act(activation)
     lead = x.shape[:-1]
-    h = ((x - input_mean) / input_std).reshape(-1, x.shape[-1])
+    h = mlp_hidden(params, ((x - input_mean) / input_std).reshape(-1, x.shape[-1]), activation)
+    return h.reshape(*lead, h.shape[-1])
+
+
+def mlp_hidden(params: Mapping[str, torch.Tensor], h: torch.Tensor, activation: str) -> torch.Tensor:
+    """The network on already standardised inputs ``h`` (n, d): (n, output_dim)."""
+    act = _torch_act(activation)
     k = n_layers(params)
     for i in range(k):
         h = torch.addmm(params[f"layer{i}.bias"], h, params[f"layer{i}.weight"].T)
         if i < k - 1:
             h = act(h)
-    return h.reshape(*lead, h.shape[-1])
+    return h
 
 
 class NumpyMLP:
@@ -109,6 +114,18 @@ class NumpyMLP:
             if i < last:
                 h = self._act(h)
         return h
+
+
+def mlp_hidden_t(params: Mapping[str, torch.Tensor], h: torch.Tensor, activation: str) -> torch.Tensor:
+    """:func:`mlp_hidden` features-major: ``h`` (d, n) standardised inputs as columns, returns
+    (output_dim, n). The same maths; skinny products run faster in this layout."""
+    act = _torch_act(activation)
+    k = n_layers(params)
+    for i in range(k):
+        h = torch.addmm(params[f"layer{i}.bias"][:, None], params[f"layer{i}.weight"], h)
+        if i < k - 1:
+            h = act(h)
+    return h
 
 
 def input_statistics(x: np.ndarray, min_std: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:

@@ -43,10 +43,15 @@ from tldr_gym.meta.nets import (
     input_statistics,
     layer_sizes,
     mlp_forward,
+    mlp_hidden_t,
     torch_dtype,
 )
 
 INNER_MODES = ("adam", "least_squares")
+REFINE_MODES = ("joint", "projected")
+#: L-BFGS runs in chunks of this many iterations (the callback runs between chunks); the chunking
+#: is fixed so a run with a callback trains the same model as one without
+LBFGS_CHUNK = 250
 
 
 @dataclass
@@ -87,6 +92,9 @@ class TLDRConfig:
     """with rank="auto": Adam steps after truncating to the inferred rank"""
     lbfgs_steps: int = 0
     """L-BFGS iterations after Adam (0 = the paper's Adam-only training); a cheap refinement of small nets"""
+    refine: str = "joint"
+    """L-BFGS refinement: "joint" over theta and the w_t; "projected" (variable projection) over theta
+    only, the w_t solved by least squares on the current features at every evaluation"""
     dtype: str = "float32"
     """torch dtype of meta-training (float32 is faster; adaptation is float64 NumPy either way)"""
     seed: int = 0
@@ -104,6 +112,8 @@ class TLDRConfig:
         check_positive("final_lr_ratio", self.final_lr_ratio)
         if self.inner not in INNER_MODES:
             raise ValueError(f"unknown inner mode {self.inner!r}; valid modes are {', '.join(INNER_MODES)}")
+        if self.refine not in REFINE_MODES:
+            raise ValueError(f"unknown refine mode {self.refine!r}; valid modes are {', '.join(REFINE_MODES)}")
         check_positive("inner_ridge", self.inner_ridge, allow_zero=True)
         check_positive("weight_decay", self.weight_decay, allow_zero=True)
         check_positive("prior_scale", self.prior_scale)
@@ -184,6 +194,7 @@ class TLDR(MetaLearner):
         self.singular_values = np.zeros(0)
         self.history: list[dict[str, float]] = []
         self._head_decay = 0.0
+        self._prep = None
         self._np: NumpyMLP | None = None
         self._reset_network(self.rank)
 
@@ -245,6 +256,7 @@ class TLDR(MetaLearner):
         self.input_std = torch.from_numpy(std).to(self._dtype)
         self.output_scale = float(np.sqrt(np.mean(y_all**2))) or 1.0
         X, Y, M = (a.to(self._dtype) for a in pad_tasks(tasks))
+        self._prep = None
         auto = cfg.rank == "auto"
         self.rank = cfg.max_rank if auto else int(cfg.rank)
         self._reset_network(self.rank)
@@ -265,39 +277,64 @@ class TLDR(MetaLearner):
             if callback is not None:
                 self._finish(X, Y, M, W)
                 callback(total, self)
-            W = self._refine(X, Y, M, W, progress)
+            W = self._refine(X, Y, M, W, progress, callback, total)
             total += cfg.lbfgs_steps
-        self._finish(X, Y, M, W)
+        self._finish(X, Y, M, W, project=self._projected())
+        self._prep = None  # drop the cached training tensors
         if callback is not None:
             callback(total, self)
         return self
 
-    def _refine(self, X, Y, M, W, progress):
-        """Full-batch L-BFGS (strong Wolfe line search) from the Adam solution."""
+    def _projected(self) -> bool:
+        """Whether the final task weights are least-squares solutions on the final features."""
+        return self.config.lbfgs_steps > 0 and self.config.refine == "projected"
+
+    def _refine(self, X, Y, M, W, progress, callback=None, offset=0):
+        """Full-batch L-BFGS (strong Wolfe line search) from the Adam solution, in chunks of
+        ``LBFGS_CHUNK`` iterations; ``callback(step, self)`` runs after every chunk but the last.
+
+        With ``refine="projected"`` (variable projection) L-BFGS moves theta only and every
+        evaluation solves the task weights by least squares on the current features: the
+        separable problem's reduced objective, much better conditioned than the joint one.
+        """
         cfg = self.config
-        W = W.clone().requires_grad_(cfg.inner == "adam")
+        project = cfg.refine == "projected"
+        W = W.clone().requires_grad_(cfg.inner == "adam" and not project)
         for p in self.params.values():
             p.requires_grad_(True)
         opt = torch.optim.LBFGS(
-            list(self.params.values()) + ([W] if cfg.inner == "adam" else []), lr=1.0,
-            max_iter=cfg.lbfgs_steps, history_size=50, line_search_fn="strong_wolfe",
+            list(self.params.values()) + ([W] if W.requires_grad else []), lr=1.0,
+            max_iter=LBFGS_CHUNK, history_size=50, line_search_fn="strong_wolfe",
             tolerance_grad=1e-12, tolerance_change=1e-16,
         )
 
         def closure():
             opt.zero_grad(set_to_none=True)
-            loss, _, _ = self._loss(X, Y, M, W, cfg.weight_decay)
+            loss, _, _ = self._loss(X, Y, M, W, cfg.weight_decay, project=project)
             loss.backward()
             return loss
 
         if progress:
-            print(f"tldr: {cfg.lbfgs_steps} L-BFGS iterations", flush=True)
-        opt.step(closure)
+            print(f"tldr: {cfg.lbfgs_steps} L-BFGS iterations ({cfg.refine})", flush=True)
+        done = 0
+        while done < cfg.lbfgs_steps:
+            n = min(LBFGS_CHUNK, cfg.lbfgs_steps - done)
+            opt.param_groups[0]["max_iter"] = n
+            opt.param_groups[0]["max_eval"] = n * 5 // 4
+            opt.step(closure)
+            done += n
+            if done < cfg.lbfgs_steps:
+                with torch.no_grad():
+                    _, sq, _ = self._loss(X, Y, M, W, 0.0, project=project)
+                self.history.append({"step": offset + done, "relative_mse": float(sq) / self.output_scale**2})
+                if callback is not None:
+                    self._finish(X, Y, M, W, project=project)
+                    callback(offset + done, self)
         for p in self.params.values():
             p.requires_grad_(False)
         with torch.no_grad():
-            _, sq, _ = self._loss(X, Y, M, W, 0.0)
-        self.history.append({"step": cfg.steps + cfg.lbfgs_steps, "relative_mse": float(sq) / self.output_scale**2})
+            _, sq, _ = self._loss(X, Y, M, W, 0.0, project=project)
+        self.history.append({"step": offset + cfg.lbfgs_steps, "relative_mse": float(sq) / self.output_scale**2})
         return W.detach()
 
     def _task_weights(self, V: torch.Tensor, bias: torch.Tensor | None, Y: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
@@ -311,18 +348,41 @@ class TLDR(MetaLearner):
         G = G + (lam[:, None, None] + 1e-12) * torch.eye(r, dtype=G.dtype)
         return torch.linalg.solve(G, Phi.transpose(1, 2) @ t)[..., 0]
 
-    def _loss(self, X, Y, M, W, wd):
-        cols = self._torch_columns(self.params, X)
-        V = cols[..., : self.rank]
-        bias = cols[..., self.rank] if self.config.affine else None
-        if self.config.inner == "least_squares":
-            W = self._task_weights(V, bias, Y, M)
-        pred = torch.einsum("tnmr,tr->tnm", V, W)
+    def _prepared(self, X, Y, M):
+        """The training set in the layout of the training loop, computed once per training set:
+        standardised inputs as (d, T N) columns (skinny matrix products are about 3x faster
+        features-major), targets over ``output_scale`` as (m, T, N), and the mask's weights
+        (None when every row is real). The loop then runs the bare network, with no per-step
+        normalisation, scaling, masking or transposes."""
+        key = (X, Y, M)
+        cache = getattr(self, "_prep", None)
+        if cache is None or any(a is not b for a, b in zip(cache[0], key)):
+            with torch.no_grad():
+                Xt = ((X - self.input_mean) / self.input_std).reshape(-1, X.shape[-1]).T.contiguous()
+                Yn = (Y / self.output_scale).contiguous()
+                Ynt = Yn.permute(2, 0, 1).contiguous()
+                Mwt = None if bool(torch.all(M == 1)) else (M / (M.sum() * self.n_outputs))[None].contiguous()
+            cache = (key, Xt, Yn, Ynt, Mwt)
+            self._prep = cache
+        return cache[1:]
+
+    def _loss(self, X, Y, M, W, wd, project: bool = False):
+        Xt, Yn, Ynt, Mwt = self._prepared(X, Y, M)
+        T, N = X.shape[0], X.shape[1]
+        m, r, c = self.n_outputs, self.rank, self._n_columns(self.rank)
+        cols = mlp_hidden_t(self.params, Xt, self.config.activation).reshape(m, c, T, N)  # V / output_scale
+        V = cols[:, :r]  # (m, r, T, N)
+        bias = cols[:, r] if self.config.affine else None  # (m, T, N)
+        if project or self.config.inner == "least_squares":
+            # scale-free: the same w_t as for V itself
+            W = self._task_weights(V.permute(2, 3, 0, 1), None if bias is None else bias.permute(1, 2, 0), Yn, M)
+        pred = (V * W.T[None, :, :, None]).sum(1)  # (m, T, N)
         if bias is not None:
             pred = pred + bias
-        sq = ((Y - pred) ** 2 * M[..., None]).sum() / (M.sum() * self.n_outputs)
-        loss = sq / self.output_scale**2
-        if wd > 0 and self.config.inner == "adam":
+        resid2 = (Ynt - pred) ** 2
+        loss = resid2.mean() if Mwt is None else (resid2 * Mwt).sum()  # relative MSE
+        sq = loss * self.output_scale**2
+        if wd > 0 and self.config.inner == "adam" and not project:
             loss = loss + wd * (W**2).sum(-1).mean()
         if self._head_decay > 0:
             # with the L2 on W, the L2 on the head balances the factorisation V(x) W^T: the sum
@@ -340,14 +400,14 @@ class TLDR(MetaLearner):
         opt_params = list(self.params.values()) + ([W] if cfg.inner == "adam" else [])
         opt = torch.optim.Adam(opt_params, lr=cfg.lr, fused=True)
         gamma = cfg.final_lr_ratio ** (1.0 / max(steps, 1))
-        sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
+        group = opt.param_groups[0]
         bar = tqdm(range(steps), desc=f"tldr meta-train (r={self.rank})", disable=not progress, leave=False)
         for i in bar:
             opt.zero_grad(set_to_none=True)
             loss, sq, W_used = self._loss(X, Y, M, W, wd)
             loss.backward()
             opt.step()
-            sched.step()
+            group["lr"] = cfg.lr * gamma ** (i + 1)  # exponential decay, as ExponentialLR
             if (i + 1) % 100 == 0 or i == steps - 1:
                 mse = float(sq.detach()) / self.output_scale**2
                 self.history.append({"step": offset + i + 1, "relative_mse": mse})
@@ -360,10 +420,10 @@ class TLDR(MetaLearner):
             p.requires_grad_(False)
         return W.detach()
 
-    def _finish(self, X, Y, M, W) -> None:
+    def _finish(self, X, Y, M, W, project: bool = False) -> None:
         """Record the training weights, residual noise and singular values after training."""
         with torch.no_grad():
-            _, sq, W_used = self._loss(X, Y, M, W.detach(), 0.0)
+            _, sq, W_used = self._loss(X, Y, M, W.detach(), 0.0, project=project)
         self.train_weights = W_used.detach().to(torch.float64).numpy().copy()
         floor = 1e-12 * self.output_scale**2
         self.noise_var = float(self.config.noise_var) if self.config.noise_var is not None else max(float(sq), floor)
