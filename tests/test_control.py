@@ -248,3 +248,27 @@ def test_pd_law_needs_no_model_and_rejects_bad_laws():
         TrackingController(base.system, None, base.tracked_joints, base.torque_limits, law="mpc")
     with pytest.raises(ValueError, match="needs a model"):
         TrackingController(base.system, None, base.tracked_joints, base.torque_limits, law="computed_torque")
+
+
+def test_gradient_adaptation_that_fits_worse_is_rejected():
+    import numpy as np
+
+    from tldr_gym.controllers.adaptation import GradientModel
+    from tldr_gym.meta.base import Predictor
+
+    class Constant(Predictor):
+        def __init__(self, value):
+            self.value = value
+
+        def predict(self, x):
+            return np.full((len(x), 1), self.value)
+
+    good, diverged = Constant(1.0), Constant(1e6)
+    model = GradientModel(Constant(0.0), lambda x, y: diverged, shots=3)
+    for _ in range(3):
+        model.observe(np.zeros(4), np.ones(1))
+    assert model.predictor.value == 0.0 and model.n_rejected == 1 and model.n_updates == 0
+    model = GradientModel(Constant(0.0), lambda x, y: good, shots=3)
+    for _ in range(3):
+        model.observe(np.zeros(4), np.ones(1))
+    assert model.predictor is good and model.n_updates == 1

@@ -27,6 +27,7 @@ transitions, adapts:
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -252,6 +253,12 @@ class LinearRLSModel(OnlineModel):
             self.n_updates += 1
 
 
+def _support_mse(model: Predictor, x: np.ndarray, y: np.ndarray) -> float:
+    err = np.asarray(model.predict(x), dtype=np.float64) - y
+    mse = float(np.mean(err**2))
+    return mse if math.isfinite(mse) else math.inf
+
+
 class GradientModel(OnlineModel):
     """A learner adapted by its own ``adapt(x, y)`` (gradient steps for MAML, ANIL and CoDA).
 
@@ -267,6 +274,9 @@ class GradientModel(OnlineModel):
         Adapt again every this many transitions on the latest ``window`` (None: adapt once).
     window
         How many of the latest transitions a re-adaptation uses (default: ``shots``).
+
+    An adaptation that fits its support set worse than the model it would replace (a diverged
+    gradient descent) is rejected and counted in ``n_rejected``.
     """
 
     def __init__(
@@ -300,6 +310,7 @@ class GradientModel(OnlineModel):
         self._seen = 0
         self._adapted = False
         self.n_updates = 0
+        self.n_rejected = 0
 
     def observe(self, x, y, info=None) -> None:
         x = np.asarray(x, dtype=np.float64)
@@ -315,6 +326,12 @@ class GradientModel(OnlineModel):
             data = list(self._buffer)[-(self.shots if not self._adapted else self.window):]
             xs = np.stack([d[0] for d in data])
             ys = np.stack([d[1] for d in data])
-            self._current = self._adapt(xs, ys)
+            candidate = self._adapt(xs, ys)
+            # gradient steps can diverge on an ill-conditioned support set: keep a step only
+            # if it fits the support set at least as well as the model it replaces
+            if _support_mse(candidate, xs, ys) <= _support_mse(self._current, xs, ys):
+                self._current = candidate
+                self.n_updates += 1
+            else:
+                self.n_rejected += 1
             self._adapted = True
-            self.n_updates += 1

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +85,19 @@ class SuiteConfig:
         return self
 
 
+#: Budgets that differ per env: the pendulum's three weights need far less than the two-link
+#: chains' seven (these override the SuiteConfig fields, except in quick mode).
+ENV_BUDGETS: dict[str, dict[str, Any]] = {
+    "tldr_gym/Pendulum-v0": {"hidden": (32, 32), "n_tasks": 40, "tldr_steps": 1500, "coda_steps": 1000,
+                             "maml_steps": 200},
+}
+
+
+def env_config(cfg: SuiteConfig, env_id: str) -> SuiteConfig:
+    """``cfg`` with the env's budget overrides applied."""
+    return cfg if cfg.quick else replace(cfg, **ENV_BUDGETS.get(env_id, {}))
+
+
 def env_name(env_id: str) -> str:
     return env_id.split("/")[-1]
 
@@ -99,12 +112,50 @@ def learner_spec(cfg: SuiteConfig, env_id: str, method: str) -> dict[str, Any]:
         "maml": {**common, "steps": cfg.maml_steps},
         "coda": {**common, "steps": cfg.coda_steps},
     }[method]
-    return {
-        "env_id": env_id, "method": method, "rank": system.rank, "config": config,
-        "data": {"n_tasks": cfg.n_tasks, "steps_per_task": cfg.steps_per_task, "seed": cfg.seed,
-                 "rows": "both", "source": cfg.data, "perturbation": cfg.perturbation,
-                 "subsample": cfg.subsample},
-    }
+    return {"env_id": env_id, "method": method, "rank": system.rank, "config": config, "data": data_spec(cfg, env_id)}
+
+
+def data_spec(cfg: SuiteConfig, env_id: str) -> dict[str, Any]:
+    return {"env_id": env_id, "n_tasks": cfg.n_tasks, "steps_per_task": cfg.steps_per_task, "seed": cfg.seed,
+            "rows": "both", "source": cfg.data, "perturbation": cfg.perturbation, "subsample": cfg.subsample}
+
+
+def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
+    """Collect one env's meta-training tasks once (a joblib job) and save them as ``.npz``:
+    every learner of the env trains on the same file. Reused when ``spec`` is unchanged."""
+    import numpy as np
+
+    from tldr_gym.meta.data import env_tasks
+
+    target = Path(path)
+    spec_file = target.with_suffix(".json")
+    if target.exists() and spec_file.exists() and json.loads(spec_file.read_text()) == json.loads(json.dumps(spec)):
+        return {"env_id": spec["env_id"], "method": "data", "wall_time": 0.0}
+    t0 = time.perf_counter()
+    if spec["source"] == "closed_loop":
+        tasks = closed_loop_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"],
+                                  spec["perturbation"])
+    else:
+        tasks = env_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"], split="train",
+                          rows=spec["rows"])
+    k = spec["subsample"]
+    arrays = {}
+    for i, t in enumerate(tasks):
+        arrays[f"x{i}"], arrays[f"y{i}"], arrays[f"w{i}"] = t.x[::k], t.y[::k], t.true_weights
+    target.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(target, **arrays)
+    spec_file.write_text(json.dumps(spec, indent=1))
+    return {"env_id": spec["env_id"], "method": "data", "wall_time": time.perf_counter() - t0}
+
+
+def load_training_data(path: str | Path) -> list:
+    import numpy as np
+
+    from tldr_gym.meta.base import TaskData
+
+    with np.load(path) as f:
+        n = sum(1 for key in f.files if key.startswith("x"))
+        return [TaskData(f[f"x{i}"], f[f"y{i}"], f[f"w{i}"]) for i in range(n)]
 
 
 def _done(directory: Path, spec: dict[str, Any], marker: str) -> bool:
@@ -150,23 +201,15 @@ def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
     return tasks
 
 
-def train_learner(spec: dict[str, Any], directory: str) -> dict[str, Any]:
-    """Meta-train one learner on its env's training rollouts and save it (a joblib job)."""
+def train_learner(spec: dict[str, Any], directory: str, data_path: str) -> dict[str, Any]:
+    """Meta-train one learner on its env's saved training tasks and save it (a joblib job)."""
     import torch
 
     from tldr_gym.meta import make_learner
-    from tldr_gym.meta.base import TaskData
-    from tldr_gym.meta.data import env_tasks
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    d = spec["data"]
-    if d.get("source", "multisine") == "closed_loop":
-        tasks = closed_loop_tasks(spec["env_id"], d["n_tasks"], d["steps_per_task"], d["seed"], d["perturbation"])
-    else:
-        tasks = env_tasks(spec["env_id"], d["n_tasks"], d["steps_per_task"], d["seed"], split="train", rows=d["rows"])
-    k = d.get("subsample", 1)
-    tasks = [TaskData(t.x[::k], t.y[::k], t.true_weights, t.params) for t in tasks]
+    tasks = load_training_data(data_path)
     x0, y0 = tasks[0].x, tasks[0].y
     learner = make_learner(spec["method"], x0.shape[1], y0.shape[1], spec["rank"], **spec["config"])
     learner.meta_train(tasks)
@@ -230,15 +273,22 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     (out / "suite.json").write_text(json.dumps(asdict(cfg), indent=1))
     t0 = time.perf_counter()
 
-    # 1. training jobs that are not done yet, two at a time
+    # 1. each env's meta-training data, collected once; then the training jobs not done yet
+    learned = [m for m in META_METHODS if m in cfg.methods]
+    data_paths = {e: str(out / "data" / f"{env_name(e)}.npz") for e in cfg.envs}
+    if learned:
+        print("benchmark: collecting meta-training data", flush=True)
+        for r in Parallel(n_jobs=cfg.n_jobs)(
+            delayed(collect_training_data)(data_spec(env_config(cfg, e), e), data_paths[e]) for e in cfg.envs
+        ):
+            print(f"  data for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
     jobs = []
     for env_id in cfg.envs:
         ck = out / "checkpoints" / env_name(env_id)
-        for m in META_METHODS:
-            if m in cfg.methods:
-                spec = learner_spec(cfg, env_id, m)
-                if not _done(ck / m, spec, "config.json") and not _done(ck / m, spec, "meta.json"):
-                    jobs.append(delayed(train_learner)(spec, str(ck / m)))
+        for m in learned:
+            spec = learner_spec(env_config(cfg, env_id), env_id, m)
+            if not _done(ck / m, spec, "config.json") and not _done(ck / m, spec, "meta.json"):
+                jobs.append(delayed(train_learner)(spec, str(ck / m), data_paths[env_id]))
         if "sac" in cfg.methods:
             spec = {"env_id": env_id, "algo": "sac", "steps": cfg.rl_steps, "seed": cfg.seed}
             if not _done(ck / "sac", spec, "model.zip"):
