@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/reproduce_paper.py [--out docs/results] [--systems dipole acrobot]
 
-Same as ``tldr-gym paper``. About 8.5 minutes on 2 shared cores (one torch thread).
+Same as ``tldr-gym paper``. About 10 minutes on 2 shared cores (one torch thread).
 """
 
 import sys

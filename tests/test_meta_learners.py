@@ -218,6 +218,24 @@ def test_tldr_refine_mode_is_validated():
         make_learner("tldr", 2, 1, 2, refine="newton")
 
 
+def test_tldr_lbfgs_options_are_validated():
+    with pytest.raises(ValueError, match="lbfgs_history"):
+        make_learner("tldr", 2, 1, 2, lbfgs_history=0)
+    with pytest.raises(ValueError, match="lbfgs_normalize"):
+        make_learner("tldr", 2, 1, 2, lbfgs_normalize="yes")
+
+
+def test_tldr_normalized_lbfgs_fits_as_well(dipole_tasks):
+    # the normalised objective has the same minimiser; it must refine at least as far here
+    train, _ = dipole_tasks
+    cfg = {"steps": 200, "dtype": "float64", "refine": "projected", "lbfgs_steps": 150}
+    plain = make_learner("tldr", 2, 1, 2, **cfg).meta_train(train)
+    norm = make_learner("tldr", 2, 1, 2, lbfgs_normalize=True, lbfgs_history=100, **cfg).meta_train(train)
+    after_adam = next(h["relative_mse"] for h in norm.history if h["step"] == 200)
+    assert norm.history[-1]["relative_mse"] < 0.5 * after_adam
+    assert norm.history[-1]["relative_mse"] <= 2 * plain.history[-1]["relative_mse"]
+
+
 def test_tldr_projected_refinement_improves_the_fit(dipole_tasks):
     train, _ = dipole_tasks
     cfg = {"steps": 200, "dtype": "float64"}

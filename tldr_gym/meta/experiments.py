@@ -57,6 +57,16 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+#: TLDR overrides of the identification runs (Figure 3) on top of ``PRESETS``; the few-shot runs
+#: do not use them. The acrobot's feature error is its fit error amplified some 46x along the
+#: weakly excited weight direction (docs/results), so its identification refines longer: 10000
+#: projected L-BFGS iterations with a 250-pair history on the normalised objective (which keeps
+#: L-BFGS updating its history below a relative MSE of 1e-6), to a training MSE of about 2e-7.
+IDENTIFY_PRESETS: dict[str, dict[str, Any]] = {
+    "acrobot": {"lbfgs_steps": 10000, "lbfgs_history": 250, "lbfgs_normalize": True},
+}
+
+
 @dataclass
 class FewShotConfig:
     """What ``tldr-gym fewshot`` runs."""
@@ -261,7 +271,7 @@ class IdentifyConfig:
     steps: int | None = None
     """override TLDR's Adam steps (None: the preset)"""
     overrides: dict[str, Any] = field(default_factory=dict)
-    """TLDR config overrides on top of the preset"""
+    """TLDR config overrides on top of the preset (``PRESETS``, then ``IDENTIFY_PRESETS``)"""
 
 
 def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False) -> dict[str, Any]:
@@ -283,7 +293,8 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
         curve.append({"step": int(step), "feature_error": ident.feature_error,
                       "parameter_error": ident.parameter_error})
 
-    cfg = learner_config(system_name, "tldr", config.overrides, config.steps)
+    cfg = learner_config(system_name, "tldr", {**IDENTIFY_PRESETS.get(system_name, {}), **config.overrides},
+                         config.steps)
     learner = make_learner("tldr", system.input_dim, system.n_outputs, system.rank, **cfg)
     t0 = time.perf_counter()
     learner.meta_train(train, progress=progress, callback=callback, callback_every=config.every)

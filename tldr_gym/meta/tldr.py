@@ -92,6 +92,13 @@ class TLDRConfig:
     """with rank="auto": Adam steps after truncating to the inferred rank"""
     lbfgs_steps: int = 0
     """L-BFGS iterations after Adam (0 = the paper's Adam-only training); a cheap refinement of small nets"""
+    lbfgs_history: int = 50
+    """L-BFGS history size (curvature pairs kept)"""
+    lbfgs_normalize: bool = False
+    """divide the L-BFGS objective by its value at the start of the refinement. torch's L-BFGS
+    keeps a curvature pair only if y^T s > 1e-10 (an absolute threshold), so once the relative
+    MSE falls to about 1e-6 it stops updating its history and stalls; the normalised objective
+    (same minimiser) keeps it updating"""
     refine: str = "joint"
     """L-BFGS refinement: "joint" over theta and the w_t; "projected" (variable projection) over theta
     only, the w_t solved by least squares on the current features at every evaluation"""
@@ -125,6 +132,9 @@ class TLDRConfig:
         check_positive_int("auto_finetune_steps", self.auto_finetune_steps, minimum=0)
         check_positive_int("seed", self.seed, minimum=0)
         check_positive_int("lbfgs_steps", self.lbfgs_steps, minimum=0)
+        check_positive_int("lbfgs_history", self.lbfgs_history)
+        if not isinstance(self.lbfgs_normalize, bool):
+            raise ValueError(f"lbfgs_normalize = {self.lbfgs_normalize!r} is invalid; valid values are true and false")
 
 
 class LinearPredictor(Predictor):
@@ -304,13 +314,20 @@ class TLDR(MetaLearner):
             p.requires_grad_(True)
         opt = torch.optim.LBFGS(
             list(self.params.values()) + ([W] if W.requires_grad else []), lr=1.0,
-            max_iter=LBFGS_CHUNK, history_size=50, line_search_fn="strong_wolfe",
+            max_iter=LBFGS_CHUNK, history_size=cfg.lbfgs_history, line_search_fn="strong_wolfe",
             tolerance_grad=1e-12, tolerance_change=1e-16,
         )
+        scale = 1.0
+        if cfg.lbfgs_normalize:
+            with torch.no_grad():
+                start, _, _ = self._loss(X, Y, M, W, cfg.weight_decay, project=project)
+            scale = 1.0 / max(float(start), 1e-300)
 
         def closure():
             opt.zero_grad(set_to_none=True)
             loss, _, _ = self._loss(X, Y, M, W, cfg.weight_decay, project=project)
+            if scale != 1.0:
+                loss = loss * scale
             loss.backward()
             return loss
 
