@@ -46,8 +46,8 @@ class SuiteConfig:
     """hidden widths of every meta-learner's network"""
     tldr_steps: int = 3000
     """TLDR Adam steps (then L-BFGS)"""
-    tldr_lbfgs_steps: int = 200
-    """TLDR L-BFGS refinement steps"""
+    tldr_lbfgs_steps: int = 300
+    """TLDR L-BFGS refinement steps (variable projection)"""
     maml_steps: int = 300
     """MAML outer steps (second order; ~20x a TLDR step)"""
     coda_steps: int = 1500
@@ -108,7 +108,10 @@ def learner_spec(cfg: SuiteConfig, env_id: str, method: str) -> dict[str, Any]:
     system = env_class(env_id).make_system(9.81)
     common = {"hidden": tuple(cfg.hidden), "seed": cfg.seed}
     config = {
-        "tldr": {**common, "steps": cfg.tldr_steps, "lbfgs_steps": cfg.tldr_lbfgs_steps},
+        # variable-projection L-BFGS (each task's weights solved by least squares at every
+        # evaluation): on the arm it cut the training residual from 0.10 to 0.017 N m
+        "tldr": {**common, "steps": cfg.tldr_steps, "lbfgs_steps": cfg.tldr_lbfgs_steps,
+                 "refine": "projected", "lbfgs_normalize": True},
         "maml": {**common, "steps": cfg.maml_steps},
         "coda": {**common, "steps": cfg.coda_steps},
     }[method]
