@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from tldr_gym.meta import METHODS, load, make_learner
 from tldr_gym.meta.data import grid_tasks
@@ -16,15 +15,6 @@ TINY = {
     "anil": {"steps": 3, "inner_steps": 1, "adapt_steps": 3},
     "coda": {"steps": 30, "adapt_steps": 3},
 }
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    # tiny networks: one thread is fastest, and two would oversubscribe a shared 2-core machine
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

@@ -4,22 +4,12 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from tldr_gym.cli import main
 from tldr_gym.meta import make_learner
 from tldr_gym.meta.data import env_tasks, experiment_system, grid_tasks
 from tldr_gym.meta.identify import fit_linear_map, identify, identify_task, physical_parameters
 from tldr_gym.physics import acrobot
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    # tiny networks: one thread is fastest, and two would oversubscribe a shared 2-core machine
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize("system", ["dipole", "pendulum", "acrobot", "arm"])

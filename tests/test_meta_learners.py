@@ -19,15 +19,6 @@ TINY = {
 }
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    # tiny networks: one thread is fastest, and two would oversubscribe a shared 2-core machine
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def dipole_tasks():
     return grid_tasks("dipole", "train", n_points=100), grid_tasks("dipole", "test", n_points=100)
