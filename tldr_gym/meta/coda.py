@@ -28,7 +28,7 @@ from tldr_gym.meta.common import (
     check_tasks,
     check_xy,
     config_from_dict,
-    config_to_dict,
+    learner_header,
     expect_shapes,
     pad_tasks,
     read_checkpoint,
@@ -232,14 +232,7 @@ class CoDA(MetaLearner):
             "input_mean": self.input_mean,
             "input_std": self.input_std,
         }
-        header = {
-            "config": config_to_dict(self.config),
-            "input_dim": self.input_dim,
-            "n_outputs": self.n_outputs,
-            "output_scale": self.output_scale,
-            "history": self.history,
-            "metadata": metadata or {},
-        }
+        header = learner_header(self, metadata)
         return write_checkpoint(directory, self.name, header, tensors)
 
     @classmethod

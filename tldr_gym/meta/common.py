@@ -140,6 +140,19 @@ def write_checkpoint(directory: str | Path, method: str, header: Mapping[str, An
     return directory
 
 
+def learner_header(learner: Any, metadata: Mapping[str, Any] | None, **extra: Any) -> dict[str, Any]:
+    """The checkpoint header fields every learner shares, plus its own ``extra`` ones."""
+    return {
+        "config": config_to_dict(learner.config),
+        "input_dim": learner.input_dim,
+        "n_outputs": learner.n_outputs,
+        "output_scale": learner.output_scale,
+        "history": learner.history,
+        "metadata": dict(metadata or {}),
+        **extra,
+    }
+
+
 def read_checkpoint(directory: str | Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """The JSON header and the tensors of a checkpoint, validated against each other.
 

@@ -29,7 +29,7 @@ from tldr_gym.meta.common import (
     check_tasks,
     check_xy,
     config_from_dict,
-    config_to_dict,
+    learner_header,
     expect_shapes,
     pad_tasks,
     read_checkpoint,
@@ -548,17 +548,8 @@ class TLDR(MetaLearner):
         tensors["input_mean"] = self.input_mean
         tensors["input_std"] = self.input_std
         tensors["train_weights"] = torch.from_numpy(np.ascontiguousarray(self.train_weights))
-        header = {
-            "config": config_to_dict(self.config),
-            "input_dim": self.input_dim,
-            "n_outputs": self.n_outputs,
-            "rank": self.rank,
-            "output_scale": self.output_scale,
-            "noise_var": self.noise_var,
-            "singular_values": [float(s) for s in self.singular_values],
-            "history": self.history,
-            "metadata": metadata or {},
-        }
+        header = learner_header(self, metadata, rank=self.rank, noise_var=self.noise_var,
+                                singular_values=[float(s) for s in self.singular_values])
         return write_checkpoint(directory, self.name, header, tensors)
 
     @classmethod
