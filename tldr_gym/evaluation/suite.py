@@ -42,6 +42,11 @@ class SuiteConfig:
     "multisine" (open-loop multisine torques, :func:`tldr_gym.meta.data.env_tasks`)"""
     perturbation: float = 0.05
     """closed-loop data: multisine perturbation amplitude as a fraction of the torque limits"""
+    off_manifold: float = 1.0
+    """underactuated envs (the acrobot): every recorded transition also gets a copy at a
+    perturbed acceleration ``q'' + off_manifold * std(q'') * N(0, 1)`` labelled by MuJoCo's
+    ``mj_inverse`` (both joints' torques). A passive joint's torque is 0 in every real
+    transition, so without these the passive row is unidentifiable and PFL cannot solve it."""
     hidden: tuple[int, ...] = (64, 64)
     """hidden widths of every meta-learner's network"""
     tldr_steps: int = 3000
@@ -119,8 +124,14 @@ def learner_spec(cfg: SuiteConfig, env_id: str, method: str) -> dict[str, Any]:
 
 
 def data_spec(cfg: SuiteConfig, env_id: str) -> dict[str, Any]:
-    return {"env_id": env_id, "n_tasks": cfg.n_tasks, "steps_per_task": cfg.steps_per_task, "seed": cfg.seed,
+    from tldr_gym.envs import env_class
+
+    spec = {"env_id": env_id, "n_tasks": cfg.n_tasks, "steps_per_task": cfg.steps_per_task, "seed": cfg.seed,
             "rows": "both", "source": cfg.data, "perturbation": cfg.perturbation, "subsample": cfg.subsample}
+    system = env_class(env_id).make_system(9.81)
+    if len(system.actuated) < system.n_dof and cfg.off_manifold > 0:
+        spec["off_manifold"] = cfg.off_manifold
+    return spec
 
 
 def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
@@ -137,7 +148,7 @@ def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     if spec["source"] == "closed_loop":
         tasks = closed_loop_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"],
-                                  spec["perturbation"])
+                                  spec["perturbation"], spec.get("off_manifold", 0.0))
     else:
         tasks = env_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"], split="train",
                           rows=spec["rows"])
@@ -167,11 +178,14 @@ def _done(directory: Path, spec: dict[str, Any], marker: str) -> bool:
 
 
 def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
-                      perturbation: float = 0.05) -> list:
+                      perturbation: float = 0.05, off_manifold: float = 0.0) -> list:
     """Training tasks from the control regime: the nominal computed-torque controller tracks each
     train-split episode's seeded reference while a multisine torque of ``perturbation`` x the
     limits excites the dynamics. ``x`` = ``info["model_input"]``, ``y`` = ``info["joint_torque"]``
-    (both rows; the acrobot's passive row is 0), ``true_weights`` the env's."""
+    (both rows; the acrobot's passive row is 0), ``true_weights`` the env's.
+
+    ``off_manifold > 0`` appends, per task, the same states at accelerations perturbed by
+    ``off_manifold`` x the task's acceleration spread, labelled by :func:`off_manifold_labels`."""
     import gymnasium as gym
     import numpy as np
 
@@ -199,9 +213,33 @@ def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
             ys.append(info["joint_torque"])
             if truncated:
                 break
-        tasks.append(TaskData(np.array(xs), np.array(ys), np.asarray(info["true_weights"]).copy(), info["params"]))
+        x, y = np.array(xs), np.array(ys)
+        if off_manifold > 0:
+            xp, yp = off_manifold_labels(env.unwrapped, x, off_manifold, rng)
+            # interleaved, so that subsampling keeps both kinds evenly
+            x = np.stack([x, xp], axis=1).reshape(-1, x.shape[1])
+            y = np.stack([y, yp], axis=1).reshape(-1, y.shape[1])
+        tasks.append(TaskData(x, y, np.asarray(info["true_weights"]).copy(), info["params"]))
     env.close()
     return tasks
+
+
+def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any) -> tuple[Any, Any]:
+    """The states of model inputs ``x`` (N, 4n) at accelerations perturbed by ``scale`` x their
+    per-joint standard deviation, and the generalised forces MuJoCo's ``mj_inverse`` gives there
+    (every joint, the passive ones too) at the env's current parameters."""
+    import mujoco
+    import numpy as np
+
+    from tldr_gym.envs.simulation import inverse_dynamics
+
+    n = env.n_dof
+    q = np.arctan2(x[:, :n], x[:, n : 2 * n])
+    qd, qdd = x[:, 2 * n : 3 * n], x[:, 3 * n :]
+    qdd_new = qdd + scale * qdd.std(axis=0) * rng.standard_normal(qdd.shape)
+    scratch = mujoco.MjData(env.model)
+    y = np.array([inverse_dynamics(env.model, scratch, a, b, c) for a, b, c in zip(q, qd, qdd_new)])
+    return np.concatenate([x[:, : 3 * n], qdd_new], axis=1), y
 
 
 def train_learner(spec: dict[str, Any], directory: str, data_path: str) -> dict[str, Any]:
