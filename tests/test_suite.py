@@ -24,9 +24,45 @@ def test_quick_suite_trains_evaluates_and_reuses(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "1 training job(s)" in out and "tldr median rmse" in out
     tasks = load_training_data(tmp_path / "data" / "Pendulum-v0.npz")
-    assert len(tasks) == 4 and tasks[0].x.shape == (60, 4) and tasks[0].true_weights.shape == (3,)
-    summary = json.loads((tmp_path / "summary.json").read_text())["summaries"]["Pendulum-v0/test"]
+    # 60 closed-loop transitions and their 60 off-manifold copies
+    assert len(tasks) == 4 and tasks[0].x.shape == (120, 4) and tasks[0].true_weights.shape == (3,)
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    sweep = doc["shots_sweeps"]["Pendulum-v0/test"]
+    assert {(row["method"], row["shots"]) for row in sweep} == {("tldr", 2), ("tldr", 6)}
+    assert (tmp_path / "Pendulum-v0" / "test" / "shots_sweep.png").exists()
+    summary = doc["summaries"]["Pendulum-v0/test"]
     assert {row["method"] for row in summary} == {"oracle", "nominal", "tldr"}
     assert all(row["median_rmse"] > 0 for row in summary)
     run_suite(SuiteConfig(**{**cfg.__dict__}))  # a rerun reuses the data, checkpoint and episodes
     assert "0 training job(s)" in capsys.readouterr().out
+
+
+def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_row():
+    import gymnasium as gym
+    import numpy as np
+
+    from tldr_gym.evaluation.suite import closed_loop_tasks, data_spec, off_manifold_labels
+
+    env = gym.make("tldr_gym/Acrobot-v0", split="train")
+    env.reset(seed=3)
+    xs, ys = [], []
+    for t in range(40):
+        _, _, _, _, info = env.step(np.array([0.5 * np.sin(t / 4)]))
+        xs.append(info["model_input"])
+        ys.append(info["joint_torque"])
+    x, y = np.array(xs), np.array(ys)
+    base = env.unwrapped
+    # unperturbed: the env's own transitions, passive torque 0
+    _, y0 = off_manifold_labels(base, x, 0.0, np.random.default_rng(0))
+    np.testing.assert_allclose(y0, y, atol=1e-10)
+    xp, yp = off_manifold_labels(base, x, 1.0, np.random.default_rng(0))
+    np.testing.assert_array_equal(xp[:, :6], x[:, :6])
+    assert np.all(np.abs(xp[:, 6:] - x[:, 6:]) > 0)
+    np.testing.assert_allclose(base.true_features(xp) @ base.true_weights, yp, atol=1e-9)
+    assert np.median(np.abs(yp[:, 0])) > 1e-2  # the passive row is seen off the constraint
+
+    tasks = closed_loop_tasks("tldr_gym/Acrobot-v0", 2, 30, seed=0, off_manifold=1.0)
+    assert tasks[0].x.shape == (60, 8)
+    assert np.all(tasks[0].y[0::2, 0] == 0) and np.all(tasks[0].y[1::2, 0] != 0)
+    assert data_spec(SuiteConfig(), "tldr_gym/Acrobot-v0")["off_manifold"] == 1.0
+    assert "off_manifold" not in data_spec(SuiteConfig(off_manifold=0.0), "tldr_gym/TwoLinkArm-v0")

@@ -73,6 +73,9 @@ class SuiteConfig:
     """methods evaluated"""
     splits: tuple[str, ...] = ("test", "ood")
     """splits evaluated"""
+    sweep: tuple[float, ...] = (0.5, 1.0, 4.0)
+    """shots sweep of the adaptive methods on the test split: K = max(1, round(f r)) for each f,
+    r the env's true rank, next to the main K = 2r (empty: no sweep)"""
     extra: dict[str, Any] = field(default_factory=dict)
     """free-form notes saved with the config"""
 
@@ -82,6 +85,7 @@ class SuiteConfig:
                 self.rl_steps = 4000
             return self
         self.episodes = min(self.episodes, 2)
+        self.sweep = self.sweep[:1]
         self.payload_episodes = min(self.payload_episodes, 1)
         self.n_tasks, self.steps_per_task, self.subsample = 4, 60, 1
         self.hidden = (8, 8)
@@ -124,12 +128,9 @@ def learner_spec(cfg: SuiteConfig, env_id: str, method: str) -> dict[str, Any]:
 
 
 def data_spec(cfg: SuiteConfig, env_id: str) -> dict[str, Any]:
-    from tldr_gym.envs import env_class
-
     spec = {"env_id": env_id, "n_tasks": cfg.n_tasks, "steps_per_task": cfg.steps_per_task, "seed": cfg.seed,
             "rows": "both", "source": cfg.data, "perturbation": cfg.perturbation, "subsample": cfg.subsample}
-    system = env_class(env_id).make_system(9.81)
-    if len(system.actuated) < system.n_dof and cfg.off_manifold > 0:
+    if cfg.off_manifold > 0:
         spec["off_manifold"] = cfg.off_manifold
     return spec
 
@@ -347,7 +348,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     t_train = time.perf_counter() - t0
 
     # 2. evaluation
-    tables, checks, docs = [], [], {}
+    tables, checks, docs, sweeps = [], [], {}, {}
     runs = [(e, s, "none") for e in cfg.envs for s in cfg.splits]
     if "tldr_gym/TwoLinkArm-v0" in cfg.envs and cfg.payload_episodes > 0:
         runs.append(("tldr_gym/TwoLinkArm-v0", "test", "payload"))
@@ -357,12 +358,16 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         if scenario == "payload":
             methods = [m for m in methods if m not in ("pd", "sac")]
         sub = out / env_name(env_id) / (split if scenario == "none" else f"{split}-{scenario}")
+        rank = env_class(env_id).make_system(9.81).rank
+        sweep = sorted({max(1, round(f * rank)) for f in cfg.sweep}) if (split, scenario) == ("test", "none") else []
         doc = evaluate(EvaluateConfig(
-            env_id=env_id, methods=methods, out=str(sub),
+            env_id=env_id, methods=methods, out=str(sub), sweep=sweep,
             episodes=cfg.episodes if scenario == "none" else cfg.payload_episodes,
             split=split, scenario=scenario, checkpoints=str(ck), bandwidth=cfg.bandwidth, n_jobs=cfg.n_jobs,
         ))
         docs[f"{env_name(env_id)}/{sub.name}"] = doc["summary"]
+        if "shots_sweep" in doc:
+            sweeps[f"{env_name(env_id)}/{sub.name}"] = doc["shots_sweep"]
         tables.append(doc["table"])
         target_lines = check_targets(doc["summary"], doc["shots"]) if scenario == "none" else []
         if target_lines:
@@ -372,6 +377,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     text = "\n\n".join(tables) + "\n\n## Targets\n\n" + "\n\n".join(checks) + (
         f"\n\nTraining {t_train:.0f} s, total {wall:.0f} s.\n")
     (out / "summary.md").write_text(text)
-    (out / "summary.json").write_text(json.dumps({"summaries": docs, "training": timings, "wall_time": wall}, indent=1))
+    (out / "summary.json").write_text(json.dumps({"summaries": docs, "shots_sweeps": sweeps, "training": timings,
+                                                  "wall_time": wall}, indent=1))
     print(f"\nbenchmark: done in {wall:.0f} s (training {t_train:.0f} s); wrote {out}/summary.md")
     return {"summaries": docs, "wall_time": wall}
