@@ -34,8 +34,10 @@ class SuiteConfig:
     """meta-training tasks per env (seeded rollouts of the train split)"""
     steps_per_task: int = 1000
     """transitions per meta-training rollout (a whole episode)"""
-    subsample: int = 5
-    """keep every n-th transition of a rollout (neighbours at dt = 0.01 s are nearly collinear)"""
+    subsample: int = 10
+    """keep every n-th row of a task: its transitions interleaved with their off-manifold copies
+    (so 10 keeps every 10th transition and every 10th copy; neighbours at dt = 0.01 s are
+    nearly collinear)"""
     data: str = "closed_loop"
     """meta-training rollouts: "closed_loop" (nominal computed torque tracking the env's seeded
     references plus a small multisine torque perturbation: the states the controllers visit) or
@@ -43,10 +45,12 @@ class SuiteConfig:
     perturbation: float = 0.05
     """closed-loop data: multisine perturbation amplitude as a fraction of the torque limits"""
     off_manifold: float = 1.0
-    """underactuated envs (the acrobot): every recorded transition also gets a copy at a
-    perturbed acceleration ``q'' + off_manifold * std(q'') * N(0, 1)`` labelled by MuJoCo's
-    ``mj_inverse`` (both joints' torques). A passive joint's torque is 0 in every real
-    transition, so without these the passive row is unidentifiable and PFL cannot solve it."""
+    """every recorded transition also gets a copy at a perturbed acceleration
+    ``q'' + off_manifold * std(q'') * N(0, 1)`` labelled by MuJoCo's ``mj_inverse`` (every
+    joint's torque; 0: none). On the acrobot the passive joint's torque is 0 in every real
+    transition, so without them the passive row is unidentifiable and PFL cannot be solved;
+    on every env they decorrelate the accelerations from the states (along a tracked sinusoid
+    ``q''`` is nearly a linear function of ``q``), which the learned inertia needs."""
     hidden: tuple[int, ...] = (64, 64)
     """hidden widths of every meta-learner's network"""
     tldr_steps: int = 3000
