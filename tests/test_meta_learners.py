@@ -262,3 +262,49 @@ def test_tldr_masked_loss_matches_the_plain_mean():
     L = make_learner("tldr", 2, 1, 2, steps=30, dtype="float64").meta_train(tasks)
     mse = np.mean(np.concatenate([(L.features(t.x)[:, 0] @ w - t.y[:, 0]) ** 2 for t, w in zip(tasks, L.train_weights)]))
     assert L.noise_var == pytest.approx(mse, rel=1e-9)
+
+
+def test_tldr_acceleration_affine_features(tmp_path):
+    """V(x) = G_0(s) + sum_j a_j G_j(s): exactly affine in the accelerations, NumPy = torch,
+    checkpoints round-trip, auto rank folds every block."""
+    from tldr_gym.meta import load
+
+    tasks = grid_tasks("arm", "train", n_tasks=4, n_points=60)
+    tldr = make_learner("tldr", 8, 2, 7, steps=200, hidden=(16, 16), acceleration_inputs=2, lbfgs_steps=20,
+                        refine="projected").meta_train(tasks)
+    x = tasks[0].x[:5]
+    v = tldr.features(x)
+    for j in range(2):  # affine in each acceleration: equal second differences vanish
+        step = np.zeros(8)
+        step[6 + j] = 0.7
+        np.testing.assert_allclose(tldr.features(x + 2 * step) - 2 * tldr.features(x + step) + v, 0, atol=1e-9)
+    vt = tldr.features_torch(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
+    np.testing.assert_allclose(vt, v, rtol=1e-4, atol=1e-4 * np.abs(v).max())
+    assert relative_mse(tldr.adapt(tasks[1].x, tasks[1].y).predict(tasks[1].x), tasks[1].y) < 0.1
+    tldr.save(tmp_path / "ck")
+    np.testing.assert_array_equal(load(tmp_path / "ck").features(x), v)
+    auto = make_learner("tldr", 8, 2, "auto", steps=100, hidden=(8,), acceleration_inputs=2, max_rank=8,
+                        auto_finetune_steps=20).meta_train(tasks)
+    assert auto.features(x).shape == (5, 2, auto.rank)
+    with pytest.raises(ValueError, match=r"acceleration_inputs = 8 is invalid for 8 inputs; valid range is \[0, 7\]"):
+        make_learner("tldr", 8, 2, 7, acceleration_inputs=8)
+
+
+def test_tldr_balanced_outputs_fit_a_small_output_better():
+    """Two outputs 100x apart in scale: the balanced loss fits the small one relatively better."""
+    rng = np.random.default_rng(0)
+    tasks = []
+    for _ in range(6):
+        x = rng.uniform(-2, 2, size=(80, 2))
+        w = rng.uniform(0.5, 1.5, size=2)
+        y = np.stack([100 * (w[0] * np.sin(x[:, 0]) + w[1] * x[:, 1] ** 2),
+                      w[0] * np.cos(x[:, 0] * x[:, 1]) + w[1] * x[:, 0]], axis=1)
+        tasks.append(TaskData(x, y, w))
+    errors = {}
+    for balance in (False, True):
+        tldr = make_learner("tldr", 2, 2, 2, steps=400, hidden=(16,), balance_outputs=balance).meta_train(tasks)
+        pred = tldr.adapt(tasks[0].x, tasks[0].y).predict(tasks[0].x)
+        errors[balance] = relative_mse(pred[:, 1], tasks[0].y[:, 1])
+    assert errors[True] < 0.5 * errors[False]
+    with pytest.raises(ValueError, match="balance_outputs"):
+        make_learner("tldr", 2, 2, 2, balance_outputs="yes")

@@ -27,7 +27,7 @@ from tldr_gym.meta.common import (
     check_positive_int,
     check_tasks,
     check_xy,
-    config_from_dict,
+    learner_from_header,
     learner_header,
     expect_shapes,
     pad_tasks,
@@ -242,15 +242,8 @@ class CoDA(MetaLearner):
 
     @classmethod
     def _from_checkpoint(cls, meta, tensors, where):
-        if meta.get("method") != cls.name:
-            raise ValueError(f"checkpoint {where} holds method {meta.get('method')!r}, not {cls.name!r}")
-        try:
-            config = config_from_dict(CoDAConfig, meta["config"])
-            self = cls(int(meta["input_dim"]), int(meta["n_outputs"]), config)
-            self.output_scale = float(meta["output_scale"])
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"checkpoint {where}: malformed config ({exc!r})") from None
-        r = config.context_dim
+        self = learner_from_header(cls, CoDAConfig, meta, where)
+        r = self.config.context_dim
         T = tensors["contexts"].shape[0] if "contexts" in tensors else 0
         expect_shapes(tensors, {
             "theta": (self.n_params,), "hyper": (self.n_params, r), "contexts": (T, r),

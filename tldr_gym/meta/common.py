@@ -153,6 +153,19 @@ def learner_header(learner: Any, metadata: Mapping[str, Any] | None, **extra: An
     }
 
 
+def learner_from_header(cls: Any, config_cls: Any, meta: Mapping[str, Any], where: str) -> Any:
+    """A fresh ``cls`` learner as a checkpoint header describes it (its method checked, its
+    config, dimensions and output scale parsed); the caller loads its tensors."""
+    if meta.get("method") != cls.name:
+        raise ValueError(f"checkpoint {where} holds method {meta.get('method')!r}, not {cls.name!r}")
+    try:
+        learner = cls(int(meta["input_dim"]), int(meta["n_outputs"]), config_from_dict(config_cls, meta["config"]))
+        learner.output_scale = float(meta["output_scale"])
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"checkpoint {where}: malformed config ({exc!r})") from None
+    return learner
+
+
 def read_checkpoint(directory: str | Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """The JSON header and the tensors of a checkpoint, validated against each other.
 

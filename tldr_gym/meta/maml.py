@@ -26,7 +26,7 @@ from tldr_gym.meta.common import (
     check_positive_int,
     check_tasks,
     check_xy,
-    config_from_dict,
+    learner_from_header,
     learner_header,
     expect_shapes,
     pad_tasks,
@@ -220,14 +220,7 @@ class MAML(MetaLearner):
 
     @classmethod
     def _from_checkpoint(cls, meta, tensors, where):
-        if meta.get("method") != cls.name:
-            raise ValueError(f"checkpoint {where} holds method {meta.get('method')!r}, not {cls.name!r}")
-        try:
-            config = config_from_dict(MAMLConfig, meta["config"])
-            self = cls(int(meta["input_dim"]), int(meta["n_outputs"]), config)
-            self.output_scale = float(meta["output_scale"])
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"checkpoint {where}: malformed config ({exc!r})") from None
+        self = learner_from_header(cls, MAMLConfig, meta, where)
         expected = {f"net.{k}": tuple(v.shape) for k, v in self.params.items()}
         expected["input_mean"] = expected["input_std"] = (self.input_dim,)
         expect_shapes(tensors, expected, where)

@@ -28,7 +28,7 @@ from tldr_gym.meta.common import (
     check_positive_int,
     check_tasks,
     check_xy,
-    config_from_dict,
+    learner_from_header,
     learner_header,
     expect_shapes,
     pad_tasks,
@@ -42,7 +42,7 @@ from tldr_gym.meta.nets import (
     init_mlp,
     input_statistics,
     layer_sizes,
-    mlp_forward,
+    mlp_hidden,
     mlp_hidden_t,
     torch_dtype,
 )
@@ -99,6 +99,15 @@ class TLDRConfig:
     keeps a curvature pair only if y^T s > 1e-10 (an absolute threshold), so once the relative
     MSE falls to about 1e-6 it stops updating its history and stalls; the normalised objective
     (same minimiser) keeps it updating"""
+    balance_outputs: bool = False
+    """weight each output's squared error in the meta-training loss by the inverse of its mean
+    square over the training set, so that a small output (an elbow torque next to a shoulder
+    torque) is fitted to the same relative accuracy as a large one. False: the plain MSE"""
+    acceleration_inputs: int = 0
+    """k > 0: the last k inputs are accelerations and ``V`` is affine in them,
+    ``V(x) = G_0(s) + sum_j a_j G_j(s)`` with ``s`` the other inputs and one network giving every
+    ``G_j``: the structure of rigid-body inverse dynamics, ``tau = M(q) q'' + h(q, q')``, for any
+    parameters. 0: the paper's generic ``V(x)``"""
     refine: str = "joint"
     """L-BFGS refinement: "joint" over theta and the w_t; "projected" (variable projection) over theta
     only, the w_t solved by least squares on the current features at every evaluation"""
@@ -133,6 +142,9 @@ class TLDRConfig:
         check_positive_int("seed", self.seed, minimum=0)
         check_positive_int("lbfgs_steps", self.lbfgs_steps, minimum=0)
         check_positive_int("lbfgs_history", self.lbfgs_history)
+        check_positive_int("acceleration_inputs", self.acceleration_inputs, minimum=0)
+        if not isinstance(self.balance_outputs, bool):
+            raise ValueError(f"balance_outputs = {self.balance_outputs!r} is invalid; valid values are true and false")
         if not isinstance(self.lbfgs_normalize, bool):
             raise ValueError(f"lbfgs_normalize = {self.lbfgs_normalize!r} is invalid; valid values are true and false")
 
@@ -194,6 +206,9 @@ class TLDR(MetaLearner):
         self.input_dim, self.n_outputs = int(input_dim), int(n_outputs)
         self._dtype = torch_dtype(self.config.dtype)
         layer_sizes(self.input_dim, self.config.hidden, self.n_outputs)
+        if self.config.acceleration_inputs >= self.input_dim:
+            raise ValueError(f"acceleration_inputs = {self.config.acceleration_inputs} is invalid for {self.input_dim} "
+                             f"inputs; valid range is [0, {self.input_dim - 1}]")
         self.rank: int = self.config.max_rank if self.config.rank == "auto" else int(self.config.rank)
         self.params: dict[str, torch.Tensor] = {}
         self.input_mean = torch.zeros(self.input_dim, dtype=torch.float64)
@@ -212,25 +227,56 @@ class TLDR(MetaLearner):
     def _n_columns(self, rank: int) -> int:
         return rank + (1 if self.config.affine else 0)
 
+    @property
+    def _blocks(self) -> int:
+        """Output blocks of the network: ``G_0`` and one ``G_j`` per acceleration input."""
+        return 1 + self.config.acceleration_inputs
+
+    @property
+    def _net_inputs(self) -> int:
+        return self.input_dim - self.config.acceleration_inputs
+
+    def _layer_sizes(self, rank: int) -> list[int]:
+        return layer_sizes(self._net_inputs, self.config.hidden, self._blocks * self.n_outputs * self._n_columns(rank))
+
     def _reset_network(self, rank: int) -> None:
         gen = torch.Generator().manual_seed(self.config.seed)
-        sizes = layer_sizes(self.input_dim, self.config.hidden, self.n_outputs * self._n_columns(rank))
-        self.params = init_mlp(sizes, gen, self._dtype)
+        self.params = init_mlp(self._layer_sizes(rank), gen, self._dtype)
         self._gen = gen
         self._np = None
 
+    def _combine(self, out, accelerations):
+        """``G_0 + sum_j a_j G_j`` from the network's output (n, blocks * w) and the standardised
+        accelerations (n, k): (n, w). Works on torch tensors and NumPy arrays alike."""
+        k = self.config.acceleration_inputs
+        if k == 0:
+            return out
+        width = out.shape[-1] // self._blocks
+        cols = out[:, :width]
+        for j in range(k):
+            cols = cols + accelerations[:, j : j + 1] * out[:, (j + 1) * width : (j + 2) * width]
+        return cols
+
     def _torch_columns(self, params: dict[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-        out = mlp_forward(params, x, self.config.activation, self.input_mean, self.input_std)
-        return self.output_scale * out.reshape(*x.shape[:-1], self.n_outputs, self._n_columns(self.rank))
+        lead, d = x.shape[:-1], self._net_inputs
+        xn = ((x - self.input_mean) / self.input_std).reshape(-1, x.shape[-1])
+        out = self._combine(mlp_hidden(params, xn[:, :d], self.config.activation), xn[:, d:])
+        return self.output_scale * out.reshape(*lead, self.n_outputs, self._n_columns(self.rank))
 
     def _numpy_net(self) -> NumpyMLP:
         if self._np is None:
-            self._np = NumpyMLP(self.params, self.config.activation, self.input_mean.numpy(), self.input_std.numpy())
+            d = self._net_inputs
+            self._np = NumpyMLP(self.params, self.config.activation, self.input_mean.numpy()[:d],
+                                self.input_std.numpy()[:d])
         return self._np
 
     def _np_columns(self, x: np.ndarray) -> np.ndarray:
-        out = self._numpy_net()(x) * self.output_scale
-        return out.reshape(x.shape[0], self.n_outputs, self._n_columns(self.rank))
+        d = self._net_inputs
+        out = self._numpy_net()(x[:, :d])
+        if self.config.acceleration_inputs:
+            mean, std = self.input_mean.numpy()[d:], self.input_std.numpy()[d:]
+            out = self._combine(out, (x[:, d:] - mean) / std)
+        return (out * self.output_scale).reshape(x.shape[0], self.n_outputs, self._n_columns(self.rank))
 
     def features(self, x: np.ndarray) -> np.ndarray:
         """The learned features ``V(x)``, (N, m, r) for x (N, d) or (m, r) for one point; NumPy only."""
@@ -379,15 +425,29 @@ class TLDR(MetaLearner):
                 Yn = (Y / self.output_scale).contiguous()
                 Ynt = Yn.permute(2, 0, 1).contiguous()
                 Mwt = None if bool(torch.all(M == 1)) else (M / (M.sum() * self.n_outputs))[None].contiguous()
-            cache = (key, Xt, Yn, Ynt, Mwt)
+                row_weights = None
+                if self.config.balance_outputs:
+                    ms = ((Ynt**2) * M[None]).sum((1, 2)) / M.sum()
+                    row_weights = (ms.mean() / ms.clamp_min(1e-12 * ms.mean()))[:, None, None]
+            cache = (key, Xt, Yn, Ynt, Mwt, row_weights)
             self._prep = cache
         return cache[1:]
 
+    def _columns_t(self, Xt: torch.Tensor) -> torch.Tensor:
+        """The network's feature columns over ``output_scale``, features-major: (m c, n) from
+        standardised inputs (d, n)."""
+        d, k = self._net_inputs, self.config.acceleration_inputs
+        out = mlp_hidden_t(self.params, Xt[:d], self.config.activation)
+        if k == 0:
+            return out
+        out = out.reshape(self._blocks, -1, out.shape[-1])
+        return out[0] + (Xt[d:, None, :] * out[1:]).sum(0)
+
     def _loss(self, X, Y, M, W, wd, project: bool = False):
-        Xt, Yn, Ynt, Mwt = self._prepared(X, Y, M)
+        Xt, Yn, Ynt, Mwt, row_weights = self._prepared(X, Y, M)
         T, N = X.shape[0], X.shape[1]
         m, r, c = self.n_outputs, self.rank, self._n_columns(self.rank)
-        cols = mlp_hidden_t(self.params, Xt, self.config.activation).reshape(m, c, T, N)  # V / output_scale
+        cols = self._columns_t(Xt).reshape(m, c, T, N)  # V / output_scale
         V = cols[:, :r]  # (m, r, T, N)
         bias = cols[:, r] if self.config.affine else None  # (m, T, N)
         if project or self.config.inner == "least_squares":
@@ -397,15 +457,19 @@ class TLDR(MetaLearner):
         if bias is not None:
             pred = pred + bias
         resid2 = (Ynt - pred) ** 2
-        loss = resid2.mean() if Mwt is None else (resid2 * Mwt).sum()  # relative MSE
-        sq = loss * self.output_scale**2
+        mse = resid2.mean() if Mwt is None else (resid2 * Mwt).sum()  # relative MSE
+        sq = mse * self.output_scale**2
+        loss = mse
+        if row_weights is not None:
+            weighted = resid2 * row_weights
+            loss = weighted.mean() if Mwt is None else (weighted * Mwt).sum()
         if wd > 0 and self.config.inner == "adam" and not project:
             loss = loss + wd * (W**2).sum(-1).mean()
         if self._head_decay > 0:
             # with the L2 on W, the L2 on the head balances the factorisation V(x) W^T: the sum
             # of both penalties is minimised by a low-rank product (a nuclear-norm penalty)
             last = self._last_layer()
-            A = self.params[f"layer{last}.weight"].reshape(self.n_outputs, self._n_columns(self.rank), -1)
+            A = self.params[f"layer{last}.weight"].reshape(self._blocks * self.n_outputs, self._n_columns(self.rank), -1)
             loss = loss + self._head_decay * (A[:, : self.rank] ** 2).sum()
         return loss, sq, W
 
@@ -473,7 +537,9 @@ class TLDR(MetaLearner):
         last = self._last_layer()
         A, b = self.params[f"layer{last}.weight"], self.params[f"layer{last}.bias"]
         cols = self._n_columns(self.rank)
-        A3, b3 = A.reshape(self.n_outputs, cols, -1), b.reshape(self.n_outputs, cols)
+        # every block G_j has the same column layout: fold the change of basis into each
+        rows = self._blocks * self.n_outputs
+        A3, b3 = A.reshape(rows, cols, -1), b.reshape(rows, cols)
         P = Vt[:k]  # (k, r_old): new feature j = sum_i V_i Vt[j, i]
         newA = torch.einsum("mrh,kr->mkh", A3[:, : self.rank], P)
         newb = torch.einsum("mr,kr->mk", b3[:, : self.rank], P)
@@ -559,19 +625,15 @@ class TLDR(MetaLearner):
 
     @classmethod
     def _from_checkpoint(cls, meta: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> "TLDR":
-        if meta.get("method") != cls.name:
-            raise ValueError(f"checkpoint {where} holds method {meta.get('method')!r}, not {cls.name!r}")
+        self = learner_from_header(cls, TLDRConfig, meta, where)
         try:
-            config = config_from_dict(TLDRConfig, meta["config"])
-            self = cls(int(meta["input_dim"]), int(meta["n_outputs"]), config)
             rank = int(meta["rank"])
-            self.output_scale = float(meta["output_scale"])
             self.noise_var = float(meta["noise_var"])
         except (KeyError, TypeError) as exc:
             raise ValueError(f"checkpoint {where}: malformed config ({exc!r})") from None
         check_positive_int("checkpoint rank", rank)
         self.rank = rank
-        sizes = layer_sizes(self.input_dim, config.hidden, self.n_outputs * self._n_columns(rank))
+        sizes = self._layer_sizes(rank)
         expected = {}
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
             expected[f"net.layer{i}.weight"] = (b, a)
