@@ -63,6 +63,9 @@ def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_
 
     tasks = closed_loop_tasks("tldr_gym/Acrobot-v0", 2, 30, seed=0, off_manifold=1.0)
     assert tasks[0].x.shape == (60, 8)
-    assert np.all(tasks[0].y[0::2, 0] == 0) and np.all(tasks[0].y[1::2, 0] != 0)
+    assert np.all(tasks[0].y[:30, 0] == 0) and np.all(tasks[0].y[30:, 0] != 0)
+    for k in (2, 5, 10):  # the suite's subsampling keeps both kinds
+        kept = tasks[0].y[::k, 0]
+        assert np.any(kept == 0) and np.any(kept != 0)
     assert data_spec(SuiteConfig(), "tldr_gym/Acrobot-v0")["off_manifold"] == 1.0
     assert "off_manifold" not in data_spec(SuiteConfig(off_manifold=0.0), "tldr_gym/TwoLinkArm-v0")

@@ -35,9 +35,8 @@ class SuiteConfig:
     steps_per_task: int = 1000
     """transitions per meta-training rollout (a whole episode)"""
     subsample: int = 10
-    """keep every n-th row of a task: its transitions interleaved with their off-manifold copies
-    (so 10 keeps every 10th transition and every 10th copy; neighbours at dt = 0.01 s are
-    nearly collinear)"""
+    """keep every n-th row of a task (its transitions, then their off-manifold copies: every
+    n-th of each; neighbours at dt = 0.01 s are nearly collinear)"""
     data: str = "closed_loop"
     """meta-training rollouts: "closed_loop" (nominal computed torque tracking the env's seeded
     references plus a small multisine torque perturbation: the states the controllers visit) or
@@ -221,9 +220,8 @@ def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
         x, y = np.array(xs), np.array(ys)
         if off_manifold > 0:
             xp, yp = off_manifold_labels(env.unwrapped, x, off_manifold, rng)
-            # interleaved, so that subsampling keeps both kinds evenly
-            x = np.stack([x, xp], axis=1).reshape(-1, x.shape[1])
-            y = np.stack([y, yp], axis=1).reshape(-1, y.shape[1])
+            # two equal blocks: every k-th row keeps both kinds evenly for any k
+            x, y = np.concatenate([x, xp]), np.concatenate([y, yp])
         tasks.append(TaskData(x, y, np.asarray(info["true_weights"]).copy(), info["params"]))
     env.close()
     return tasks
