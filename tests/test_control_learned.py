@@ -79,3 +79,24 @@ def test_rollout_with_a_learned_method(tiny_checkpoints, tmp_path, capsys):
                  str(tiny_checkpoints / "tldr"), "--steps", "50", "--plot", str(plot)]) == 0
     assert plot.stat().st_size > 0
     assert "tldr" in capsys.readouterr().out
+
+
+def test_adaptive_controller_default_shots_are_twice_the_true_rank():
+    """The README's loop: a learner with more features than the true rank still adapts after
+    K = 2r shots, r the env's true rank."""
+    from tldr_gym.controllers import adaptive_controller
+    from tldr_gym.meta import make_learner
+    from tldr_gym.meta.data import env_tasks
+
+    tasks = env_tasks("tldr_gym/Pendulum-v0", 3, 40, seed=0, rows="both")
+    learner = make_learner("tldr", 4, 1, 5, steps=20).meta_train(tasks)
+    env = gym.make("tldr_gym/Pendulum-v0", split="test")
+    ctrl = adaptive_controller(env, learner)
+    assert ctrl.model.shots == 2 * env.unwrapped.system.rank == 6
+    obs, info = env.reset(seed=0)
+    ctrl.reset()
+    for _ in range(10):
+        obs, _, _, _, info = env.step(ctrl(obs))
+        ctrl.observe(info)
+    assert ctrl.model.adapted and np.all(np.isfinite(info["applied_torque"]))
+    assert adaptive_controller(env, learner, shots=3).model.shots == 3

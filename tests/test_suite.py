@@ -11,7 +11,13 @@ def test_env_budgets_override_only_their_env():
     cfg = SuiteConfig()
     pendulum = env_config(cfg, "tldr_gym/Pendulum-v0")
     assert pendulum.hidden == ENV_BUDGETS["tldr_gym/Pendulum-v0"]["hidden"] != cfg.hidden
-    assert env_config(cfg, "tldr_gym/TwoLinkArm-v0") == cfg
+    arm = env_config(cfg, "tldr_gym/TwoLinkArm-v0")
+    assert arm.tldr_rank == 14 and arm.hidden == cfg.hidden
+    from tldr_gym.evaluation.suite import learner_spec
+
+    assert learner_spec(arm, "tldr_gym/TwoLinkArm-v0", "tldr")["rank"] == 14
+    assert learner_spec(arm, "tldr_gym/TwoLinkArm-v0", "maml")["rank"] == 7
+    assert learner_spec(pendulum, "tldr_gym/Pendulum-v0", "tldr")["rank"] == 3
     quick = SuiteConfig(quick=True).budgets()
     assert env_config(quick, "tldr_gym/Pendulum-v0") == quick
 

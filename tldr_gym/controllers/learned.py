@@ -44,7 +44,9 @@ def online_model(learner: Any, shots: int, forgetting: float = 0.995) -> OnlineM
 def adaptive_controller(env: Any, learner: Any, shots: int | None = None, bandwidth: float = 5.0,
                         forgetting: float = 0.995) -> TrackingController:
     """Computed torque (or PFL on the acrobot) driven by ``learner`` adapted online from ``shots``
-    transitions (default 2r, r the learner's rank or the env's true rank)."""
-    rank = getattr(learner, "rank", None) or env.unwrapped.system.rank
+    transitions (default 2r, r the env's true rank, as in ``tldr-gym evaluate``; a learner may
+    have more features than r)."""
+    system = getattr(env.unwrapped, "system", None)
+    rank = system.rank if system is not None else learner.rank
     k = shots if shots is not None else 2 * int(rank)
     return make_controller(env, online_model(learner, k, forgetting), bandwidth)
