@@ -34,7 +34,7 @@ def test_quick_suite_trains_evaluates_and_reuses(tmp_path, capsys):
     assert len(tasks) == 4 and tasks[0].x.shape == (120, 4) and tasks[0].true_weights.shape == (3,)
     doc = json.loads((tmp_path / "summary.json").read_text())
     sweep = doc["shots_sweeps"]["Pendulum-v0/test"]
-    assert {(row["method"], row["shots"]) for row in sweep} == {("tldr", 2), ("tldr", 6)}
+    assert {(row["method"], row["shots"]) for row in sweep} == {("tldr", 2), ("tldr", 3)}  # K = r = 3 and r/2
     assert (tmp_path / "Pendulum-v0" / "test" / "shots_sweep.png").exists()
     summary = doc["summaries"]["Pendulum-v0/test"]
     assert {row["method"] for row in summary} == {"oracle", "nominal", "tldr"}
@@ -75,3 +75,9 @@ def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_
         assert np.any(kept == 0) and np.any(kept != 0)
     assert data_spec(SuiteConfig(), "tldr_gym/Acrobot-v0")["off_manifold"] == 1.0
     assert "off_manifold" not in data_spec(SuiteConfig(off_manifold=0.0), "tldr_gym/TwoLinkArm-v0")
+
+
+def test_bad_shot_factors_are_rejected_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match=r"shots factor 0 is invalid; valid range is \(0, inf\)"):
+        run_suite(SuiteConfig(out=str(tmp_path / "s"), shots_per_rank=0))
+    assert not (tmp_path / "s").exists()

@@ -42,6 +42,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rl-steps", type=int, default=None, help="SAC training steps per env (default: the suite's budget)")
     p.add_argument("--quick", action="store_true", help="tiny budgets (a smoke test, not a benchmark)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--shots-per-rank", type=float, default=1.0,
+                   help="adaptation shots K = f x r, r the true rank (default 1: K = r)")
     p.set_defaults(func=benchmark_command)
 
 
@@ -74,5 +76,5 @@ def benchmark_command(args: argparse.Namespace) -> int:
     from tldr_gym.evaluation.suite import SuiteConfig, run_suite
 
     run_suite(SuiteConfig(out=args.out, episodes=args.episodes, rl_steps=args.rl_steps, quick=args.quick,
-                          n_jobs=args.jobs))
+                          n_jobs=args.jobs, shots_per_rank=args.shots_per_rank))
     return 0

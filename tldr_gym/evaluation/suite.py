@@ -1,10 +1,11 @@
 """``tldr-gym benchmark`` (``make benchmark``): the default suite.
 
-For each env (Pendulum-v0, TwoLinkArm-v0, Acrobot-v0) it collects seeded multisine rollouts of
-the training split, meta-trains TLDR, MAML and CoDA and trains SAC (each skipped when a
-checkpoint of the same configuration exists), evaluates every method on the test and ood splits
-and a payload scenario, prints the summary tables and checks the issue's targets. Everything
-lands under ``out``; a rerun reuses finished checkpoints and episodes.
+For each env (Pendulum-v0, TwoLinkArm-v0, Acrobot-v0) it collects seeded closed-loop rollouts of
+the training split (plus their off-manifold copies), meta-trains TLDR, MAML and CoDA and trains
+SAC (each skipped when a checkpoint of the same configuration exists), evaluates every method on
+the test and ood splits at K = r shots, a shots sweep and a payload scenario, prints the summary
+tables and checks the issue's targets. Everything lands under ``out``; a rerun reuses finished
+checkpoints and episodes.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ class SuiteConfig:
     """TLDR L-BFGS refinement steps (variable projection)"""
     tldr_rank: int | None = None
     """TLDR's number of learned features (None: the env's true rank r). More features than r
-    absorb what the learned ones miss of the true span; the shots stay K = 2r"""
+    absorb what the learned ones miss of the true span; the shots K do not change"""
     maml_steps: int = 300
     """MAML outer steps (second order; ~20x a TLDR step)"""
     coda_steps: int = 1500
@@ -79,13 +80,21 @@ class SuiteConfig:
     """methods evaluated"""
     splits: tuple[str, ...] = ("test", "ood")
     """splits evaluated"""
-    sweep: tuple[float, ...] = (0.5, 1.0, 4.0)
+    shots_per_rank: float = 1.0
+    """adaptation shots of every adaptive method: K = max(1, round(shots_per_rank r)), r the
+    env's true rank. The issue allows K <= 2r; K = r is the paper's "about r samples", and on the
+    ood splits the error built up before adaptation makes K = 2r miss the oracle bound even with
+    the true regressor (the sweep shows both)"""
+    sweep: tuple[float, ...] = (0.5, 2.0, 4.0)
     """shots sweep of the adaptive methods on the test split: K = max(1, round(f r)) for each f,
-    r the env's true rank, next to the main K = 2r (empty: no sweep)"""
+    next to the main K (empty: no sweep)"""
     extra: dict[str, Any] = field(default_factory=dict)
     """free-form notes saved with the config"""
 
     def budgets(self) -> "SuiteConfig":
+        for f in (self.shots_per_rank, *self.sweep):
+            if not (isinstance(f, (int, float)) and f > 0):
+                raise ValueError(f"shots factor {f!r} is invalid; valid range is (0, inf) (K = f x r)")
         if not self.quick:
             if self.rl_steps is None:
                 self.rl_steps = 4000
@@ -101,8 +110,8 @@ class SuiteConfig:
 
 
 #: Budgets that differ per env: the pendulum's three weights need far less than the two-link
-#: chains' seven; on the chains TLDR learns 2r = 14 features (measured on the arm's ood split:
-#: 7 features 1.1e-2 rad after adaptation, 14 features 7.5e-3, the true regressor 6.6e-3).
+#: chains' seven; on the chains TLDR learns 2r = 14 features (measured on the arm's ood split at
+#: K = 14: 7 features 1.1e-2 rad after adaptation, 14 features 7.5e-3, the true regressor 6.6e-3).
 #: These override the SuiteConfig fields, except in quick mode.
 ENV_BUDGETS: dict[str, dict[str, Any]] = {
     "tldr_gym/Pendulum-v0": {"hidden": (32, 32), "n_tasks": 40, "tldr_steps": 1500, "coda_steps": 1000,
@@ -369,9 +378,10 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
             methods = [m for m in methods if m not in ("pd", "sac")]
         sub = out / env_name(env_id) / (split if scenario == "none" else f"{split}-{scenario}")
         rank = env_class(env_id).make_system(9.81).rank
+        shots = max(1, round(cfg.shots_per_rank * rank))
         sweep = sorted({max(1, round(f * rank)) for f in cfg.sweep}) if (split, scenario) == ("test", "none") else []
         doc = evaluate(EvaluateConfig(
-            env_id=env_id, methods=methods, out=str(sub), sweep=sweep,
+            env_id=env_id, methods=methods, out=str(sub), shots=shots, sweep=sweep,
             episodes=cfg.episodes if scenario == "none" else cfg.payload_episodes,
             split=split, scenario=scenario, checkpoints=str(ck), bandwidth=cfg.bandwidth, n_jobs=cfg.n_jobs,
         ))
