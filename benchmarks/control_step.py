@@ -56,7 +56,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoints", type=Path, default=None, help="suite checkpoints root (<Env>/<method>)")
     ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results"),
+                    help="a directory (writes control_step.json in it) or a .json file")
     args = ap.parse_args()
     torch.set_num_threads(1)
     rows = []
@@ -101,8 +102,9 @@ def main() -> None:
     for r in rows:
         print(f"| {r['env']} | " + " | ".join(f"{1e6 * r[k]:.0f} us" for k in r if k != "env") + " |")
     print("\nmicroseconds per control step (act + model update, env step excluded); 1 kHz = 1000 us")
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "control_step.json").write_text(json.dumps(rows, indent=1))
+    target = args.out if args.out.suffix == ".json" else args.out / "control_step.json"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":
