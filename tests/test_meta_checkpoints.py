@@ -17,6 +17,16 @@ TINY = {
 }
 
 
+def edit_config(saved, path, value):
+    """Set one field of a saved checkpoint's config.json (``path``: the keys down to it)."""
+    cfg = json.loads((saved / "config.json").read_text())
+    node = cfg
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    (saved / "config.json").write_text(json.dumps(cfg))
+
+
 @pytest.fixture(scope="module")
 def tasks():
     return grid_tasks("dipole", "train", n_points=49)
@@ -69,25 +79,19 @@ def test_garbage_config(saved):
 
 
 def test_wrong_format_tag(saved):
-    cfg = json.loads((saved / "config.json").read_text())
-    cfg["format"] = "pickle"
-    (saved / "config.json").write_text(json.dumps(cfg))
+    edit_config(saved, ["format"], "pickle")
     with pytest.raises(ValueError, match="unknown checkpoint format"):
         load(saved)
 
 
 def test_shape_mismatch_with_config(saved):
-    cfg = json.loads((saved / "config.json").read_text())
-    cfg["config"]["hidden"] = [16, 8]
-    (saved / "config.json").write_text(json.dumps(cfg))
+    edit_config(saved, ["config", "hidden"], [16, 8])
     with pytest.raises(ValueError, match="implies"):
         load(saved)
 
 
 def test_tensor_table_mismatch(saved):
-    cfg = json.loads((saved / "config.json").read_text())
-    cfg["tensors"]["input_mean"] = [3]
-    (saved / "config.json").write_text(json.dumps(cfg))
+    edit_config(saved, ["tensors", "input_mean"], [3])
     with pytest.raises(ValueError, match="input_mean"):
         load(saved)
 
@@ -97,17 +101,13 @@ def test_unknown_method_and_wrong_class(saved):
         from tldr_gym.meta.maml import MAML
 
         MAML.load(saved)
-    cfg = json.loads((saved / "config.json").read_text())
-    cfg["method"] = "reptile"
-    (saved / "config.json").write_text(json.dumps(cfg))
+    edit_config(saved, ["method"], "reptile")
     with pytest.raises(ValueError, match="valid methods"):
         load(saved)
 
 
 def test_unknown_config_field(saved):
-    cfg = json.loads((saved / "config.json").read_text())
-    cfg["config"]["bogus"] = 1
-    (saved / "config.json").write_text(json.dumps(cfg))
+    edit_config(saved, ["config", "bogus"], 1)
     with pytest.raises(ValueError, match="bogus"):
         TLDR.load(saved)
 

@@ -247,15 +247,12 @@ class TLDR(MetaLearner):
 
     def _combine(self, out, accelerations):
         """``G_0 + sum_j a_j G_j`` from the network's output (n, blocks * w) and the standardised
-        accelerations (n, k): (n, w). Works on torch tensors and NumPy arrays alike."""
-        k = self.config.acceleration_inputs
-        if k == 0:
+        accelerations (n, k): (n, w). Works on torch tensors and NumPy arrays alike;
+        :meth:`_columns_t` is the same sum features-major."""
+        if self.config.acceleration_inputs == 0:
             return out
-        width = out.shape[-1] // self._blocks
-        cols = out[:, :width]
-        for j in range(k):
-            cols = cols + accelerations[:, j : j + 1] * out[:, (j + 1) * width : (j + 2) * width]
-        return cols
+        out = out.reshape(out.shape[0], self._blocks, -1)
+        return out[:, 0] + (accelerations[:, :, None] * out[:, 1:]).sum(1)
 
     def _torch_columns(self, params: dict[str, torch.Tensor], x: torch.Tensor) -> torch.Tensor:
         lead, d = x.shape[:-1], self._net_inputs
@@ -264,18 +261,21 @@ class TLDR(MetaLearner):
         return self.output_scale * out.reshape(*lead, self.n_outputs, self._n_columns(self.rank))
 
     def _numpy_net(self) -> NumpyMLP:
+        """The NumPy copy of the network on the non-acceleration inputs (cached; the
+        accelerations' standardisation is cached beside it in ``_np_accel``)."""
         if self._np is None:
             d = self._net_inputs
-            self._np = NumpyMLP(self.params, self.config.activation, self.input_mean.numpy()[:d],
-                                self.input_std.numpy()[:d])
+            mean, std = self.input_mean.numpy().astype(np.float64), self.input_std.numpy().astype(np.float64)
+            self._np = NumpyMLP(self.params, self.config.activation, mean[:d], std[:d])
+            self._np_accel = (mean[d:], 1.0 / std[d:])
         return self._np
 
     def _np_columns(self, x: np.ndarray) -> np.ndarray:
         d = self._net_inputs
         out = self._numpy_net()(x[:, :d])
         if self.config.acceleration_inputs:
-            mean, std = self.input_mean.numpy()[d:], self.input_std.numpy()[d:]
-            out = self._combine(out, (x[:, d:] - mean) / std)
+            mean, inv_std = self._np_accel
+            out = self._combine(out, (x[:, d:] - mean) * inv_std)
         return (out * self.output_scale).reshape(x.shape[0], self.n_outputs, self._n_columns(self.rank))
 
     def features(self, x: np.ndarray) -> np.ndarray:
@@ -457,12 +457,13 @@ class TLDR(MetaLearner):
         if bias is not None:
             pred = pred + bias
         resid2 = (Ynt - pred) ** 2
-        mse = resid2.mean() if Mwt is None else (resid2 * Mwt).sum()  # relative MSE
+
+        def mean_over_rows(a: torch.Tensor) -> torch.Tensor:
+            return a.mean() if Mwt is None else (a * Mwt).sum()
+
+        mse = mean_over_rows(resid2)  # relative MSE
         sq = mse * self.output_scale**2
-        loss = mse
-        if row_weights is not None:
-            weighted = resid2 * row_weights
-            loss = weighted.mean() if Mwt is None else (weighted * Mwt).sum()
+        loss = mse if row_weights is None else mean_over_rows(resid2 * row_weights)
         if wd > 0 and self.config.inner == "adam" and not project:
             loss = loss + wd * (W**2).sum(-1).mean()
         if self._head_decay > 0:
