@@ -67,7 +67,7 @@ def main() -> None:
         ck = args.checkpoints / env_id.split("/")[-1] if args.checkpoints else None
         if ck is None or not (ck / "tldr").exists():
             from tldr_gym.meta import make_learner
-            from tldr_gym.meta.data import env_tasks
+            from tldr_gym.evaluation.data import env_tasks
 
             tasks = env_tasks(env_id, 6, 100, seed=0, rows="both")
             learner = make_learner("tldr", tasks[0].x.shape[1], tasks[0].y.shape[1], env.unwrapped.system.rank,

@@ -48,7 +48,7 @@ def test_tldr_path_with_exact_features_tracks_like_the_oracle(env_id):
 def tiny_checkpoints(tmp_path_factory):
     """Tiny TLDR, MAML and CoDA checkpoints for the pendulum (a few optimiser steps each)."""
     from tldr_gym.meta import make_learner
-    from tldr_gym.meta.data import env_tasks
+    from tldr_gym.evaluation.data import env_tasks
 
     root = tmp_path_factory.mktemp("ck")
     tasks = env_tasks("tldr_gym/Pendulum-v0", 4, 60, seed=0, rows="both")
@@ -86,7 +86,7 @@ def test_adaptive_controller_default_shots_are_twice_the_true_rank():
     K = 2r shots, r the env's true rank."""
     from tldr_gym.controllers import adaptive_controller
     from tldr_gym.meta import make_learner
-    from tldr_gym.meta.data import env_tasks
+    from tldr_gym.evaluation.data import env_tasks
 
     tasks = env_tasks("tldr_gym/Pendulum-v0", 3, 40, seed=0, rows="both")
     learner = make_learner("tldr", 4, 1, 5, steps=20).meta_train(tasks)

@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from tldr_gym.evaluation.suite import ENV_BUDGETS, SuiteConfig, env_config, load_training_data, run_suite
+from tldr_gym.evaluation.data import load_training_data
+from tldr_gym.evaluation.suite import ENV_BUDGETS, SuiteConfig, env_config, run_suite
 
 
 def test_env_budgets_override_only_their_env():
@@ -47,7 +48,8 @@ def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_
     import gymnasium as gym
     import numpy as np
 
-    from tldr_gym.evaluation.suite import closed_loop_tasks, data_spec, off_manifold_labels
+    from tldr_gym.evaluation.data import closed_loop_tasks, off_manifold_labels
+    from tldr_gym.evaluation.suite import data_spec
 
     env = gym.make("tldr_gym/Acrobot-v0", split="train")
     env.reset(seed=3)

@@ -16,6 +16,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from tldr_gym.evaluation.data import collect_training_data, load_training_data
+
 SUITE_ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "maml", "coda", "sac")
 META_METHODS = ("tldr", "maml", "coda")
@@ -41,7 +43,7 @@ class SuiteConfig:
     data: str = "closed_loop"
     """meta-training rollouts: "closed_loop" (nominal computed torque tracking the env's seeded
     references plus a small multisine torque perturbation: the states the controllers visit) or
-    "multisine" (open-loop multisine torques, :func:`tldr_gym.meta.data.env_tasks`)"""
+    "multisine" (open-loop multisine torques, :func:`tldr_gym.evaluation.data.env_tasks`)"""
     perturbation: float = 0.05
     """closed-loop data: multisine perturbation amplitude as a fraction of the torque limits"""
     off_manifold: float = 1.0
@@ -155,111 +157,9 @@ def data_spec(cfg: SuiteConfig, env_id: str) -> dict[str, Any]:
     return spec
 
 
-def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
-    """Collect one env's meta-training tasks once (a joblib job) and save them as ``.npz``:
-    every learner of the env trains on the same file. Reused when ``spec`` is unchanged."""
-    import numpy as np
-
-    from tldr_gym.meta.data import env_tasks
-
-    target = Path(path)
-    spec_file = target.with_suffix(".json")
-    if target.exists() and spec_file.exists() and json.loads(spec_file.read_text()) == json.loads(json.dumps(spec)):
-        return {"env_id": spec["env_id"], "method": "data", "wall_time": 0.0}
-    t0 = time.perf_counter()
-    if spec["source"] == "closed_loop":
-        tasks = closed_loop_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"],
-                                  spec["perturbation"], spec.get("off_manifold", 0.0))
-    else:
-        tasks = env_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"], split="train",
-                          rows=spec["rows"])
-    k = spec["subsample"]
-    arrays = {}
-    for i, t in enumerate(tasks):
-        arrays[f"x{i}"], arrays[f"y{i}"], arrays[f"w{i}"] = t.x[::k], t.y[::k], t.true_weights
-    target.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(target, **arrays)
-    spec_file.write_text(json.dumps(spec, indent=1))
-    return {"env_id": spec["env_id"], "method": "data", "wall_time": time.perf_counter() - t0}
-
-
-def load_training_data(path: str | Path) -> list:
-    import numpy as np
-
-    from tldr_gym.meta.base import TaskData
-
-    with np.load(path) as f:
-        n = sum(1 for key in f.files if key.startswith("x"))
-        return [TaskData(f[f"x{i}"], f[f"y{i}"], f[f"w{i}"]) for i in range(n)]
-
-
 def _done(directory: Path, spec: dict[str, Any], marker: str) -> bool:
     f = directory / "suite_spec.json"
     return (directory / marker).exists() and f.exists() and json.loads(f.read_text()) == json.loads(json.dumps(spec))
-
-
-def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
-                      perturbation: float = 0.05, off_manifold: float = 0.0) -> list:
-    """Training tasks from the control regime: the nominal computed-torque controller tracks each
-    train-split episode's seeded reference while a multisine torque of ``perturbation`` x the
-    limits excites the dynamics. ``x`` = ``info["model_input"]``, ``y`` = ``info["joint_torque"]``
-    (both rows; the acrobot's passive row is 0), ``true_weights`` the env's.
-
-    ``off_manifold > 0`` appends, per task, the same states at accelerations perturbed by
-    ``off_manifold`` x the task's acceleration spread, labelled by :func:`off_manifold_labels`."""
-    import gymnasium as gym
-    import numpy as np
-
-    import tldr_gym  # noqa: F401
-    from tldr_gym.controllers.baselines import classical_controller
-    from tldr_gym.meta.base import TaskData
-    from tldr_gym.meta.data import Multisine
-
-    env = gym.make(env_id, split="train")
-    ctrl = classical_controller("nominal", env)
-    limits = np.asarray(env.unwrapped.torque_limits, dtype=np.float64)
-    rng = np.random.default_rng(seed)
-    tasks = []
-    for _ in range(n_tasks):
-        obs, info = env.reset(seed=int(rng.integers(2**31)))
-        ctrl.reset()
-        torque = Multisine(amplitude=perturbation).sample(rng, limits)
-        xs, ys = [], []
-        for t in range(steps_per_task):
-            action = np.clip(ctrl.act_observation(obs) + torque(t * env.unwrapped.dt), -limits, limits)
-            obs, _, _, truncated, info = env.step(action)
-            if info["diverged"]:
-                break
-            xs.append(info["model_input"])
-            ys.append(info["joint_torque"])
-            if truncated:
-                break
-        x, y = np.array(xs), np.array(ys)
-        if off_manifold > 0:
-            xp, yp = off_manifold_labels(env.unwrapped, x, off_manifold, rng)
-            # two equal blocks: every k-th row keeps both kinds evenly for any k
-            x, y = np.concatenate([x, xp]), np.concatenate([y, yp])
-        tasks.append(TaskData(x, y, np.asarray(info["true_weights"]).copy(), info["params"]))
-    env.close()
-    return tasks
-
-
-def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any) -> tuple[Any, Any]:
-    """The states of model inputs ``x`` (N, 4n) at accelerations perturbed by ``scale`` x their
-    per-joint standard deviation, and the generalised forces MuJoCo's ``mj_inverse`` gives there
-    (every joint, the passive ones too) at the env's current parameters."""
-    import mujoco
-    import numpy as np
-
-    from tldr_gym.envs.simulation import inverse_dynamics
-
-    n = env.n_dof
-    q = np.arctan2(x[:, :n], x[:, n : 2 * n])
-    qd, qdd = x[:, 2 * n : 3 * n], x[:, 3 * n :]
-    qdd_new = qdd + scale * qdd.std(axis=0) * rng.standard_normal(qdd.shape)
-    scratch = mujoco.MjData(env.model)
-    y = np.array([inverse_dynamics(env.model, scratch, a, b, c) for a, b, c in zip(q, qd, qdd_new)])
-    return np.concatenate([x[:, : 3 * n], qdd_new], axis=1), y
 
 
 def train_learner(spec: dict[str, Any], directory: str, data_path: str) -> dict[str, Any]:

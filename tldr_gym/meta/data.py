@@ -1,4 +1,4 @@
-"""Task datasets: closed-form systems on grids, and rollouts of the envs under multisine torques.
+"""Task datasets of the closed-form systems on grids (env rollouts: :mod:`tldr_gym.evaluation.data`).
 
 Inputs follow the paper: the dipole's position, or ``(sin q, cos q, q', q'')`` per joint for the
 dynamical systems; targets are the potential or the joint torques. The acrobot's target is the
@@ -115,89 +115,6 @@ def grid_tasks(
     return tasks
 
 
-@dataclass(frozen=True)
-class Multisine:
-    """An exciting open-loop policy: per actuated joint a sum of sinusoids with random
-    frequencies and phases, its amplitude a fraction of the torque limit."""
-
-    n_components: int = 5
-    """sinusoids per joint"""
-    min_frequency: float = 0.2
-    """lowest frequency (Hz)"""
-    max_frequency: float = 2.0
-    """highest frequency (Hz)"""
-    amplitude: float = 0.5
-    """peak torque as a fraction of the limit"""
-
-    def sample(self, rng: np.random.Generator, limits: np.ndarray):
-        k = (len(limits), self.n_components)
-        omega = 2 * np.pi * rng.uniform(self.min_frequency, self.max_frequency, size=k)
-        phase = rng.uniform(0, 2 * np.pi, size=k)
-        weights = rng.dirichlet(np.ones(self.n_components), size=len(limits))
-        amp = self.amplitude * limits[:, None] * weights
-
-        def torque(t: float) -> np.ndarray:
-            return np.sum(amp * np.sin(omega * t + phase), axis=1)
-
-        return torque
-
-
-def env_tasks(
-    env_id: str,
-    n_tasks: int,
-    steps_per_task: int,
-    seed: int,
-    split: str = "train",
-    rows: str = "elbow",
-    policy: Multisine | None = None,
-) -> list[TaskData]:
-    """Rollouts of a tldr-gym env under seeded multisine torques, one task per episode.
-
-    ``x`` is ``info["model_input"]`` and ``y`` the joint torques (the Acrobot's elbow torque
-    for ``rows="elbow"``, both rows, the passive one 0, for ``rows="both"``). Diverged
-    transitions are skipped and the episode restarts with the same parameters. ``true_weights``
-    matches ``y``: ``V*(x) w* = y`` with ``V*`` the env's system (or the elbow row of it).
-    """
-    from tldr_gym.envs import env_class
-
-    cls = env_class(env_id)
-    check_split(split)
-    if rows not in ROWS:
-        raise ValueError(f"rows must be one of {', '.join(ROWS)}, got {rows!r}")
-    for name, v in (("n_tasks", n_tasks), ("steps_per_task", steps_per_task)):
-        if not (isinstance(v, (int, np.integer)) and v >= 1):
-            raise ValueError(f"{name} = {v!r} is invalid; valid range is integers >= 1")
-    policy = policy or Multisine()
-    env = cls(split=split)
-    elbow_only = rows == "elbow" and env_id.endswith("Acrobot-v0")
-    elbow = acrobot(damping=True, gravity=env.gravity, rows="elbow") if elbow_only else None
-    rng = np.random.default_rng(seed)
-    tasks = []
-    try:
-        for t in range(n_tasks):
-            _, info = env.reset(seed=int(rng.integers(2**31)))
-            params = info["params"]
-            torque = policy.sample(rng, np.asarray(env.torque_limits, dtype=np.float64))
-            xs, ys = [], []
-            time, restarts = 0.0, 0
-            while len(xs) < steps_per_task:
-                _, _, _, truncated, info = env.step(torque(time))
-                time += env.dt
-                if info["diverged"]:
-                    restarts += 1
-                    if restarts > 10 * steps_per_task:
-                        raise RuntimeError(f"{env_id}: the rollout of task {t} keeps diverging")
-                    env.reset(seed=int(rng.integers(2**31)), options={"params": params.as_dict()})
-                    continue
-                xs.append(info["model_input"])
-                ys.append(info["joint_torque"][1:2] if elbow_only else info["joint_torque"])
-            w = elbow.weights(params) if elbow is not None else info["true_weights"]
-            tasks.append(TaskData(np.array(xs), np.array(ys), np.asarray(w, dtype=np.float64).copy(), params))
-    finally:
-        env.close()
-    return tasks
-
-
 def relative_mse(pred: np.ndarray, y: np.ndarray) -> float:
     """MSE divided by the mean squared target."""
     y = np.asarray(y, dtype=np.float64)
@@ -217,10 +134,8 @@ def system_dims(system: TaskLinearSystem) -> tuple[int, int, int]:
 __all__: Sequence[str] = [
     "DEFAULT_TEST_TASKS",
     "DEFAULT_TRAIN_TASKS",
-    "Multisine",
-    "StateBox",
+        "StateBox",
     "draw_shots",
-    "env_tasks",
     "experiment_system",
     "grid_tasks",
     "relative_mse",

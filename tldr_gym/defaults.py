@@ -1,0 +1,38 @@
+"""The one source of the control defaults shared by the library, the CLI, the harness and the suite.
+
+Every function or config that takes one of these takes its default from :data:`DEFAULTS`, and the
+CLI's ``--help`` prints them from here; ``tests/test_defaults.py`` checks that they agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ControlDefaults:
+    """Defaults of online adaptation and of the tracking controllers."""
+
+    shots_per_rank: float = 1.0
+    """adaptation shots K = max(1, round(shots_per_rank x r)), r the env's true rank: K = r, the
+    paper's "about r samples" """
+    bandwidth: float = 5.0
+    """closed-loop bandwidth of the tracking error dynamics (rad/s)"""
+    forgetting: float = 0.995
+    """RLS forgetting factor lambda in (0, 1]"""
+    gravity: float = 9.81
+    """gravitational acceleration of the envs and their closed-form systems (m/s^2)"""
+    readapt_every: int = 100
+    """gradient learners (MAML, ANIL, CoDA) adapt again every this many transitions"""
+    window: int = 50
+    """... on the latest max(window, K) transitions"""
+    seed: int = 0
+    """seed of training data, learners and RL policies"""
+
+
+DEFAULTS = ControlDefaults()
+
+
+def default_shots(rank: int, shots_per_rank: float = DEFAULTS.shots_per_rank) -> int:
+    """K = max(1, round(shots_per_rank x rank))."""
+    return max(1, round(shots_per_rank * int(rank)))

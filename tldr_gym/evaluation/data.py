@@ -1,0 +1,195 @@
+"""Meta-training data collected from the envs: every learner learns from :class:`TaskData`,
+never from an env (``tldr_gym.meta`` imports nothing from ``tldr_gym.envs``).
+
+- :func:`closed_loop_tasks`: the suite's data, nominal computed torque tracking each train-split
+  episode's reference under a small multisine perturbation, plus off-manifold copies labelled
+  by MuJoCo's ``mj_inverse``;
+- :func:`env_tasks`: open-loop multisine rollouts;
+- :func:`collect_training_data` / :func:`load_training_data`: one ``.npz`` per env and data spec.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tldr_gym.meta.base import TaskData
+from tldr_gym.meta.data import ROWS
+from tldr_gym.physics import acrobot
+from tldr_gym.physics.parameters import check_split
+
+
+@dataclass(frozen=True)
+class Multisine:
+    """An exciting open-loop policy: per actuated joint a sum of sinusoids with random
+    frequencies and phases, its amplitude a fraction of the torque limit."""
+
+    n_components: int = 5
+    """sinusoids per joint"""
+    min_frequency: float = 0.2
+    """lowest frequency (Hz)"""
+    max_frequency: float = 2.0
+    """highest frequency (Hz)"""
+    amplitude: float = 0.5
+    """peak torque as a fraction of the limit"""
+
+    def sample(self, rng: np.random.Generator, limits: np.ndarray):
+        k = (len(limits), self.n_components)
+        omega = 2 * np.pi * rng.uniform(self.min_frequency, self.max_frequency, size=k)
+        phase = rng.uniform(0, 2 * np.pi, size=k)
+        weights = rng.dirichlet(np.ones(self.n_components), size=len(limits))
+        amp = self.amplitude * limits[:, None] * weights
+
+        def torque(t: float) -> np.ndarray:
+            return np.sum(amp * np.sin(omega * t + phase), axis=1)
+
+        return torque
+
+
+def env_tasks(
+    env_id: str,
+    n_tasks: int,
+    steps_per_task: int,
+    seed: int,
+    split: str = "train",
+    rows: str = "elbow",
+    policy: Multisine | None = None,
+) -> list[TaskData]:
+    """Rollouts of a tldr-gym env under seeded multisine torques, one task per episode.
+
+    ``x`` is ``info["model_input"]`` and ``y`` the joint torques (the Acrobot's elbow torque
+    for ``rows="elbow"``, both rows, the passive one 0, for ``rows="both"``). Diverged
+    transitions are skipped and the episode restarts with the same parameters. ``true_weights``
+    matches ``y``: ``V*(x) w* = y`` with ``V*`` the env's system (or the elbow row of it).
+    """
+    from tldr_gym.envs import env_class
+
+    cls = env_class(env_id)
+    check_split(split)
+    if rows not in ROWS:
+        raise ValueError(f"rows must be one of {', '.join(ROWS)}, got {rows!r}")
+    for name, v in (("n_tasks", n_tasks), ("steps_per_task", steps_per_task)):
+        if not (isinstance(v, (int, np.integer)) and v >= 1):
+            raise ValueError(f"{name} = {v!r} is invalid; valid range is integers >= 1")
+    policy = policy or Multisine()
+    env = cls(split=split)
+    elbow_only = rows == "elbow" and env_id.endswith("Acrobot-v0")
+    elbow = acrobot(damping=True, gravity=env.gravity, rows="elbow") if elbow_only else None
+    rng = np.random.default_rng(seed)
+    tasks = []
+    try:
+        for t in range(n_tasks):
+            _, info = env.reset(seed=int(rng.integers(2**31)))
+            params = info["params"]
+            torque = policy.sample(rng, np.asarray(env.torque_limits, dtype=np.float64))
+            xs, ys = [], []
+            time, restarts = 0.0, 0
+            while len(xs) < steps_per_task:
+                _, _, _, truncated, info = env.step(torque(time))
+                time += env.dt
+                if info["diverged"]:
+                    restarts += 1
+                    if restarts > 10 * steps_per_task:
+                        raise RuntimeError(f"{env_id}: the rollout of task {t} keeps diverging")
+                    env.reset(seed=int(rng.integers(2**31)), options={"params": params.as_dict()})
+                    continue
+                xs.append(info["model_input"])
+                ys.append(info["joint_torque"][1:2] if elbow_only else info["joint_torque"])
+            w = elbow.weights(params) if elbow is not None else info["true_weights"]
+            tasks.append(TaskData(np.array(xs), np.array(ys), np.asarray(w, dtype=np.float64).copy(), params))
+    finally:
+        env.close()
+    return tasks
+
+
+def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
+    """Collect one env's meta-training tasks once (a joblib job) and save them as ``.npz``:
+    every learner of the env trains on the same file. Reused when ``spec`` is unchanged."""
+    target = Path(path)
+    spec_file = target.with_suffix(".json")
+    if target.exists() and spec_file.exists() and json.loads(spec_file.read_text()) == json.loads(json.dumps(spec)):
+        return {"env_id": spec["env_id"], "method": "data", "wall_time": 0.0}
+    t0 = time.perf_counter()
+    if spec["source"] == "closed_loop":
+        tasks = closed_loop_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"],
+                                  spec["perturbation"], spec.get("off_manifold", 0.0))
+    else:
+        tasks = env_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"], split="train",
+                          rows=spec["rows"])
+    k = spec["subsample"]
+    arrays = {}
+    for i, t in enumerate(tasks):
+        arrays[f"x{i}"], arrays[f"y{i}"], arrays[f"w{i}"] = t.x[::k], t.y[::k], t.true_weights
+    target.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(target, **arrays)
+    spec_file.write_text(json.dumps(spec, indent=1))
+    return {"env_id": spec["env_id"], "method": "data", "wall_time": time.perf_counter() - t0}
+
+
+def load_training_data(path: str | Path) -> list:
+    with np.load(path) as f:
+        n = sum(1 for key in f.files if key.startswith("x"))
+        return [TaskData(f[f"x{i}"], f[f"y{i}"], f[f"w{i}"]) for i in range(n)]
+
+
+def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
+                      perturbation: float = 0.05, off_manifold: float = 0.0) -> list:
+    """Training tasks from the control regime: the nominal computed-torque controller tracks each
+    train-split episode's seeded reference while a multisine torque of ``perturbation`` x the
+    limits excites the dynamics. ``x`` = ``info["model_input"]``, ``y`` = ``info["joint_torque"]``
+    (both rows; the acrobot's passive row is 0), ``true_weights`` the env's.
+
+    ``off_manifold > 0`` appends, per task, the same states at accelerations perturbed by
+    ``off_manifold`` x the task's acceleration spread, labelled by :func:`off_manifold_labels`."""
+    import gymnasium as gym
+    import tldr_gym  # noqa: F401
+    from tldr_gym.controllers.baselines import classical_controller
+
+    env = gym.make(env_id, split="train")
+    ctrl = classical_controller("nominal", env)
+    limits = np.asarray(env.unwrapped.torque_limits, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    tasks = []
+    for _ in range(n_tasks):
+        obs, info = env.reset(seed=int(rng.integers(2**31)))
+        ctrl.reset()
+        torque = Multisine(amplitude=perturbation).sample(rng, limits)
+        xs, ys = [], []
+        for t in range(steps_per_task):
+            action = np.clip(ctrl.act_observation(obs) + torque(t * env.unwrapped.dt), -limits, limits)
+            obs, _, _, truncated, info = env.step(action)
+            if info["diverged"]:
+                break
+            xs.append(info["model_input"])
+            ys.append(info["joint_torque"])
+            if truncated:
+                break
+        x, y = np.array(xs), np.array(ys)
+        if off_manifold > 0:
+            xp, yp = off_manifold_labels(env.unwrapped, x, off_manifold, rng)
+            # two equal blocks: every k-th row keeps both kinds evenly for any k
+            x, y = np.concatenate([x, xp]), np.concatenate([y, yp])
+        tasks.append(TaskData(x, y, np.asarray(info["true_weights"]).copy(), info["params"]))
+    env.close()
+    return tasks
+
+
+def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any) -> tuple[Any, Any]:
+    """The states of model inputs ``x`` (N, 4n) at accelerations perturbed by ``scale`` x their
+    per-joint standard deviation, and the generalised forces MuJoCo's ``mj_inverse`` gives there
+    (every joint, the passive ones too) at the env's current parameters."""
+    import mujoco
+    from tldr_gym.envs.simulation import inverse_dynamics
+
+    n = env.n_dof
+    q = np.arctan2(x[:, :n], x[:, n : 2 * n])
+    qd, qdd = x[:, 2 * n : 3 * n], x[:, 3 * n :]
+    qdd_new = qdd + scale * qdd.std(axis=0) * rng.standard_normal(qdd.shape)
+    scratch = mujoco.MjData(env.model)
+    y = np.array([inverse_dynamics(env.model, scratch, a, b, c) for a, b, c in zip(q, qd, qdd_new)])
+    return np.concatenate([x[:, : 3 * n], qdd_new], axis=1), y
