@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from tldr_gym.cli import main
-from tldr_gym.controllers.baselines import make_controller, run_episode
+from tldr_gym.controllers.baselines import make_controller
+from tldr_gym.evaluation.policy import ControllerPolicy
+from tldr_gym.evaluation.rollout import rollout
 from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.controllers import tldr_model
 
@@ -31,6 +33,12 @@ class TrueFeatureLearner:
         class P:
             weights, covariance, noise_var = self._mu, self._cov, 1e-4
         return P()
+
+def run_episode(env, controller, seed, max_steps=None):
+    """One episode through the package's rollout loop: tracking errors, applied torques, diverged."""
+    ep = rollout(env, ControllerPolicy(controller), seed=seed, max_steps=max_steps)
+    return {"errors": ep["tracking_error"], "torques": ep["applied_torque"], "diverged": ep.diverged}
+
 
 
 @pytest.mark.parametrize("env_id", ["tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0"])

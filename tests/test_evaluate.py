@@ -23,7 +23,7 @@ def small(tmp_path, **kw):
 
 
 def test_tracking_json_schema_table_and_plots(tmp_path):
-    doc = evaluate(small(tmp_path, sweep=[2, 3]))
+    doc = evaluate(small(tmp_path, sweep=[2, 6]))  # next to the main K = r = 3
     out = tmp_path / "ev"
     data = json.loads((out / "tracking.json").read_text())
     assert data["env"] == ENV and data["split"] == "test"

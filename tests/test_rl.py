@@ -15,7 +15,7 @@ def test_train_rl_then_evaluate_on_the_controllers_episodes(tmp_path, algo, caps
     ck = tmp_path / "ck"
     assert main(["train-rl", "--env", "tldr_gym/Pendulum-v0", "--algo", algo, "--steps", "64",
                  "--out", str(ck / algo)]) == 0
-    assert (ck / algo / "model.zip").exists()
+    assert (ck / algo / "policy.safetensors").exists()
     cfg = json.loads((ck / algo / "config.json").read_text())
     assert cfg["steps"] == 64 and cfg["algo"] == algo
     doc = evaluate(EvaluateConfig("tldr_gym/Pendulum-v0", ["oracle", algo], str(tmp_path / "ev"), episodes=1,

@@ -6,56 +6,62 @@ import argparse
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    from tldr_gym.evaluation.names import METHODS  # no heavy imports here
+    from tldr_gym.cli.options import add_field
+    from tldr_gym.envs import env_ids
+    from tldr_gym.evaluation.harness import BACKENDS, EvaluateConfig
+    from tldr_gym.evaluation.methods import method_names
+    from tldr_gym.evaluation.rl import RLConfig
+    from tldr_gym.evaluation.suite import SuiteConfig
+    from tldr_gym.physics.parameters import SPLITS
 
+    E = EvaluateConfig
     p = sub.add_parser("evaluate", help="run control methods on the same seeded episodes and report tracking RMSE")
-    p.add_argument("--env", required=True, help="a registered id, e.g. tldr_gym/TwoLinkArm-v0")
-    p.add_argument("--methods", nargs="+", required=True, metavar="M", help=f"any of: {' '.join(METHODS)}")
-    p.add_argument("--episodes", type=int, default=20, help="seeded episodes per method (default 20)")
-    p.add_argument("--split", default="test", help="parameter split: train, test or ood (default test)")
-    p.add_argument("--shots", type=int, default=None, help="adaptation shots K (default 2r, r the true rank)")
-    p.add_argument("--sweep", type=int, nargs="*", default=[], metavar="K", help="extra K values: the shots sweep")
-    p.add_argument("--out", required=True, help="output directory (rerun to resume)")
-    p.add_argument("--checkpoints", default=None, help="directory holding <method>/ checkpoints (learned, RL)")
-    p.add_argument("--scenario", default="none", help="none, or payload (distal mass x1.5 at half time)")
-    p.add_argument("--bandwidth", type=float, default=5.0, help="error-dynamics bandwidth in rad/s (default 5)")
-    p.add_argument("--forgetting", type=float, default=0.995, help="RLS forgetting factor (default 0.995)")
-    p.add_argument("--seed", type=int, default=None, help="seed of episode 0 (default: fixed per split)")
-    p.add_argument("--jobs", type=int, default=2, help="joblib worker processes (default 2)")
-    p.add_argument("--backend", default="joblib", help="joblib, dask or serial (default joblib)")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
+    add_field(p, E, "env_id", "--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
+    add_field(p, E, "methods", nargs="+", required=True, metavar="M", help=f"any of: {' '.join(method_names())}")
+    add_field(p, E, "episodes")
+    add_field(p, E, "split", help=f"parameter split: {', '.join(SPLITS)} (default test)")
+    add_field(p, E, "shots", type=int, help="adaptation shots K (default K = r, r the env's true rank)")
+    add_field(p, E, "sweep", type=int, nargs="*", metavar="K")
+    add_field(p, E, "out", required=True, help="output directory (rerun to resume)")
+    add_field(p, E, "checkpoints", help="directory holding <method>/ checkpoints (learned and RL methods)")
+    add_field(p, E, "scenario")
+    add_field(p, E, "bandwidth")
+    add_field(p, E, "forgetting")
+    add_field(p, E, "seed", type=int, help="seed of episode 0 (default: fixed per split)")
+    add_field(p, E, "n_jobs", "--jobs")
+    add_field(p, E, "backend", help=f"{', '.join(BACKENDS)} (default joblib)")
+    add_field(p, E, "scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (trusted clusters only: "
+              "Dask's transport unpickles what it receives)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=evaluate_command)
 
+    R = RLConfig
     p = sub.add_parser("train-rl", help="train a stable-baselines3 SAC or PPO tracking policy with domain randomisation")
-    p.add_argument("--env", required=True, help="a registered id")
-    p.add_argument("--algo", default="sac", help="sac or ppo (default sac)")
-    p.add_argument("--steps", type=int, required=True, help="training env steps")
-    p.add_argument("--out", required=True, help="output directory (model.zip, config.json)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--episode-steps", type=int, default=200, help="training episode length (default 200)")
+    add_field(p, R, "env_id", "--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
+    add_field(p, R, "algo")
+    add_field(p, R, "steps", type=int, required=True)
+    add_field(p, R, "out", required=True, help="output directory (policy.safetensors, config.json)")
+    add_field(p, R, "seed")
+    add_field(p, R, "episode_steps")
     p.set_defaults(func=train_rl_command)
 
+    S = SuiteConfig
     p = sub.add_parser("benchmark", help="the default suite: meta-train or reuse, evaluate every method on every env and split")
-    p.add_argument("--out", default="runs/benchmark", help="output directory (default runs/benchmark; reruns reuse it)")
-    p.add_argument("--episodes", type=int, default=20, help="episodes per method, env and split (default 20)")
-    p.add_argument("--rl-steps", type=int, default=None, help="SAC training steps per env (default: the suite's budget)")
-    p.add_argument("--quick", action="store_true", help="tiny budgets (a smoke test, not a benchmark)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    p.add_argument("--shots-per-rank", type=float, default=1.0,
-                   help="adaptation shots K = f x r, r the true rank (default 1: K = r)")
+    add_field(p, S, "out")
+    add_field(p, S, "episodes")
+    add_field(p, S, "rl_steps", type=int)
+    add_field(p, S, "quick", action="store_true")
+    add_field(p, S, "n_jobs", "--jobs")
+    add_field(p, S, "shots_per_rank")
     p.set_defaults(func=benchmark_command)
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
     from tldr_gym.evaluation import EvaluateConfig, evaluate
 
-    cfg = EvaluateConfig(
-        env_id=args.env, methods=args.methods, out=args.out, episodes=args.episodes, split=args.split,
-        shots=args.shots, sweep=list(args.sweep), scenario=args.scenario, checkpoints=args.checkpoints,
-        bandwidth=args.bandwidth, forgetting=args.forgetting, seed=args.seed, n_jobs=args.jobs,
-        backend=args.backend, scheduler=args.scheduler, progress=not args.no_progress,
-    )
+    from tldr_gym.cli.options import config_kwargs
+
+    cfg = EvaluateConfig(**config_kwargs(args, EvaluateConfig), progress=not args.no_progress)
     doc = evaluate(cfg)
     print(doc["table"])
     print(f"\n{doc['ran']} episodes run, {doc['skipped']} reused; wrote {args.out}/tracking.json, tracking.md, "
@@ -66,15 +72,18 @@ def evaluate_command(args: argparse.Namespace) -> int:
 def train_rl_command(args: argparse.Namespace) -> int:
     from tldr_gym.evaluation.rl import RLConfig, train_rl
 
-    meta = train_rl(RLConfig(args.env, args.algo, args.steps, args.out, args.seed, args.episode_steps))
-    print(f"trained {args.algo} on {args.env} for {args.steps} steps in {meta['wall_time']:.1f} s "
-          f"({meta['steps_per_second']:.0f} steps/s); wrote {args.out}/model.zip")
+    from tldr_gym.cli.options import config_kwargs
+
+    meta = train_rl(RLConfig(**config_kwargs(args, RLConfig)))
+    print(f"trained {args.algo} on {args.env_id} for {args.steps} steps in {meta['wall_time']:.1f} s "
+          f"({meta['steps_per_second']:.0f} steps/s); wrote {args.out}/policy.safetensors")
     return 0
 
 
 def benchmark_command(args: argparse.Namespace) -> int:
     from tldr_gym.evaluation.suite import SuiteConfig, run_suite
 
-    run_suite(SuiteConfig(out=args.out, episodes=args.episodes, rl_steps=args.rl_steps, quick=args.quick,
-                          n_jobs=args.jobs, shots_per_rank=args.shots_per_rank))
+    from tldr_gym.cli.options import config_kwargs
+
+    run_suite(SuiteConfig(**config_kwargs(args, SuiteConfig)))
     return 0

@@ -5,12 +5,22 @@ from __future__ import annotations
 import argparse
 import json
 
-SYSTEMS = ("dipole", "pendulum", "acrobot", "arm")
-METHODS = ("tldr", "maml", "anil", "coda")
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--system", required=True, choices=SYSTEMS, help="closed-form system")
+def _systems() -> tuple[str, ...]:
+    from tldr_gym.physics import SYSTEM_NAMES
+
+    return SYSTEM_NAMES
+
+
+def _learners() -> tuple[str, ...]:
+    from tldr_gym.meta.registry import learner_names
+
+    return learner_names()
+
+
+def _common(p: argparse.ArgumentParser, system_required: bool = True) -> None:
+    p.add_argument("--system", required=system_required, choices=_systems(), help="closed-form system")
     p.add_argument("--out", required=True, help="output directory (JSON, CSV, PNG, checkpoints, configs)")
     p.add_argument("--seed", type=int, default=0, help="seed of the data and initialisation")
     p.add_argument("--steps", type=int, default=None, help="override the meta-training steps of the presets")
@@ -19,16 +29,24 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("train", help="meta-train one learner on a system's training tasks and write its checkpoint")
-    _common(p)
-    p.add_argument("--method", required=True, choices=METHODS, help="meta-learner")
+    from tldr_gym.envs import env_ids
+
+    p = sub.add_parser("train", help="meta-train one learner, for an env (the benchmark's model) or on a closed-form "
+                       "system's training tasks, and write its checkpoint")
+    _common(p, system_required=False)
+    p.add_argument("--env", default=None, choices=env_ids(), metavar="ID",
+                   help="train exactly the model the benchmark uses for this env (its data and preset): "
+                   f"{', '.join(env_ids())}")
+    p.add_argument("--method", required=True, choices=_learners(), help="meta-learner")
+    p.add_argument("--data", default=None, help="--env: the training-data cache (default OUT/training_data.npz)")
     p.add_argument("--set", nargs="*", default=[], metavar="FIELD=JSON",
-                   help="config overrides, e.g. --set hidden=[16,16] lr=0.003")
+                   help="config overrides, e.g. --set hidden=[16,16] lr=0.003 (--system only: an --env model "
+                   "is the benchmark's)")
     p.set_defaults(func=train)
 
     p = sub.add_parser("fewshot", help="few-shot relative test MSE per method and shots (the paper's Figure 2; Figure 1 for the dipole)")
     _common(p)
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="meta-learners")
+    p.add_argument("--methods", nargs="+", default=list(_learners()), choices=_learners(), help="meta-learners")
     p.add_argument("--shots", nargs="+", type=int, default=[1, 2, 3, 5, 10, 20, 50], help="support-set sizes")
     p.add_argument("--draws", type=int, default=5, help="random support sets per test task and shot count")
     p.add_argument("--set", nargs="*", default=[], metavar="METHOD.FIELD=JSON",
@@ -45,7 +63,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("paper", help="regenerate Figures 1-3 for the dipole and the acrobot into --out")
     p.add_argument("--out", default="docs/results", help="output directory")
-    p.add_argument("--systems", nargs="+", default=["dipole", "acrobot"], choices=SYSTEMS)
+    p.add_argument("--systems", nargs="+", default=["dipole", "acrobot"], choices=_systems())
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")
@@ -74,9 +92,16 @@ def _overrides(items: list[str]) -> dict:
 
 
 def train(args) -> int:
+    if (args.env is None) == (args.system is None):
+        raise ValueError("give exactly one of --env ID (the benchmark's model for an env) and --system S")
     _setup(args)
     from pathlib import Path
 
+    from tldr_gym.evaluation.harness import check_output_dir
+
+    check_output_dir(args.out)
+    if args.env is not None:
+        return train_env(args)
     from tldr_gym.meta import config_class
     from tldr_gym.meta.common import config_from_dict
     from tldr_gym.meta.experiments import learner_config, train_learner
@@ -91,6 +116,26 @@ def train(args) -> int:
     return 0
 
 
+def train_env(args) -> int:
+    import time
+    from pathlib import Path
+
+    from tldr_gym.evaluation.training import train_for_env, training_spec
+
+    if args.set:
+        raise ValueError("--set applies to --system; an --env model is the benchmark's (its preset and data)")
+    if args.steps is not None:
+        raise ValueError("--steps applies to --system; an --env model is the benchmark's (its preset and data)")
+    spec = training_spec(args.env, args.method, seed=args.seed)
+    out = Path(args.out)
+    data = Path(args.data) if args.data else out / "training_data.npz"
+    print(f"training {args.method} for {args.env}: rank {spec['rank']}, config {spec['config']}", flush=True)
+    t0 = time.perf_counter()
+    r = train_for_env(spec, out, data, progress=not args.no_progress)
+    print(f"wrote {out} in {time.perf_counter() - t0:.0f} s (data {r['data_time']:.0f} s, cached in {data})")
+    return 0
+
+
 def fewshot(args) -> int:
     _setup(args)
     from tldr_gym.meta.experiments import FewShotConfig, run_fewshot, summary_lines
@@ -98,8 +143,8 @@ def fewshot(args) -> int:
     per_method: dict = {}
     for key, value in _overrides(args.set).items():
         method, dot, name = key.partition(".")
-        if not dot or method not in METHODS:
-            raise ValueError(f"--set expects METHOD.FIELD=JSON with METHOD in {', '.join(METHODS)}, got {key!r}")
+        if not dot or method not in _learners():
+            raise ValueError(f"--set expects METHOD.FIELD=JSON with METHOD in {', '.join(_learners())}, got {key!r}")
         per_method.setdefault(method, {})[name] = value
     cfg = FewShotConfig(system=args.system, methods=tuple(args.methods), shots=tuple(args.shots),
                         draws=args.draws, seed=args.seed, steps=args.steps, overrides=per_method)

@@ -5,22 +5,22 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-POLICIES = ("random", "pd")  # plus every benchmark method (tldr_gym.evaluation.names.METHODS)
-
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("rollout", help="run one episode and record it as a video (.mp4) or GIF (.gif)")
-    p.add_argument("--env", required=True, help="a registered id, e.g. tldr_gym/Acrobot-v0")
-    from tldr_gym.evaluation.names import METHODS
+    from tldr_gym.defaults import DEFAULTS
+    from tldr_gym.envs import env_ids
+    from tldr_gym.evaluation.methods import method_names
 
-    methods = tuple(dict.fromkeys(POLICIES + METHODS))
-    p.add_argument("--method", default="pd", help=f"the policy: one of {', '.join(methods)} (default pd)")
+    p = sub.add_parser("rollout", help="run one episode and record it as a video (.mp4) or GIF (.gif)")
+    p.add_argument("--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
+    p.add_argument("--method", default="pd", help=f"the policy: one of {', '.join(method_names())} (default pd)")
     p.add_argument("--checkpoint", type=Path, default=None,
-                   help="the method's checkpoint directory (learned methods; model.zip inside for sac/ppo)")
-    p.add_argument("--shots", type=int, default=None, help="adaptation shots K (default 2r)")
-    p.add_argument("--bandwidth", type=float, default=5.0, help="error-dynamics bandwidth, rad/s (default 5)")
+                   help="the method's checkpoint directory (learned and RL methods)")
+    p.add_argument("--shots", type=int, default=None, help="adaptation shots K (default K = r, r the true rank)")
+    p.add_argument("--bandwidth", type=float, default=DEFAULTS.bandwidth,
+                   help=f"error-dynamics bandwidth, rad/s (default {DEFAULTS.bandwidth:g})")
     p.add_argument("--split", default="test", help="parameter split: train, test or ood (default test)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode (default 0)")
     p.add_argument("--steps", type=int, default=None, help="steps to run (default: the full episode)")
     p.add_argument("--video", type=Path, default=None, help="output .mp4 or .gif")
     p.add_argument("--frame-skip", type=int, default=4, help="record every n-th step (default 4: 25 fps)")
@@ -29,106 +29,62 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=rollout_command)
 
 
+def _check_int(name: str, value: int | None, low: int, high: int | None = None) -> None:
+    if value is not None and not (value >= low and (high is None or value <= high)):
+        rng = f"[{low}, {high}]" if high is not None else f">= {low}"
+        raise ValueError(f"{name} = {value} is invalid; valid range is integers {rng}")
+
+
 def rollout_command(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from tldr_gym.envs import env_class
-    from tldr_gym.physics.parameters import check_split
-
-    from tldr_gym.evaluation.names import LEARNED_METHODS, METHODS, RL_METHODS
-
-    env_class(args.env)
-    check_split(args.split)
-    methods = tuple(dict.fromkeys(POLICIES + METHODS))
-    if args.method not in methods:
-        raise ValueError(f"unknown method {args.method!r}; valid methods are {', '.join(methods)}")
-    if args.method in LEARNED_METHODS + RL_METHODS and args.checkpoint is None:
-        raise ValueError(f"method {args.method!r} needs --checkpoint DIR")
-    if args.video is not None and args.video.suffix.lower() not in (".mp4", ".gif"):
-        raise ValueError(f"--video must end in .mp4 or .gif, got {str(args.video)!r}")
-    if args.frame_skip < 1 or args.size < 16:
-        raise ValueError(f"need --frame-skip >= 1 and --size >= 16, got {args.frame_skip} and {args.size}")
-
-    controller = None
-    if args.method not in ("random", "pd"):
-        shots = args.shots if args.shots is not None else 2 * env_class(args.env).make_system(9.81).rank
-        controller = (shots, args.checkpoint, args.bandwidth)
-    result = run_episode(args.env, args.method, args.split, args.seed, args.steps, args.video is not None,
-                         args.frame_skip, args.size, controller)
-    rmse = float(np.sqrt(np.mean(result["tracking_error"] ** 2)))
-    print(f"{args.env} {args.method} split={args.split} seed={args.seed}: {len(result['time'])} steps, "
-          f"tracking RMSE {rmse:.4f} rad, return {result['return']:.2f}")
-    if args.video is not None:
-        write_video(args.video, result["frames"], fps=max(1, round(100 / args.frame_skip)))
-        print(f"wrote {args.video}")
-    if args.plot is not None:
-        plot_tracking(args.plot, result, title=f"{args.env} ({args.method})")
-        print(f"wrote {args.plot}")
-    return 0
-
-
-def pd_gains(env) -> tuple[float, float]:
-    """PD gains with a 3 rad/s closed-loop bandwidth at the nominal pivot inertia."""
-    system = env.unwrapped.system
-    inertia = float(system.mass_matrix(system.distribution.mean(), [0.0] * env.unwrapped.n_dof)[..., -1, -1])
-    omega = 3.0
-    return inertia * omega**2, inertia * 2 * omega
-
-
-def run_episode(env_id, method, split, seed, steps, record, frame_skip=4, size=320, controller=None):
     import gymnasium as gym
     import numpy as np
 
-    from tldr_gym.envs import state_from_observation
+    from tldr_gym.envs import env_spec
+    from tldr_gym.evaluation.harness import check_output_dir
+    from tldr_gym.evaluation.methods import check_checkpoint, get_method, make_policy
+    from tldr_gym.evaluation.rollout import rollout
+    from tldr_gym.physics.parameters import check_split
 
-    env = gym.make(env_id, split=split, render_mode="rgb_array" if record else None, width=size, height=size)
-    obs, info = env.reset(seed=seed)
-    u = env.unwrapped
-    rng = np.random.default_rng(seed)
-    limits = np.asarray(u.torque_limits)
-    tracked, actuated = list(u.tracked_joints), list(u.system.actuated)
-    kp, kd = pd_gains(env)
-    policy = None
-    if controller is not None:  # a benchmark method (tldr_gym.evaluation.methods)
-        from tldr_gym.evaluation.methods import make_policy
+    spec = env_spec(args.env)
+    check_split(args.split)
+    method = get_method(args.method)
+    _check_int("--steps", args.steps, 1)
+    _check_int("--shots", args.shots, 1, 999)
+    _check_int("--seed", args.seed, 0, 2**31 - 1)
+    _check_int("--frame-skip", args.frame_skip, 1)
+    _check_int("--size", args.size, 16, 4096)
+    if not (args.bandwidth > 0 and np.isfinite(args.bandwidth)):
+        raise ValueError(f"--bandwidth = {args.bandwidth} is invalid; valid range is (0, inf) rad/s")
+    if method.needs == "checkpoint" and args.checkpoint is None:
+        raise ValueError(f"method {args.method!r} needs --checkpoint DIR")
+    check_checkpoint(args.method, args.env, checkpoint=args.checkpoint)
+    for path, suffixes in ((args.video, (".mp4", ".gif")), (args.plot, (".png",))):
+        if path is not None:
+            if path.suffix.lower() not in suffixes:
+                raise ValueError(f"{path} must end in {' or '.join(suffixes)}")
+            check_output_dir(path.parent)
 
-        shots, checkpoint, bandwidth = controller
-        policy = make_policy(method, env, shots, bandwidth=bandwidth, checkpoint=checkpoint)
-        policy.reset(info)
-    frames, times, states, refs, errors, total = [], [], [], [], [], 0.0
-    n_steps = steps if steps is not None else env.spec.max_episode_steps
-    for k in range(n_steps):
-        if record and k % frame_skip == 0:
-            frames.append(env.render())
-        if policy is not None:
-            action = policy.act(obs)
-        elif method == "random":
-            action = rng.uniform(-limits, limits)
-        else:
-            q, qd = state_from_observation(obs, u.n_dof)
-            ref = obs[3 * u.n_dof :].reshape(3, -1)
-            tau = np.zeros(u.n_dof)
-            tau[tracked] = kp * (ref[0] - q[tracked]) + kd * (ref[1] - qd[tracked])
-            action = tau[actuated]
-        obs, reward, terminated, truncated, info = env.step(action)
-        if policy is not None:
-            policy.observe(info)
-        total += reward
-        times.append(info["time"])
-        states.append(u.state[0][tracked])
-        refs.append(info["reference"][0])
-        errors.append(info["tracking_error"])
-        if terminated or truncated:
-            break
+    record = args.video is not None
+    env = gym.make(args.env, split=args.split, render_mode="rgb_array" if record else None,
+                   width=args.size, height=args.size)
+    policy = make_policy(args.method, env, args.shots, bandwidth=args.bandwidth, checkpoint=args.checkpoint,
+                         seed=args.seed)
+    ep = rollout(env, policy, seed=args.seed, max_steps=args.steps, record=("tracking_error", "reference", "time"),
+                 render_every=args.frame_skip if record else 0, record_states=True)
     env.close()
-    return {
-        "frames": frames,
-        "time": np.array(times),
-        "state": np.array(states),
-        "reference": np.array(refs),
-        "tracking_error": np.array(errors),
-        "return": total,
-    }
+    rmse = float(np.sqrt(np.mean(ep["tracking_error"] ** 2)))
+    print(f"{args.env} {args.method} split={args.split} seed={args.seed}: {ep.steps} steps, "
+          f"tracking RMSE {rmse:.4f} rad, return {ep.rewards.sum():.2f}")
+    if record:
+        write_video(args.video, ep.frames, fps=max(1, round(100 / args.frame_skip)))
+        print(f"wrote {args.video}")
+    if args.plot is not None:
+        assert ep.states is not None
+        tracked = list(spec.tracked_joints)
+        plot_tracking(args.plot, ep["time"], ep["reference"][:, 0, :], ep.states[:, tracked],
+                      [spec.joint_names[j] for j in tracked], title=f"{args.env} ({args.method})")
+        print(f"wrote {args.plot}")
+    return 0
 
 
 def write_video(path: Path, frames, fps: int) -> None:
@@ -141,18 +97,19 @@ def write_video(path: Path, frames, fps: int) -> None:
         imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
 
 
-def plot_tracking(path: Path, result, title: str) -> None:
+def plot_tracking(path: Path, time, reference, state, joint_names, title: str) -> None:
+    """Reference and joint angle over time, one panel per tracked joint (named as a person would)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = result["state"].shape[1]
+    n = state.shape[1]
     fig, axes = plt.subplots(n, 1, figsize=(7, 2.4 * n), sharex=True, squeeze=False)
     for j, ax in enumerate(axes[:, 0]):
-        ax.plot(result["time"], result["reference"][:, j], "k--", label="reference")
-        ax.plot(result["time"], result["state"][:, j], label="joint angle")
-        ax.set_ylabel(f"tracked joint {j + 1} (rad)")
+        ax.plot(time, reference[:, j], "k--", label="reference")
+        ax.plot(time, state[:, j], label="joint angle")
+        ax.set_ylabel(f"{joint_names[j]} angle (rad)")
     axes[0, 0].set_title(title)
     axes[0, 0].legend(loc="upper right")
     axes[-1, 0].set_xlabel("time (s)")

@@ -56,8 +56,8 @@ class OnlineModel(ABC):
     def predictor(self) -> Predictor:
         """The model to use for the next control step."""
 
-    def reset(self) -> None:
-        """Forget the episode: back to the prior."""
+    def reset(self, info: Mapping[str, Any] | None = None) -> None:
+        """Forget the episode: back to the prior (``info``: the env's reset info)."""
 
     def observe(self, x: np.ndarray, y: np.ndarray, info: Mapping[str, Any] | None = None) -> None:
         """Record one transition: input ``x`` (d,) and the torques ``y`` (m,) it took."""
@@ -89,11 +89,12 @@ class TrueModel(OnlineModel):
     def predictor(self) -> Predictor:
         return self._model
 
-    def reset(self) -> None:
-        self._model.weights = self._initial.copy()
-
-    def set_weights(self, weights: np.ndarray) -> None:
-        self._model.weights = np.array(weights, dtype=np.float64)
+    def reset(self, info: Mapping[str, Any] | None = None) -> None:
+        """The episode's true weights from the reset ``info`` (the initial ones without it)."""
+        if info is not None and "true_weights" in info:
+            self._model.weights = np.array(info["true_weights"], dtype=np.float64)
+        else:
+            self._model.weights = self._initial.copy()
 
     def observe(self, x, y, info=None) -> None:
         if info is not None and "true_weights" in info:
@@ -179,7 +180,7 @@ class LinearRLSModel(OnlineModel):
         """The current weight covariance (N^-2 m^-2 scaled back to ``noise_var`` units)."""
         return self._p * self.noise_var
 
-    def reset(self) -> None:
+    def reset(self, info: Mapping[str, Any] | None = None) -> None:
         self._model.weights = self.prior_weights.copy()
         self._p = self._p_prior.copy()
         self._xs: list[np.ndarray] = []
@@ -304,7 +305,7 @@ class GradientModel(OnlineModel):
     def adapted(self) -> bool:
         return self._adapted
 
-    def reset(self) -> None:
+    def reset(self, info: Mapping[str, Any] | None = None) -> None:
         self._current = self._prior
         self._buffer: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=max(self.window, self.shots))
         self._seen = 0

@@ -17,6 +17,7 @@ import numpy as np
 from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel
 from tldr_gym.controllers.models import LinearModel
 from tldr_gym.controllers.tracking import TrackingController
+from tldr_gym.defaults import DEFAULTS, default_shots
 
 CLASSICAL_METHODS = ("oracle", "nominal", "pd", "regressor")
 
@@ -32,12 +33,8 @@ def weight_prior(system: Any, n_samples: int = 2000, seed: int = 0) -> tuple[np.
     return ws.mean(axis=0), np.cov(ws, rowvar=False)
 
 
-def default_shots(rank: int) -> int:
-    """K = 2r."""
-    return 2 * int(rank)
-
-
-def make_controller(env: Any, model: OnlineModel | None, bandwidth: float = 10.0, **kwargs: Any) -> TrackingController:
+def make_controller(env: Any, model: OnlineModel | None, bandwidth: float = DEFAULTS.bandwidth,
+                    **kwargs: Any) -> TrackingController:
     """A :class:`TrackingController` for a tldr-gym env and an online model."""
     base = unwrapped(env)
     kwargs.setdefault("sample_time", getattr(base, "dt", None))
@@ -50,11 +47,12 @@ def classical_controller(
     method: str,
     env: Any,
     shots: int | None = None,
-    forgetting: float = 0.995,
-    bandwidth: float = 10.0,
+    forgetting: float = DEFAULTS.forgetting,
+    bandwidth: float = DEFAULTS.bandwidth,
 ) -> TrackingController:
-    """The controller of one of :data:`CLASSICAL_METHODS` for ``env`` (reset before each episode;
-    the oracle reads the true weights from each step's ``info``)."""
+    """The controller of one of :data:`CLASSICAL_METHODS` for ``env`` (reset it with the env's
+    reset ``info`` before each episode: the oracle reads the episode's true weights there and
+    follows them through every step's ``info``). ``shots`` defaults to K = r."""
     base = unwrapped(env)
     system = base.system
     if method not in CLASSICAL_METHODS:
@@ -78,30 +76,3 @@ def classical_controller(
             forgetting=forgetting,
         )
     return make_controller(env, model, bandwidth)
-
-
-def run_episode(env: Any, controller: TrackingController, seed: int, options: dict | None = None,
-                max_steps: int | None = None) -> dict[str, np.ndarray]:
-    """Run one episode; returns the per-step tracking errors, applied torques and diverged flag.
-
-    The oracle's true model is set from the env's true weights after the reset.
-    """
-    obs, info = env.reset(seed=seed, options=options)
-    controller.reset()
-    if isinstance(controller.model, TrueModel):
-        controller.model.set_weights(info["true_weights"])
-    errors, torques = [], []
-    diverged = False
-    n = max_steps if max_steps is not None else 10**9
-    for _ in range(n):
-        q, qd = unwrapped(env).state
-        tau = controller.act(q, qd, info["reference"])
-        obs, _, terminated, truncated, info = env.step(tau)
-        controller.observe(info)
-        errors.append(info["tracking_error"])
-        torques.append(info["applied_torque"])
-        if info.get("diverged"):
-            diverged = True
-        if terminated or truncated:
-            break
-    return {"errors": np.array(errors), "torques": np.array(torques), "diverged": np.array(diverged)}

@@ -23,16 +23,53 @@ ever reaches the env.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from tldr_gym.controllers.adaptation import OnlineModel
 from tldr_gym.controllers.gains import Gains, design_gains
+from tldr_gym.defaults import DEFAULTS
 from tldr_gym.physics.system import DynamicalSystem
 
-LAWS = ("computed_torque", "pfl", "pd")
+
+@dataclass(frozen=True)
+class ControlLaw:
+    """A registered tracking law: which chains it applies to and the torque it computes.
+
+    ``torque(controller, q, qd, v)`` returns the actuated joints' torques for the commanded
+    acceleration ``v`` of the tracked joints, or None when the model gives nothing usable (the
+    controller then applies PD for that step and counts a fallback)."""
+
+    name: str
+    needs_model: bool
+    check: Callable[["TrackingController"], None]
+    """raises ValueError when the law cannot drive the controller's chain"""
+    torque: Callable[["TrackingController", np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
+    description: str = ""
+
+
+#: name -> control law, in registration order (:func:`register_law`)
+LAWS: dict[str, ControlLaw] = {}
+
+
+def register_law(law: ControlLaw) -> ControlLaw:
+    if law.name in LAWS:
+        raise ValueError(f"control law {law.name!r} is already registered")
+    LAWS[law.name] = law
+    return law
+
+
+def law_names() -> tuple[str, ...]:
+    return tuple(LAWS)
+
+
+def get_law(name: str) -> ControlLaw:
+    if name not in LAWS:
+        raise ValueError(f"unknown control law {name!r}; valid laws are {', '.join(LAWS)}")
+    return LAWS[name]
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -88,7 +125,7 @@ class TrackingController:
         tracked_joints: Sequence[int],
         torque_limits: Sequence[float],
         gains: Gains | None = None,
-        bandwidth: float = 10.0,
+        bandwidth: float = DEFAULTS.bandwidth,
         law: str | None = None,
         pd_gains: tuple[np.ndarray, np.ndarray] | None = None,
         newton_steps: int = 3,
@@ -105,18 +142,13 @@ class TrackingController:
             )
         if law is None:
             law = "pd" if model is None else ("computed_torque" if len(self.actuated) == self.n_dof else "pfl")
-        if law not in LAWS:
-            raise ValueError(f"unknown control law {law!r}; valid laws are {', '.join(LAWS)}")
-        if law != "pd" and model is None:
+        spec = get_law(law)
+        if spec.needs_model and model is None:
             raise ValueError(f"law {law!r} needs a model")
-        if law == "computed_torque" and (self.tracked != tuple(range(self.n_dof)) or len(self.actuated) != self.n_dof):
-            raise ValueError("computed torque needs every joint actuated and tracked; use law='pfl'")
-        if law == "pfl" and (self.n_dof != 2 or self.actuated != (1,) or self.tracked != (1,)):
-            raise ValueError("collocated PFL is implemented for a two-link chain with the elbow actuated and tracked")
-        if law == "pd" and self.tracked != self.actuated:
-            raise ValueError("the PD law needs the tracked joints to be the actuated ones")
-        self.law = law
         self.model = model
+        spec.check(self)
+        self.law = law
+        self._law = spec
         self.gains = gains if gains is not None else design_gains(len(self.tracked), bandwidth)
         if self.gains.n_joints != len(self.tracked):
             raise ValueError(f"gains are for {self.gains.n_joints} joints, {len(self.tracked)} are tracked")
@@ -130,10 +162,11 @@ class TrackingController:
         self.reset()
 
     # -- episode ---------------------------------------------------------------------------
-    def reset(self) -> None:
-        """Start an episode: the model back to its prior, counters to zero."""
+    def reset(self, info: Mapping[str, Any] | None = None) -> None:
+        """Start an episode: the model back to its prior (the oracle reads the episode's true
+        weights from the reset ``info``), counters to zero."""
         if self.model is not None:
-            self.model.reset()
+            self.model.reset(info)
         self.fallbacks = 0
         self.steps = 0
         self._a1 = 0.0
@@ -165,10 +198,10 @@ class TrackingController:
         # semi-implicit Euler advances q with the end-of-step velocity: track the velocity
         # reference half a step back, so the sampled loop follows q_ref to O(dt^3) per step
         derr = ref[1] - (0.5 * self.sample_time) * ref[2] - qd[tr]
-        if self.law == "pd":
+        if not self._law.needs_model:
             return self._clip(self.pd_kp * err + self.pd_kd * derr)
         v = ref[2] + self.gains.kd * derr + self.gains.kp * err
-        tau = self._computed_torque(q, qd, v) if self.law == "computed_torque" else self._pfl(q, qd, v)
+        tau = self._law.torque(self, q, qd, v)
         if tau is None or not np.all(np.isfinite(tau)):
             self.fallbacks += 1
             tau = self.pd_kp * err + self.pd_kd * derr
@@ -235,3 +268,25 @@ class TrackingController:
                 break
         self._a1 = a
         return np.array([ya[1]])
+
+
+def _check_computed_torque(c: TrackingController) -> None:
+    if c.tracked != tuple(range(c.n_dof)) or len(c.actuated) != c.n_dof:
+        raise ValueError("computed torque needs every joint actuated and tracked; use law='pfl'")
+
+
+def _check_pfl(c: TrackingController) -> None:
+    if c.n_dof != 2 or c.actuated != (1,) or c.tracked != (1,):
+        raise ValueError("collocated PFL is implemented for a two-link chain with the elbow actuated and tracked")
+
+
+def _check_pd(c: TrackingController) -> None:
+    if c.tracked != c.actuated:
+        raise ValueError("the PD law needs the tracked joints to be the actuated ones")
+
+
+register_law(ControlLaw("computed_torque", True, _check_computed_torque, TrackingController._computed_torque,
+                        "tau = f(q, q', v): every joint actuated and tracked"))
+register_law(ControlLaw("pfl", True, _check_pfl, TrackingController._pfl,
+                        "collocated partial feedback linearisation: the acrobot's elbow"))
+register_law(ControlLaw("pd", False, _check_pd, lambda c, q, qd, v: None, "PD on the tracked joints, no model"))

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from tldr_gym.evaluation.policy import ControllerPolicy, PerturbedPolicy
+from tldr_gym.evaluation.rollout import rollout
 from tldr_gym.meta.base import TaskData
 from tldr_gym.meta.data import ROWS
 from tldr_gym.physics import acrobot
@@ -76,35 +78,91 @@ def env_tasks(
     for name, v in (("n_tasks", n_tasks), ("steps_per_task", steps_per_task)):
         if not (isinstance(v, (int, np.integer)) and v >= 1):
             raise ValueError(f"{name} = {v!r} is invalid; valid range is integers >= 1")
-    policy = policy or Multisine()
+    multisine = policy or Multisine()
     env = cls(split=split)
     elbow_only = rows == "elbow" and env_id.endswith("Acrobot-v0")
     elbow = acrobot(damping=True, gravity=env.gravity, rows="elbow") if elbow_only else None
+    limits = np.asarray(env.torque_limits, dtype=np.float64)
     rng = np.random.default_rng(seed)
     tasks = []
     try:
         for t in range(n_tasks):
-            _, info = env.reset(seed=int(rng.integers(2**31)))
-            params = info["params"]
-            torque = policy.sample(rng, np.asarray(env.torque_limits, dtype=np.float64))
-            xs, ys = [], []
-            time, restarts = 0.0, 0
+            episode_seed = int(rng.integers(2**31))
+            torque = multisine.sample(rng, limits)
+            # the torque signal runs on across restarts after a divergence
+            open_loop = PerturbedPolicy(None, torque, limits, env.dt, continuous_clock=True)
+            xs, ys, restarts, options, params = [], [], 0, None, None
             while len(xs) < steps_per_task:
-                _, _, _, truncated, info = env.step(torque(time))
-                time += env.dt
-                if info["diverged"]:
+                ep = rollout(env, open_loop, seed=episode_seed, options=options, max_steps=steps_per_task - len(xs),
+                             record=("model_input", "joint_torque"))
+                params = ep.params
+                keep = ep.steps - int(ep.diverged)  # the diverged step's transition is not data
+                xs.extend(ep["model_input"][:keep])
+                y = ep["joint_torque"][:keep]
+                ys.extend(y[:, 1:2] if elbow_only else y)
+                if ep.diverged:
                     restarts += 1
                     if restarts > 10 * steps_per_task:
                         raise RuntimeError(f"{env_id}: the rollout of task {t} keeps diverging")
-                    env.reset(seed=int(rng.integers(2**31)), options={"params": params.as_dict()})
-                    continue
-                xs.append(info["model_input"])
-                ys.append(info["joint_torque"][1:2] if elbow_only else info["joint_torque"])
-            w = elbow.weights(params) if elbow is not None else info["true_weights"]
+                    episode_seed, options = int(rng.integers(2**31)), {"params": params.as_dict()}
+            w = elbow.weights(params) if elbow is not None else env.system.weights(params)
             tasks.append(TaskData(np.array(xs), np.array(ys), np.asarray(w, dtype=np.float64).copy(), params))
     finally:
         env.close()
     return tasks
+
+
+@dataclass(frozen=True)
+class TrainingDataSpec:
+    """How one env's meta-training data are collected (the benchmark's and ``tldr-gym train --env``'s)."""
+
+    n_tasks: int = 100
+    """meta-training tasks (seeded rollouts of the train split)"""
+    steps_per_task: int = 1000
+    """transitions per rollout (a whole episode)"""
+    subsample: int = 10
+    """keep every n-th row of a task (its transitions, then their off-manifold copies: every
+    n-th of each; neighbours at dt = 0.01 s are nearly collinear)"""
+    source: str = "closed_loop"
+    """"closed_loop" (nominal computed torque tracking the env's seeded references plus a small
+    multisine torque perturbation: the states the controllers visit) or "multisine" (open-loop
+    multisine torques, :func:`env_tasks`)"""
+    perturbation: float = 0.05
+    """closed-loop data: multisine perturbation amplitude as a fraction of the torque limits"""
+    bandwidth: float = 10.0
+    """closed-loop data: bandwidth of the nominal computed-torque controller that collects them
+    (rad/s; stiffer than the evaluated controllers' default, so the data hug the references)"""
+    off_manifold: float = 1.0
+    """every recorded transition also gets a copy at a perturbed acceleration
+    ``q'' + off_manifold * std(q'') * N(0, 1)`` labelled by MuJoCo's ``mj_inverse`` (every
+    joint's torque; 0: none). On the acrobot the passive joint's torque is 0 in every real
+    transition, so without them the passive row is unidentifiable and PFL cannot be solved;
+    on every env they decorrelate the accelerations from the states (along a tracked sinusoid
+    ``q''`` is nearly a linear function of ``q``), which the learned inertia needs."""
+    rows: str = "both"
+    """targets: every joint's torque ("both"; the acrobot's passive row is 0)"""
+    seed: int = 0
+    """seed of the parameter draws, references and perturbations"""
+
+
+#: Per-env departures from :class:`TrainingDataSpec`: the pendulum's three weights need fewer tasks.
+ENV_DATA: dict[str, dict[str, Any]] = {"tldr_gym/Pendulum-v0": {"n_tasks": 40}}
+#: ``--quick`` (a smoke test of the pipeline, not a benchmark)
+QUICK_DATA: dict[str, Any] = {"n_tasks": 4, "steps_per_task": 60, "subsample": 1}
+
+
+def data_spec(env_id: str, quick: bool = False, seed: int = 0) -> dict[str, Any]:
+    """The data spec of ``env_id`` as a plain dict (what checkpoints and the data cache record)."""
+    from dataclasses import asdict, replace
+
+    from tldr_gym.envs import env_spec
+
+    env_spec(env_id)
+    spec = replace(TrainingDataSpec(seed=seed), **(QUICK_DATA if quick else ENV_DATA.get(env_id, {})))
+    out = {"env_id": env_id, **asdict(spec)}
+    if not out["off_manifold"]:
+        out.pop("off_manifold")
+    return out
 
 
 def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
@@ -117,7 +175,7 @@ def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     if spec["source"] == "closed_loop":
         tasks = closed_loop_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"],
-                                  spec["perturbation"], spec.get("off_manifold", 0.0))
+                                  spec["perturbation"], spec.get("off_manifold", 0.0), spec["bandwidth"])
     else:
         tasks = env_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"], split="train",
                           rows=spec["rows"])
@@ -138,43 +196,37 @@ def load_training_data(path: str | Path) -> list:
 
 
 def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
-                      perturbation: float = 0.05, off_manifold: float = 0.0) -> list:
+                      perturbation: float = 0.05, off_manifold: float = 0.0, bandwidth: float = 10.0) -> list:
     """Training tasks from the control regime: the nominal computed-torque controller tracks each
     train-split episode's seeded reference while a multisine torque of ``perturbation`` x the
-    limits excites the dynamics. ``x`` = ``info["model_input"]``, ``y`` = ``info["joint_torque"]``
+    limits excites the dynamics (the controller at ``bandwidth`` rad/s). ``x`` = ``info["model_input"]``, ``y`` = ``info["joint_torque"]``
     (both rows; the acrobot's passive row is 0), ``true_weights`` the env's.
 
     ``off_manifold > 0`` appends, per task, the same states at accelerations perturbed by
     ``off_manifold`` x the task's acceleration spread, labelled by :func:`off_manifold_labels`."""
     import gymnasium as gym
+
     import tldr_gym  # noqa: F401
     from tldr_gym.controllers.baselines import classical_controller
 
     env = gym.make(env_id, split="train")
-    ctrl = classical_controller("nominal", env)
-    limits = np.asarray(env.unwrapped.torque_limits, dtype=np.float64)
+    base = env.unwrapped
+    nominal = ControllerPolicy(classical_controller("nominal", env, bandwidth=bandwidth))
+    limits = np.asarray(base.torque_limits, dtype=np.float64)
     rng = np.random.default_rng(seed)
     tasks = []
     for _ in range(n_tasks):
-        obs, info = env.reset(seed=int(rng.integers(2**31)))
-        ctrl.reset()
+        episode_seed = int(rng.integers(2**31))
         torque = Multisine(amplitude=perturbation).sample(rng, limits)
-        xs, ys = [], []
-        for t in range(steps_per_task):
-            action = np.clip(ctrl.act_observation(obs) + torque(t * env.unwrapped.dt), -limits, limits)
-            obs, _, _, truncated, info = env.step(action)
-            if info["diverged"]:
-                break
-            xs.append(info["model_input"])
-            ys.append(info["joint_torque"])
-            if truncated:
-                break
-        x, y = np.array(xs), np.array(ys)
+        ep = rollout(env, PerturbedPolicy(nominal, torque, limits, base.dt), seed=episode_seed,
+                     max_steps=steps_per_task, record=("model_input", "joint_torque"))
+        keep = ep.steps - int(ep.diverged)  # the diverged step's transition is not data
+        x, y = ep["model_input"][:keep], ep["joint_torque"][:keep]
         if off_manifold > 0:
-            xp, yp = off_manifold_labels(env.unwrapped, x, off_manifold, rng)
+            xp, yp = off_manifold_labels(base, x, off_manifold, rng)
             # two equal blocks: every k-th row keeps both kinds evenly for any k
             x, y = np.concatenate([x, xp]), np.concatenate([y, yp])
-        tasks.append(TaskData(x, y, np.asarray(info["true_weights"]).copy(), info["params"]))
+        tasks.append(TaskData(x, y, np.asarray(base.true_weights).copy(), ep.params))
     env.close()
     return tasks
 

@@ -5,10 +5,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from tldr_gym.defaults import DEFAULTS
 
 SCENARIOS = ("none", "payload")
 PAYLOAD_FACTOR = 1.5
@@ -31,9 +33,12 @@ class EpisodeJob:
     seed: int
     shots: int
     scenario: str = "none"
-    bandwidth: float = 5.0
-    forgetting: float = 0.995
-    checkpoints: str | None = None
+    bandwidth: float = DEFAULTS.bandwidth
+    forgetting: float = DEFAULTS.forgetting
+    checkpoint: str | None = None
+    """the method's checkpoint directory (methods that need one)"""
+    checkpoint_sha256: str | None = None
+    """checksum of the checkpoint's files: new weights in the same folder are a new job"""
     trace: bool = False
     """keep the per-step tracking error (for the time plot)"""
 
@@ -50,9 +55,16 @@ def distal_mass_field(params: Any) -> str:
     return "mass2" if "mass2" in params.names() else "mass"
 
 
-def apply_params(env: Any, params: Any) -> None:
-    """Change a running tldr-gym env's physical parameters in place, keeping the state."""
-    env.unwrapped.set_params(params)
+def payload_event(step: int) -> Any:
+    """The payload scenario: the distal mass x PAYLOAD_FACTOR before ``step``, the state kept."""
+    from tldr_gym.evaluation.rollout import Event
+
+    def apply(env: Any) -> None:
+        base = env.unwrapped
+        name = distal_mass_field(base.params)
+        base.set_params(dataclasses.replace(base.params, **{name: PAYLOAD_FACTOR * getattr(base.params, name)}))
+
+    return Event(step, apply)
 
 
 @functools.lru_cache(maxsize=8)
@@ -66,60 +78,43 @@ def _env(env_id: str, split: str) -> Any:
 
 def run_job(job: EpisodeJob) -> dict[str, Any]:
     """Run one episode; the result row of ``tracking.json`` (plus diagnostics)."""
+    import torch
+
     from tldr_gym.evaluation.methods import episode_metrics, make_policy
+    from tldr_gym.evaluation.rollout import rollout
 
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
+    torch.set_num_threads(1)
     env = _env(job.env_id, job.split)
-    base = env.unwrapped
-    policy = make_policy(job.method, env, job.shots, job.checkpoints, job.bandwidth, job.forgetting)
-    t0 = time.perf_counter()
-    obs, info = env.reset(seed=job.seed)
-    params0 = info["params"]
-    policy.reset(info)
+    policy = make_policy(job.method, env, job.shots, bandwidth=job.bandwidth, forgetting=job.forgetting,
+                         checkpoint=job.checkpoint, seed=job.seed)
     n_steps = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 1000
     change_at = n_steps // 2 if job.scenario == "payload" else None
-    errors, torques = [], []
-    diverged = False
-    for t in range(n_steps):
-        if t == change_at:
-            name = distal_mass_field(base.params)
-            apply_params(env, dataclasses.replace(base.params, **{name: PAYLOAD_FACTOR * getattr(base.params, name)}))
-        action = policy.act(obs)
-        obs, _, terminated, truncated, info = env.step(action)
-        policy.observe(info)
-        errors.append(info["tracking_error"])
-        torques.append(info["applied_torque"])
-        if info["diverged"]:
-            diverged = True
-        if terminated or truncated:
-            break
+    events = [payload_event(change_at)] if change_at is not None else []
+    t0 = time.perf_counter()
+    ep = rollout(env, policy, seed=job.seed, max_steps=n_steps, events=events)
     wall = time.perf_counter() - t0
-    m = episode_metrics(np.array(errors), np.array(torques), job.shots, n_steps)
+    errors = ep["tracking_error"]
+    m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps)
+    diagnostics = policy.diagnostics()
     result: dict[str, Any] = {
         "method": job.method,
         "episode": job.episode,
         "seed": job.seed,
         **m,
-        "params": params0.as_dict(),
+        "params": ep.params.as_dict(),
         "shots": job.shots,
         "scenario": job.scenario,
-        "fallbacks": int(policy.fallbacks),
-        "adapted": bool(policy.adapted),
-        "diverged": diverged,
-        "steps": len(errors),
+        "fallbacks": int(diagnostics["fallbacks"]),
+        "adapted": bool(diagnostics["adapted"]),
+        "diverged": ep.diverged,
+        "steps": ep.steps,
         "wall_time": wall,
         "job": job.key(),
     }
+    e = np.asarray(errors, dtype=np.float64).reshape(len(errors), -1)
     if change_at is not None:
-        e = np.asarray(errors, dtype=np.float64).reshape(len(errors), -1)
         tail = e[change_at:]
         result["rmse_after_change"] = float(np.sqrt(np.mean(tail**2))) if len(tail) else float("nan")
     if job.trace:
-        e = np.asarray(errors, dtype=np.float64).reshape(len(errors), -1)
         result["trace"] = np.sqrt(np.mean(e**2, axis=1)).tolist()
     return result

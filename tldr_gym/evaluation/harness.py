@@ -11,18 +11,19 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tldr_gym.defaults import DEFAULTS, default_shots
 from tldr_gym.evaluation.episode import EpisodeJob, check_scenario, run_job
 from tldr_gym.evaluation.methods import (
-    ADAPTIVE_METHODS,
-    LEARNED_METHODS,
-    RL_METHODS,
+    adaptive_methods,
+    check_checkpoint,
     check_methods,
-    checkpoint_path,
+    checkpoint_digest,
 )
 
 BACKENDS = ("joblib", "dask", "serial")
@@ -45,17 +46,17 @@ class EvaluateConfig:
     split: str = "test"
     """parameter split of the episodes"""
     shots: int | None = None
-    """adaptation shots K (default 2r, r the env's true rank)"""
+    """adaptation shots K (default K = r, r the env's true rank)"""
     sweep: list[int] = field(default_factory=list)
     """extra K values for the shots sweep (adaptive methods only)"""
     scenario: str = "none"
     """"none" or "payload" (the distal mass x1.5 at half time)"""
     checkpoints: str | None = None
     """directory with <method>/ checkpoints for learned and RL methods"""
-    bandwidth: float = 5.0
+    bandwidth: float = DEFAULTS.bandwidth
     """closed-loop bandwidth of the error dynamics (rad/s)"""
-    forgetting: float = 0.995
-    """RLS forgetting factor"""
+    forgetting: float = DEFAULTS.forgetting
+    """RLS forgetting factor in (0, 1]"""
     seed: int | None = None
     """seed of episode 0 (default: per split, see SPLIT_SEEDS)"""
     n_jobs: int = 2
@@ -68,12 +69,47 @@ class EvaluateConfig:
     """show a progress bar"""
 
 
+def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
+    ok = isinstance(value, int) and not isinstance(value, bool) and value >= low and (high is None or value <= high)
+    if not ok:
+        rng = f"integers in [{low}, {high}]" if high is not None else f"integers >= {low}"
+        raise ValueError(f"{name} = {value!r} is invalid; valid range is {rng}")
+    return value
+
+
+def check_output_dir(out: str | Path) -> Path:
+    """``out`` as a directory that can be created: no file in its place or above it."""
+    path = Path(out)
+    for parent in [path, *path.parents]:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"--out {out}: {parent} is a file, not a directory")
+            break
+    return path
+
+
+def check_scheduler(address: str, timeout: float = 5.0) -> str:
+    """A Dask scheduler address that answers (a clear error after ``timeout`` s, not a traceback)."""
+    import socket
+    from urllib.parse import urlparse
+
+    parsed = urlparse(address if "://" in address else f"tcp://{address}")
+    if parsed.scheme not in ("tcp", "tls") or not parsed.hostname or not parsed.port:
+        raise ValueError(f"--scheduler {address!r} is invalid; expected tcp://HOST:PORT")
+    try:
+        with socket.create_connection((parsed.hostname, parsed.port), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise ValueError(f"no Dask scheduler answers at {address} ({exc})") from None
+    return address
+
+
 def validate(cfg: EvaluateConfig) -> EvaluateConfig:
-    """Every name checked before any work starts."""
-    from tldr_gym.envs import env_class
+    """Every name, number and checkpoint checked before any work starts."""
+    from tldr_gym.envs import env_spec
     from tldr_gym.physics.parameters import check_split
 
-    env_class(cfg.env_id)
+    env_spec(cfg.env_id)
     check_split(cfg.split)
     cfg.methods = check_methods(cfg.methods)
     check_scenario(cfg.scenario)
@@ -81,36 +117,44 @@ def validate(cfg: EvaluateConfig) -> EvaluateConfig:
         raise ValueError(f"unknown backend {cfg.backend!r}; valid backends are {', '.join(BACKENDS)}")
     if cfg.backend == "dask" and not cfg.scheduler:
         raise ValueError("--backend dask needs --scheduler ADDRESS")
-    if not (isinstance(cfg.episodes, int) and cfg.episodes >= 1):
-        raise ValueError(f"episodes = {cfg.episodes!r} is invalid; valid range is integers >= 1")
+    _check_int("episodes", cfg.episodes, 1)
+    _check_int("jobs", cfg.n_jobs, 1)
     for k in ([cfg.shots] if cfg.shots is not None else []) + list(cfg.sweep):
-        if not (isinstance(k, int) and 1 <= k < 1000):
-            raise ValueError(f"shots = {k!r} is invalid; valid range is integers in [1, 999]")
-    if not (cfg.bandwidth > 0):
-        raise ValueError(f"bandwidth = {cfg.bandwidth!r} is invalid; valid range is (0, inf)")
+        _check_int("shots", k, 1, 999)
+    if cfg.seed is not None:
+        _check_int("seed", cfg.seed, 0, 2**31 - 1 - cfg.episodes)
+    if not (isinstance(cfg.bandwidth, (int, float)) and 0 < cfg.bandwidth < float("inf")):
+        raise ValueError(f"bandwidth = {cfg.bandwidth!r} is invalid; valid range is (0, inf) rad/s")
+    if not (isinstance(cfg.forgetting, (int, float)) and 0 < cfg.forgetting <= 1):
+        raise ValueError(f"forgetting = {cfg.forgetting!r} is invalid; valid range is (0, 1]")
+    check_output_dir(cfg.out)
     for m in cfg.methods:
-        if m in LEARNED_METHODS or m in RL_METHODS:
-            checkpoint_path(m, cfg.checkpoints)
+        check_checkpoint(m, cfg.env_id, cfg.checkpoints)
+    if cfg.backend == "dask":
+        check_scheduler(cfg.scheduler)  # type: ignore[arg-type]
     return cfg
 
 
-def default_shots(env_id: str) -> int:
-    from tldr_gym.envs import env_class
+def main_shots(cfg: EvaluateConfig) -> int:
+    from tldr_gym.envs import env_spec
 
-    return 2 * env_class(env_id).make_system(9.81).rank
+    return cfg.shots if cfg.shots is not None else default_shots(env_spec(cfg.env_id).rank)
 
 
 def make_jobs(cfg: EvaluateConfig) -> list[EpisodeJob]:
-    shots = cfg.shots if cfg.shots is not None else default_shots(cfg.env_id)
+    shots = main_shots(cfg)
     base_seed = SPLIT_SEEDS[cfg.split] if cfg.seed is None else cfg.seed
-    ckpt = str(Path(cfg.checkpoints).resolve()) if cfg.checkpoints else None
+    adaptive = adaptive_methods()
     jobs = []
     for m in cfg.methods:
-        ks = [shots] + ([k for k in cfg.sweep if k != shots] if m in ADAPTIVE_METHODS else [])
+        path = check_checkpoint(m, cfg.env_id, cfg.checkpoints)
+        ckpt = str(path.resolve()) if path is not None else None
+        digest = checkpoint_digest(m, path)
+        ks = [shots] + ([k for k in cfg.sweep if k != shots] if m in adaptive else [])
         for k in ks:
             for i in range(cfg.episodes):
                 jobs.append(EpisodeJob(cfg.env_id, cfg.split, m, i, base_seed + i, k, cfg.scenario,
-                                       cfg.bandwidth, cfg.forgetting, ckpt, trace=(i == 0 and k == shots)))
+                                       cfg.bandwidth, cfg.forgetting, ckpt, digest, trace=(i == 0 and k == shots)))
     return jobs
 
 
@@ -120,14 +164,41 @@ def _write_json(path: Path, data: Any) -> None:
     os.replace(tmp, path)
 
 
+#: what a finished episode's file must hold to be reused
+RESULT_KEYS = ("method", "episode", "seed", "rmse", "rmse_after_adaptation", "effort", "params", "shots", "job")
+
+
+def _set_aside(path: Path, why: str) -> None:
+    n = 0
+    while (target := path.with_name(f"{path.name}.corrupt{n}")).exists():
+        n += 1
+    os.replace(path, target)
+    warnings.warn(f"episode file {path} {why}: moved to {target.name}, the episode reruns", RuntimeWarning,
+                  stacklevel=3)
+
+
 def _load_done(path: Path, job: EpisodeJob) -> dict[str, Any] | None:
-    if not path.exists():
+    """The finished result of ``job`` in ``path``, or None. A corrupted or foreign file is set
+    aside (renamed, named in a warning) so the episode reruns."""
+    if not os.path.lexists(path):
         return None
     try:
-        r = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        r = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        _set_aside(path, f"is unreadable ({type(exc).__name__})")
         return None
-    return r if r.get("job") == json.loads(json.dumps(job.key())) else None
+    if not isinstance(r, dict) or any(k not in r for k in RESULT_KEYS):
+        _set_aside(path, "is not an episode result")
+        return None
+    return r if r["job"] == json.loads(json.dumps(job.key())) else None
+
+
+def shutdown_workers() -> None:
+    """End joblib's reusable worker processes (they would otherwise idle on for minutes,
+    a few hundred MB each, after an interrupted run)."""
+    from joblib.externals.loky import get_reusable_executor
+
+    get_reusable_executor().shutdown(wait=False, kill_workers=True)
 
 
 def _run_parallel(jobs: Sequence[EpisodeJob], cfg: EvaluateConfig) -> Iterator[dict[str, Any]]:
@@ -139,7 +210,10 @@ def _run_parallel(jobs: Sequence[EpisodeJob], cfg: EvaluateConfig) -> Iterator[d
     elif cfg.backend == "joblib":
         from joblib import Parallel, delayed
 
-        yield from Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(delayed(run_job)(j) for j in jobs)
+        try:
+            yield from Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(delayed(run_job)(j) for j in jobs)
+        finally:
+            shutdown_workers()
     else:
         from distributed import Client, as_completed
 
@@ -156,11 +230,11 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     from tldr_gym.evaluation import report
 
     cfg = validate(cfg)
+    jobs = make_jobs(cfg)
     out = Path(cfg.out)
     ep_dir = out / "episodes"
     ep_dir.mkdir(parents=True, exist_ok=True)
     _write_json(out / "config.json", asdict(cfg))
-    jobs = make_jobs(cfg)
     results: list[dict[str, Any]] = []
     todo = []
     for j in jobs:
@@ -178,7 +252,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
             _write_json(ep_dir / job.filename(), r)
             results.append(r)
             bar.update(1)
-    shots = cfg.shots if cfg.shots is not None else default_shots(cfg.env_id)
+    shots = main_shots(cfg)
     main = sorted((r for r in results if r["shots"] == shots), key=lambda r: (cfg.methods.index(r["method"]), r["episode"]))
     summary = report.summarise(main, cfg.methods)
     doc = {
@@ -195,7 +269,8 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     }
     title = f"{cfg.env_id}, {cfg.split} split, K = {shots}" + (", payload at half time" if cfg.scenario == "payload" else "")
     if cfg.sweep:
-        sweep_rows = [r for r in results if r["method"] in ADAPTIVE_METHODS]
+        adaptive = adaptive_methods()
+        sweep_rows = [r for r in results if r["method"] in adaptive]
         doc["shots_sweep"] = report.sweep_summary(sweep_rows)
         report.plot_sweep(out / "shots_sweep.png", doc["shots_sweep"], f"{cfg.env_id} ({cfg.split})")
     _write_json(out / "tracking.json", doc)

@@ -1,167 +1,293 @@
-"""Every benchmark method as a policy with one interface: reset, act on an observation, observe.
+"""The benchmark methods' registry: every method is a name, what it needs and how its policy is built.
 
-Methods and what they need:
+=============== ============== =====================================================================
+method          needs          policy
+=============== ============== =====================================================================
+``oracle``      ground truth   computed torque / PFL with the true model (the episode's true weights)
+``nominal``     nothing        the true features at the training-mean parameters, never adapted
+``pd``          nothing        PD alone
+``regressor``   nothing        true regressor ``V*`` + least squares after K shots + RLS with forgetting
+``tldr``        checkpoint     learned NumPy features ``V(x; theta)``, prior = mean training weights,
+                               least squares after K shots + RLS with forgetting
+``maml``        checkpoint     meta-initialisation, gradient steps after K shots (and every 100 steps)
+``anil``        checkpoint     as MAML, head-only steps
+``coda``        checkpoint     mean context, context gradient steps after K shots
+``sac``/``ppo`` checkpoint     a stable-baselines3 policy trained by ``tldr-gym train-rl``
+``random``      nothing        uniform random torques (a floor, not in the suite)
+=============== ============== =====================================================================
 
-==============  ==========================================================================
-``oracle``      computed torque / PFL with the true model
-``nominal``     the true features at the training-mean parameters, never adapted
-``pd``          PD alone
-``regressor``   true regressor ``V*`` + least squares after K shots + RLS with forgetting
-``tldr``        a TLDR checkpoint: learned NumPy features ``V(x; theta)``, prior = mean
-                training weights, least squares after K shots + RLS with forgetting
-``maml``        a MAML checkpoint: meta-initialisation, gradient steps after K shots
-``anil``        an ANIL checkpoint: as MAML, head-only steps
-``coda``        a CoDA checkpoint: mean context, context gradient steps after K shots
-``sac``/``ppo`` a stable-baselines3 policy trained by ``tldr-gym train-rl``
-==============  ==========================================================================
-
-Learned and RL methods load ``<checkpoints>/<method>`` (a :func:`tldr_gym.meta.load` directory,
-or ``model.zip`` for RL).
+Every registered meta-learner (:func:`tldr_gym.meta.registry.learner_names`) is a method of the
+same name: a task-linear learner (:class:`tldr_gym.meta.base.TaskLinearLearner`) is adapted by
+least squares + RLS, any other by its own ``adapt``. A new method is one :func:`register_method`
+call; the CLI's choices, the argument checks and the harness read this registry.
 """
 
 from __future__ import annotations
 
-import functools
+import hashlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tldr_gym.controllers.adaptation import TrueModel
-from tldr_gym.controllers.learned import gradient_model, tldr_model
-from tldr_gym.controllers.baselines import classical_controller, make_controller
-from tldr_gym.controllers.tracking import TrackingController
-from tldr_gym.evaluation.names import ADAPTIVE_METHODS, CLASSICAL_METHODS, LEARNED_METHODS, METHODS, RL_METHODS
-#: meta-learners' dataset rows per env: the acrobot's PFL needs the passive row too
-ENV_ROWS = {"tldr_gym/Acrobot-v0": "both"}
+from tldr_gym.defaults import DEFAULTS
+from tldr_gym.envs import TrackingEnvSpec, env_spec_of
+from tldr_gym.evaluation.policy import ControllerPolicy, Policy, RandomPolicy, RLPolicy
+
+NEEDS = ("nothing", "ground_truth", "checkpoint")
+#: the order methods are listed and tabulated in
+GROUPS = ("classical", "learned", "rl", "other")
+
+
+@dataclass(frozen=True)
+class MethodContext:
+    """What a method's policy is built from."""
+
+    env: Any
+    """the (wrapped) tldr-gym env the policy will act in"""
+    spec: TrackingEnvSpec
+    """its registry spec"""
+    shots: int
+    """adaptation shots K"""
+    bandwidth: float = DEFAULTS.bandwidth
+    """error-dynamics bandwidth (rad/s)"""
+    forgetting: float = DEFAULTS.forgetting
+    """RLS forgetting factor"""
+    checkpoint: Path | None = None
+    """the method's checkpoint directory (methods that need one)"""
+    seed: int = 0
+    """seed of a stochastic policy"""
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A registered benchmark method."""
+
+    name: str
+    build: Callable[[MethodContext], Policy]
+    """the policy for one env (reset per episode by the rollout loop)"""
+    needs: str = "nothing"
+    """"nothing", "ground_truth" (reads the env's true model) or "checkpoint" """
+    adaptive: bool = False
+    """adapts after K shots (the shots sweep runs it at every K)"""
+    group: str = "other"
+    """"classical", "learned", "rl" or "other": where it is listed"""
+    description: str = ""
+    check_checkpoint: Callable[[Path, TrackingEnvSpec], None] | None = None
+    """raises ValueError when the checkpoint directory does not hold this method for this env"""
+    checkpoint_files: tuple[str, ...] = ()
+    """files of the checkpoint directory that determine its results (their checksums make the
+    episodes' identity)"""
+
+    def __post_init__(self) -> None:
+        if self.needs not in NEEDS:
+            raise ValueError(f"method {self.name!r}: needs = {self.needs!r} is invalid; valid values are {NEEDS}")
+        if self.group not in GROUPS:
+            raise ValueError(f"method {self.name!r}: group = {self.group!r} is invalid; valid groups are {GROUPS}")
+
+
+_METHODS: dict[str, MethodSpec] = {}
+
+
+def register_method(spec: MethodSpec) -> MethodSpec:
+    """Add a method to the registry (a name already taken raises)."""
+    if not isinstance(spec, MethodSpec):
+        raise ValueError(f"register_method needs a MethodSpec, got {type(spec).__name__}")
+    if spec.name in _METHODS:
+        raise ValueError(f"method {spec.name!r} is already registered")
+    _METHODS[spec.name] = spec
+    return spec
+
+
+def _sync_learners() -> None:
+    """Every registered meta-learner is a method of its name."""
+    from tldr_gym.meta.registry import learner_names
+
+    for name in learner_names():
+        if name not in _METHODS:
+            _METHODS[name] = learned_method(name)
+
+
+def method_names() -> tuple[str, ...]:
+    """Every registered method: classical, learned, RL, then the others, each in registration order."""
+    _sync_learners()
+    return tuple(sorted(_METHODS, key=lambda m: GROUPS.index(_METHODS[m].group)))
+
+
+def methods_in(*groups: str) -> tuple[str, ...]:
+    return tuple(m for m in method_names() if _METHODS[m].group in groups)
+
+
+def adaptive_methods() -> tuple[str, ...]:
+    return tuple(m for m in method_names() if _METHODS[m].adaptive)
+
+
+def get_method(name: str) -> MethodSpec:
+    names = method_names()
+    if name not in _METHODS:
+        raise ValueError(f"unknown method {name!r}; valid methods are {', '.join(names)}")
+    return _METHODS[name]
 
 
 def check_methods(methods: list[str] | tuple[str, ...]) -> list[str]:
+    names = method_names()
     methods = list(methods)
     if not methods:
-        raise ValueError(f"no methods given; valid methods are {', '.join(METHODS)}")
-    bad = [m for m in methods if m not in METHODS]
+        raise ValueError(f"no methods given; valid methods are {', '.join(names)}")
+    bad = [m for m in methods if m not in names]
     if bad:
-        raise ValueError(f"unknown method(s) {bad}; valid methods are {', '.join(METHODS)}")
+        raise ValueError(f"unknown method(s) {bad}; valid methods are {', '.join(names)}")
     return list(dict.fromkeys(methods))
 
 
-def checkpoint_path(method: str, checkpoints: str | Path | None) -> Path:
-    """Where a learned or RL method's checkpoint must be; raises if it is missing."""
-    if checkpoints is None:
-        raise ValueError(f"method {method!r} needs --checkpoints DIR holding {method}/")
-    path = Path(checkpoints) / method
-    target = path / "model.zip" if method in RL_METHODS else path
-    if not target.exists():
-        raise ValueError(f"method {method!r}: no checkpoint at {target}")
+# -- checkpoints ---------------------------------------------------------------------------------
+def checkpoint_dir(method: str, checkpoints: str | Path | None = None, checkpoint: str | Path | None = None) -> Path:
+    """The checkpoint directory of ``method``: ``checkpoint`` if given, else ``<checkpoints>/<method>``."""
+    if checkpoint is None:
+        if checkpoints is None:
+            raise ValueError(f"method {method!r} needs --checkpoints DIR holding {method}/")
+        checkpoint = Path(checkpoints) / method
+    return Path(checkpoint)
+
+
+def check_checkpoint(method: str, env_id: str, checkpoints: str | Path | None = None,
+                     checkpoint: str | Path | None = None) -> Path | None:
+    """Where ``method``'s checkpoint for ``env_id`` is, validated before any work (None when
+    the method needs none). A missing checkpoint, another method's or another env's raises."""
+    from tldr_gym.envs import env_spec
+
+    spec = get_method(method)
+    if spec.needs != "checkpoint":
+        return None
+    path = checkpoint_dir(method, checkpoints, checkpoint)
+    missing = [f for f in spec.checkpoint_files if not (path / f).is_file()]
+    if not path.is_dir() or missing:
+        raise ValueError(f"method {method!r}: no checkpoint at {path}" + (f" (missing {', '.join(missing)})" if missing else ""))
+    if spec.check_checkpoint is not None:
+        spec.check_checkpoint(path, env_spec(env_id))
     return path
 
 
-@functools.lru_cache(maxsize=16)
-def _load_learner(path: str) -> Any:
+def checkpoint_digest(method: str, path: str | Path | None) -> str | None:
+    """sha256 over the files that determine ``method``'s results: a changed checkpoint is a new job."""
+    if path is None:
+        return None
+    h = hashlib.sha256()
+    for name in get_method(method).checkpoint_files:
+        f = Path(path) / name
+        h.update(name.encode() + b"\0")
+        h.update(f.read_bytes() if f.is_file() else b"<missing>")
+    return h.hexdigest()
+
+
+# -- the built-in methods ------------------------------------------------------------------------
+def _classical(method: str) -> Callable[[MethodContext], Policy]:
+    def build(ctx: MethodContext) -> Policy:
+        from tldr_gym.controllers.baselines import classical_controller
+
+        return ControllerPolicy(classical_controller(method, ctx.env, shots=ctx.shots, forgetting=ctx.forgetting,
+                                                     bandwidth=ctx.bandwidth))
+
+    return build
+
+
+register_method(MethodSpec("oracle", _classical("oracle"), needs="ground_truth", group="classical",
+                           description="computed torque / PFL with the true model"))
+register_method(MethodSpec("nominal", _classical("nominal"), group="classical",
+                           description="the true features at the training-mean parameters, never adapted"))
+register_method(MethodSpec("pd", _classical("pd"), group="classical", description="PD alone"))
+register_method(MethodSpec("regressor", _classical("regressor"), adaptive=True, group="classical",
+                           description="true regressor V*, least squares after K shots, then RLS"))
+
+
+def _load_learner(path: Path, method: str, env_id: str) -> Any:
     from tldr_gym.meta import load
 
-    return load(path)
+    return load(path, method=method, env_id=env_id)
 
 
-@functools.lru_cache(maxsize=8)
-def _load_rl(method: str, path: str) -> Any:
-    import stable_baselines3 as sb3
+def _check_learner_checkpoint(method: str) -> Callable[[Path, TrackingEnvSpec], None]:
+    def check(path: Path, spec: TrackingEnvSpec) -> None:
+        from tldr_gym.meta import checkpoint_info
 
-    cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[method]
-    return cls.load(str(Path(path) / "model.zip"), device="cpu")
+        info = checkpoint_info(path, method=method, env_id=spec.id)
+        dims = (info.get("input_dim"), info.get("n_outputs"))
+        if dims != (spec.input_dim, spec.n_outputs):
+            raise ValueError(f"checkpoint {path} models inputs/outputs {dims}, {spec.id} needs "
+                             f"{(spec.input_dim, spec.n_outputs)}")
 
-
-@dataclass
-class ControllerPolicy:
-    """A :class:`TrackingController` as a benchmark policy."""
-
-    controller: TrackingController
-    shots: int
-
-    def reset(self, info: dict) -> None:
-        self.controller.reset()
-        if isinstance(self.controller.model, TrueModel):
-            self.controller.model.set_weights(info["true_weights"])
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return self.controller.act_observation(obs)
-
-    def observe(self, info: dict) -> None:
-        self.controller.observe(info)
-
-    @property
-    def fallbacks(self) -> int:
-        return self.controller.fallbacks
-
-    @property
-    def adapted(self) -> bool:
-        return self.controller.model is not None and self.controller.model.adapted
+    return check
 
 
-class RLPolicy:
-    """A stable-baselines3 policy; a non-finite action becomes zero torque and is counted."""
+def learned_method(name: str) -> MethodSpec:
+    """The benchmark method of the registered meta-learner ``name``."""
 
-    shots = 0
-    adapted = False
+    def build(ctx: MethodContext) -> Policy:
+        from tldr_gym.controllers.baselines import make_controller
+        from tldr_gym.controllers.learned import online_model
 
-    def __init__(self, model: Any, limits: np.ndarray):
-        self.model = model
-        self.limits = np.asarray(limits, dtype=np.float64)
-        self.fallbacks = 0
+        assert ctx.checkpoint is not None
+        learner = _load_learner(ctx.checkpoint, name, ctx.spec.id)
+        return ControllerPolicy(make_controller(ctx.env, online_model(learner, ctx.shots, ctx.forgetting),
+                                                ctx.bandwidth))
 
-    def reset(self, info: dict) -> None:
-        self.fallbacks = 0
+    return MethodSpec(name, build, needs="checkpoint", adaptive=True, group="learned",
+                      description=f"the meta-learner {name!r}, adapted online after K shots",
+                      check_checkpoint=_check_learner_checkpoint(name),
+                      checkpoint_files=("config.json", "model.safetensors"))
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        action, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
-        a = np.asarray(action, dtype=np.float64).reshape(self.limits.shape)
-        if not np.all(np.isfinite(a)):
-            self.fallbacks += 1
-            return np.zeros_like(self.limits)
-        return np.clip(a, -self.limits, self.limits)
 
-    def observe(self, info: dict) -> None:
-        pass
+def _rl(algo: str) -> MethodSpec:
+    def build(ctx: MethodContext) -> Policy:
+        from tldr_gym.evaluation.rl import load_policy
+
+        assert ctx.checkpoint is not None
+        return RLPolicy(load_policy(ctx.checkpoint, ctx.env), np.asarray(ctx.spec.torque_limits))
+
+    def check(path: Path, spec: TrackingEnvSpec) -> None:
+        from tldr_gym.evaluation.rl import check_rl_checkpoint
+
+        check_rl_checkpoint(path, algo, spec.id)
+
+    return MethodSpec(algo, build, needs="checkpoint", group="rl",
+                      description=f"a stable-baselines3 {algo.upper()} policy (tldr-gym train-rl)",
+                      check_checkpoint=check, checkpoint_files=("config.json", "policy.safetensors"))
+
+
+register_method(_rl("sac"))
+register_method(_rl("ppo"))
+register_method(MethodSpec(
+    "random", lambda ctx: RandomPolicy(np.asarray(ctx.spec.torque_limits), ctx.seed),
+    description="uniform random torques within the limits"))
 
 
 def make_policy(
     method: str,
     env: Any,
-    shots: int,
+    shots: int | None = None,
     checkpoints: str | Path | None = None,
-    bandwidth: float = 5.0,
-    forgetting: float = 0.995,
-    readapt_every: int | None = 100,
-    window: int | None = None,
+    bandwidth: float = DEFAULTS.bandwidth,
+    forgetting: float = DEFAULTS.forgetting,
     checkpoint: str | Path | None = None,
-) -> ControllerPolicy | RLPolicy:
-    """The policy of ``method`` for ``env`` (a tldr-gym env, wrapped or not).
+    seed: int = 0,
+) -> Policy:
+    """The policy of ``method`` for ``env`` (a registered tldr-gym env, wrapped or not).
 
-    Learned and RL methods load ``checkpoint`` (that method's own directory) if given, else
-    ``<checkpoints>/<method>``.
+    Methods that need a checkpoint load ``checkpoint`` (that method's own directory) if given,
+    else ``<checkpoints>/<method>``; it is validated against the method and the env first.
+    ``shots`` defaults to K = r.
     """
-    check_methods([method])
-    base = env.unwrapped
-    if method in CLASSICAL_METHODS:
-        ctrl = classical_controller(method, env, shots=shots, forgetting=forgetting, bandwidth=bandwidth)
-        return ControllerPolicy(ctrl, shots)
-    if checkpoint is not None:
-        path = Path(checkpoint)
-        if not (path / "model.zip" if method in RL_METHODS else path).exists():
-            raise ValueError(f"method {method!r}: no checkpoint at {path}")
-    else:
-        path = checkpoint_path(method, checkpoints)
-    if method in RL_METHODS:
-        return RLPolicy(_load_rl(method, str(path)), base.torque_limits)
-    learner = _load_learner(str(path))
-    if method == "tldr":
-        model = tldr_model(learner, shots, forgetting)
-    else:
-        model = gradient_model(learner, shots, readapt_every, window)
-    return ControllerPolicy(make_controller(env, model, bandwidth), shots)
+    from tldr_gym.defaults import default_shots
+
+    spec = get_method(method)
+    env_spec = env_spec_of(env)
+    path = check_checkpoint(method, env_spec.id, checkpoints, checkpoint)
+    k = shots if shots is not None else default_shots(env_spec.rank)
+    ctx = MethodContext(env, env_spec, k, bandwidth, forgetting, path, seed)
+    return spec.build(ctx)
 
 
 def episode_metrics(errors: np.ndarray, torques: np.ndarray, shots: int, n_steps: int) -> dict[str, float]:

@@ -4,18 +4,30 @@ Every training episode draws new physical parameters and a new reference from th
 ``train`` split (the env's own seeded reset), so the policy must track across the whole
 training box without seeing the parameters. Training episodes are truncated at
 ``episode_steps`` (shorter than the 1000-step evaluation episodes: more resets, more
-parameter draws per step budget). The checkpoint is ``DIR/model.zip`` plus ``DIR/config.json``.
+parameter draws per step budget).
+
+The checkpoint is plain data: the policy's weights in ``DIR/policy.safetensors`` and
+``DIR/config.json`` (the algorithm, the env, the policy's constructor arguments and the
+checksum of the weights). Loading rebuilds the policy from them; nothing is unpickled, so a
+crafted file cannot run code (stable-baselines3's own ``.zip`` files pickle their entries and
+are not read here).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from tldr_gym.defaults import DEFAULTS
+
 RL_ALGOS = ("sac", "ppo")
+RL_FORMAT = "tldr-gym-rl/1"
+WEIGHTS_FILE = "policy.safetensors"
+CONFIG_FILE = "config.json"
 
 
 @dataclass
@@ -24,13 +36,13 @@ class RLConfig:
 
     env_id: str
     """a registered env id"""
-    algo: str
-    """"sac" or "ppo\""""
     steps: int
     """environment steps of training"""
     out: str
     """output directory"""
-    seed: int = 0
+    algo: str = "sac"
+    """"sac" or "ppo\""""
+    seed: int = DEFAULTS.seed
     """seed of the policy initialisation and of the env's parameter draws"""
     episode_steps: int = 200
     """training episodes are truncated after this many steps"""
@@ -63,6 +75,9 @@ def train_rl(cfg: RLConfig, progress: bool = True) -> dict[str, Any]:
     from tldr_gym.envs import env_class
 
     env_class(cfg.env_id)
+    from tldr_gym.evaluation.harness import check_output_dir
+
+    check_output_dir(cfg.out)
     if cfg.algo not in RL_ALGOS:
         raise ValueError(f"unknown algorithm {cfg.algo!r}; valid algorithms are {', '.join(RL_ALGOS)}")
     if not (isinstance(cfg.steps, int) and cfg.steps >= 1):
@@ -96,8 +111,77 @@ def train_rl(cfg: RLConfig, progress: bool = True) -> dict[str, Any]:
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.steps, callback=Bar())
     wall = time.perf_counter() - t0
-    model.save(str(out / "model.zip"))
     meta = {**asdict(cfg), "wall_time": wall, "steps_per_second": cfg.steps / wall}
-    (out / "config.json").write_text(json.dumps(meta, indent=1))
+    save_policy(model, out, cfg.env_id, cfg.algo, meta)
     venv.close()
     return meta
+
+
+def save_policy(model: Any, directory: Path, env_id: str, algo: str, info: dict[str, Any]) -> Path:
+    """``DIR/policy.safetensors`` (the policy's weights) and ``DIR/config.json``."""
+    from safetensors.torch import save_file
+
+    kwargs = dict(model.policy_kwargs)
+    try:
+        json.dumps(kwargs)
+    except TypeError:
+        raise ValueError(f"policy_kwargs {kwargs!r} are not plain data; a checkpoint cannot hold them") from None
+    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.policy.state_dict().items()}
+    save_file(tensors, str(directory / WEIGHTS_FILE), metadata={"format": RL_FORMAT})
+    header = {
+        "format": RL_FORMAT,
+        "method": algo,
+        "env_id": env_id,
+        "policy_kwargs": kwargs,
+        "weights_sha256": hashlib.sha256((directory / WEIGHTS_FILE).read_bytes()).hexdigest(),
+        "training": info,
+    }
+    (directory / CONFIG_FILE).write_text(json.dumps(header, indent=1, sort_keys=True) + "\n")
+    return directory
+
+
+def _header(path: Path) -> dict[str, Any]:
+    cfg = path / CONFIG_FILE
+    try:
+        header = json.loads(cfg.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"malformed RL checkpoint config {cfg}: {exc}") from None
+    if not isinstance(header, dict) or header.get("format") != RL_FORMAT:
+        raise ValueError(f"{cfg} is not a tldr-gym RL checkpoint (format {RL_FORMAT!r}); retrain with tldr-gym train-rl")
+    return header
+
+
+def check_rl_checkpoint(path: str | Path, algo: str, env_id: str) -> dict[str, Any]:
+    """The checkpoint's header, validated: its algorithm, its env and the checksum of its weights."""
+    path = Path(path)
+    header = _header(path)
+    if header.get("method") != algo:
+        raise ValueError(f"checkpoint {path} holds method {header.get('method')!r}, asked for {algo!r}")
+    if header.get("env_id") != env_id:
+        raise ValueError(f"checkpoint {path} was trained on env {header.get('env_id')!r}, asked for {env_id!r}")
+    weights = path / WEIGHTS_FILE
+    if not weights.is_file():
+        raise ValueError(f"RL checkpoint {path}: {WEIGHTS_FILE} is missing")
+    if hashlib.sha256(weights.read_bytes()).hexdigest() != header.get("weights_sha256"):
+        raise ValueError(f"RL checkpoint {path}: {WEIGHTS_FILE} does not match the checksum in {CONFIG_FILE}")
+    return header
+
+
+def load_policy(path: str | Path, env: Any) -> Any:
+    """The stable-baselines3 policy saved in ``path``, rebuilt for ``env``'s spaces (no pickle)."""
+    import stable_baselines3 as sb3
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    header = _header(path)
+    algo = header.get("method")
+    if algo not in RL_ALGOS:
+        raise ValueError(f"RL checkpoint {path} holds unknown algorithm {algo!r}; valid algorithms are {RL_ALGOS}")
+    cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[algo].policy_aliases["MlpPolicy"]
+    policy = cls(env.observation_space, env.action_space, lambda _: 0.0, **header.get("policy_kwargs", {}))
+    try:
+        policy.load_state_dict(load_file(str(path / WEIGHTS_FILE)))
+    except (RuntimeError, OSError, ValueError) as exc:
+        raise ValueError(f"RL checkpoint {path}: the weights do not fit the policy ({exc})") from None
+    policy.set_training_mode(False)
+    return policy

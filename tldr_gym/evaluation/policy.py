@@ -1,0 +1,145 @@
+"""The policy protocol every benchmark method implements, and the policies of the package.
+
+A :class:`Policy` is driven by :func:`tldr_gym.evaluation.rollout.rollout`, the one episode loop
+of the package: ``reset(info)`` after the env's reset (the ``info`` of the reset: the oracle
+reads the episode's true weights there), then per step ``act(obs)`` and ``observe(info)`` with
+the ``info`` of that step (the transition an adaptive method learns from). ``diagnostics()``
+reports what the harness records per episode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from tldr_gym.controllers.tracking import TrackingController
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the rollout loop asks of a policy."""
+
+    def reset(self, info: Mapping[str, Any]) -> None:
+        """Start an episode; ``info`` is the env's reset info."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The action (actuated joints' torques, N m) for observation ``obs``."""
+
+    def observe(self, info: Mapping[str, Any]) -> None:
+        """The ``info`` of the step just taken (its transition, ground truth for the oracle)."""
+
+    def diagnostics(self) -> dict[str, Any]:
+        """Per-episode counters: at least ``fallbacks`` (int) and ``adapted`` (bool)."""
+
+
+class BasePolicy:
+    """A policy that ignores ``reset``/``observe`` and reports no fallbacks: subclass and
+    override :meth:`act` (and the others where needed)."""
+
+    def reset(self, info: Mapping[str, Any]) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def observe(self, info: Mapping[str, Any]) -> None:
+        pass
+
+    def diagnostics(self) -> dict[str, Any]:
+        return {"fallbacks": 0, "adapted": False}
+
+
+class ControllerPolicy(BasePolicy):
+    """A :class:`TrackingController` (computed torque, PFL or PD with an online model) as a policy."""
+
+    def __init__(self, controller: TrackingController):
+        self.controller = controller
+
+    def reset(self, info: Mapping[str, Any]) -> None:
+        self.controller.reset(info)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.controller.act_observation(obs)
+
+    def observe(self, info: Mapping[str, Any]) -> None:
+        self.controller.observe(info)
+
+    def diagnostics(self) -> dict[str, Any]:
+        model = self.controller.model
+        return {"fallbacks": int(self.controller.fallbacks), "adapted": bool(model is not None and model.adapted)}
+
+
+class RandomPolicy(BasePolicy):
+    """Uniform random torques within the limits, seeded at each reset from the episode's seed."""
+
+    def __init__(self, limits: np.ndarray, seed: int = 0):
+        self.limits = np.asarray(limits, dtype=np.float64)
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(self.seed)
+
+    def reset(self, info: Mapping[str, Any]) -> None:
+        self.rng = np.random.default_rng(self.seed)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.rng.uniform(-self.limits, self.limits)
+
+
+class PerturbedPolicy(BasePolicy):
+    """``base`` plus an open-loop torque ``perturbation(t)`` (t = steps x dt), clipped to the limits.
+
+    The clock restarts at each reset unless ``continuous_clock`` (then a restarted episode
+    continues the same torque signal)."""
+
+    def __init__(self, base: Policy | None, perturbation: Callable[[float], np.ndarray], limits: np.ndarray,
+                 dt: float, continuous_clock: bool = False):
+        self.base = base
+        self.perturbation = perturbation
+        self.limits = np.asarray(limits, dtype=np.float64)
+        self.dt = float(dt)
+        self.continuous_clock = continuous_clock
+        self.steps = 0
+
+    def reset(self, info: Mapping[str, Any]) -> None:
+        if not self.continuous_clock:
+            self.steps = 0
+        if self.base is not None:
+            self.base.reset(info)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        u = self.perturbation(self.steps * self.dt)
+        self.steps += 1
+        if self.base is not None:
+            return np.clip(self.base.act(obs) + u, -self.limits, self.limits)
+        return u
+
+    def observe(self, info: Mapping[str, Any]) -> None:
+        if self.base is not None:
+            self.base.observe(info)
+
+    def diagnostics(self) -> dict[str, Any]:
+        return self.base.diagnostics() if self.base is not None else super().diagnostics()
+
+
+class RLPolicy(BasePolicy):
+    """A stable-baselines3 policy; a non-finite action becomes zero torque and is counted."""
+
+    def __init__(self, model: Any, limits: np.ndarray):
+        self.model = model
+        self.limits = np.asarray(limits, dtype=np.float64)
+        self.fallbacks = 0
+
+    def reset(self, info: Mapping[str, Any]) -> None:
+        self.fallbacks = 0
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        action, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
+        a = np.asarray(action, dtype=np.float64).reshape(self.limits.shape)
+        if not np.all(np.isfinite(a)):
+            self.fallbacks += 1
+            return np.zeros_like(self.limits)
+        return np.clip(a, -self.limits, self.limits)
+
+    def diagnostics(self) -> dict[str, Any]:
+        return {"fallbacks": self.fallbacks, "adapted": False}

@@ -1,0 +1,79 @@
+"""Meta-training for an env: the one recipe behind ``tldr-gym train --env`` and the benchmark.
+
+A training spec is the env's data spec (:func:`tldr_gym.evaluation.data.data_spec`) plus the
+learner's preset for that env (:func:`tldr_gym.meta.registry.learner_preset`): rank and config.
+``tldr-gym train --env ID --method M`` and ``tldr-gym benchmark`` build the same spec, so they
+train the same model; the spec is saved in the checkpoint (``metadata["training"]``) and a
+checkpoint whose spec is unchanged is reused.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from tldr_gym.defaults import DEFAULTS
+from tldr_gym.evaluation.data import collect_training_data, data_spec, load_training_data
+
+#: ``--quick``: tiny budgets (a smoke test of the pipeline; its models are not results)
+QUICK_CONFIG: dict[str, Any] = {"hidden": (8, 8), "steps": 30, "lbfgs_steps": 0}
+QUICK_STEPS: dict[str, int] = {"maml": 5, "anil": 5}
+
+
+def training_spec(env_id: str, method: str, quick: bool = False, seed: int = DEFAULTS.seed) -> dict[str, Any]:
+    """What ``method`` trains on for ``env_id``: its rank, config and data spec (plain JSON data)."""
+    import dataclasses
+
+    from tldr_gym.envs import env_spec
+    from tldr_gym.meta.registry import config_class, learner_preset
+
+    env = env_spec(env_id)
+    rank, config = learner_preset(method, env_id)
+    config = dict(config)
+    if "seed" in {f.name for f in dataclasses.fields(config_class(method))}:
+        config["seed"] = seed
+    if quick:
+        fields = {f.name for f in dataclasses.fields(config_class(method))}
+        small = {**QUICK_CONFIG, "steps": QUICK_STEPS.get(method, QUICK_CONFIG["steps"])}
+        config.update({k: v for k, v in small.items() if k in fields})
+    config = {k: list(v) if isinstance(v, tuple) else v for k, v in config.items()}
+    return {
+        "env_id": env_id,
+        "method": method,
+        "rank": int(rank) if rank is not None else env.rank,
+        "config": config,
+        "data": data_spec(env_id, quick=quick, seed=seed),
+        "quick": bool(quick),
+    }
+
+
+def trained_spec(directory: str | Path) -> dict[str, Any] | None:
+    """The training spec a checkpoint directory records (None if there is no valid checkpoint)."""
+    from tldr_gym.meta import checkpoint_info
+
+    try:
+        return checkpoint_info(directory)["metadata"].get("training")
+    except (ValueError, KeyError, AttributeError):
+        return None
+
+
+def train_for_env(spec: dict[str, Any], directory: str | Path, data_path: str | Path,
+                  progress: bool = False) -> dict[str, Any]:
+    """Collect (or reuse) the env's data, meta-train the learner of ``spec`` and save it in
+    ``directory`` with the env, rows and spec in its metadata. Returns timings."""
+    import torch
+
+    from tldr_gym.meta import make_learner
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    collect_training_data(spec["data"], str(data_path))
+    t_data = time.perf_counter() - t0
+    tasks = load_training_data(data_path)
+    learner = make_learner(spec["method"], tasks[0].x.shape[1], tasks[0].y.shape[1], spec["rank"], **spec["config"])
+    learner.meta_train(tasks, progress=progress)
+    learner.save(Path(directory), metadata={"env_id": spec["env_id"], "rows": spec["data"]["rows"],
+                                            "training": spec})
+    wall = time.perf_counter() - t0
+    return {"env_id": spec["env_id"], "method": spec["method"], "wall_time": wall, "data_time": t_data}
