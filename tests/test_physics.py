@@ -168,3 +168,34 @@ def test_wrong_input_shape_names_the_shape():
 def test_ood_ranges_must_enclose_training_range():
     with pytest.raises(ValueError):
         ParamRange(1.0, 2.0, 1.5, 3.0)
+
+
+@pytest.mark.parametrize(
+    "cls, values, named, quantity",
+    [
+        (TwoLinkParams, {"length1": 1e300}, "'length1' = 1e\\+300", "th1"),
+        (TwoLinkParams, {"mass2": 1e160, "length1": 1e160}, "'mass2' = 1e\\+160, 'length1' = 1e\\+160", "th1"),
+        (TwoLinkParams, {"inertia1": 1.7e308, "mass1": 1e308, "com1": 1.0, "length1": 1.0},
+         "'inertia1' = 1.7e\\+308, 'mass1' = 1e\\+308", "th1"),
+        (PendulumParams, {"mass": 1e300, "com": 1e300, "length": 1e300},
+         "'mass' = 1e\\+300, 'com' = 1e\\+300", "the inertia about the pivot"),
+    ],
+)
+def test_parameters_whose_derived_quantities_overflow_are_out_of_range(cls, values, named, quantity):
+    base = cls.from_mapping({}, base=(arm() if cls is TwoLinkParams else Pendulum()).distribution.mean())
+    with pytest.raises(ValueError, match=f"parameter\\(s\\) {named} out of range: {quantity} = .* overflows"):
+        cls.from_mapping(values, base=base)
+
+
+def test_extreme_but_finite_physics_is_accepted():
+    base = arm().distribution.mean()
+    for values in ({"damping1": 1e12}, {"length1": 1e12}, {"mass1": 1e-12, "inertia1": 1e-12}, {"length1": 1e150}):
+        params = TwoLinkParams.from_mapping(values, base=base)
+        assert np.all(np.isfinite(arm().weights(params)))
+
+
+@pytest.mark.parametrize("values", ["abc", [("mass", 1.0)], 3.0, None])
+def test_parameters_from_a_non_mapping_raise(values):
+    base = Pendulum().distribution.mean()
+    with pytest.raises(ValueError, match=r"parameters must be a mapping of parameter name -> real number, got"):
+        PendulumParams.from_mapping(values, base=base)

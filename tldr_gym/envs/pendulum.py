@@ -18,9 +18,10 @@ class PendulumEnv(TrackingEnv):
     (:meth:`true_features`).
 
     ## Action Space
-    ``Box(-25, 25, (1,), float32)``: the joint torque in N m. Larger actions are clipped;
-    ``info["applied_torque"]`` reports what was applied. NaN, inf or a wrong shape raise
-    ``ValueError``.
+    ``Box(-25, 25, (1,), float32)``: the torque in N m at the one joint, ``pivot``
+    (``joint_names``). Larger actions are clipped; ``info["applied_torque"]`` reports what was
+    applied. Anything but real finite numbers (NaN, inf, complex, strings, booleans) or a wrong
+    shape raises ``ValueError``.
 
     ## Observation Space
     ``Box((6,), float64)``:
@@ -37,6 +38,9 @@ class PendulumEnv(TrackingEnv):
     The physical parameters are hidden; wrap with :class:`tldr_gym.envs.ObserveParams` to append
     them.
 
+    ## Joints
+    ``joint_names = ("pivot",)``: the hinge at the top of the link (MuJoCo's ``joint1``).
+
     ## Rewards
     ``-(e^2 + 0.1 e'^2) - 1e-3 (tau / 25)^2`` with ``e`` the wrapped angle error after the step.
 
@@ -46,8 +50,11 @@ class PendulumEnv(TrackingEnv):
 
     ## Episode End
     Truncation after 1000 steps (10 s; ``max_episode_steps`` of the registration), or at once if
-    the state diverges (non-finite, or ``|q'| > max_velocity``): then ``truncated=True`` and
-    ``info["diverged"] = True``, and the observation is the last finite state.
+    the state diverges (non-finite, ``|q'| > max_velocity``, or MuJoCo warned of a singular
+    inertia or a bad position, velocity or acceleration during the step, which extreme but
+    accepted parameters such as ``damping=1e12`` cause): then ``truncated=True`` and
+    ``info["diverged"] = True``, and the observation is the last finite state. The ``qacc`` and
+    ``model_input`` of that step describe the transition that diverged: drop them from data.
 
     ## Physical parameters
     Drawn from ``self.np_random`` at each reset from the ``split`` given to the constructor
@@ -65,14 +72,18 @@ class PendulumEnv(TrackingEnv):
     with the true model to about 1e-5 rad.
 
     ## Arguments
-    ``split`` (``"train" | "test" | "ood"``), ``params`` (fixed parameter overrides for every
-    episode), ``reference`` (a :class:`ReferenceSpec`), ``gravity`` (m/s^2), ``max_velocity``
-    (rad/s, the divergence bound), ``render_mode`` (``"rgb_array"`` or None), ``width``, ``height``.
+    ``split`` (``"train" | "test" | "ood"``), ``params`` (a mapping of parameter name -> real
+    number: fixed overrides for every episode), ``reference`` (a :class:`ReferenceSpec` or None),
+    ``gravity`` (a real number >= 0, m/s^2), ``max_velocity`` (a real number > 0, rad/s, the
+    divergence bound), ``render_mode`` (``"rgb_array"`` or None; the green marker is where the
+    tip would be at the reference angle), ``width``, ``height``. Anything else raises
+    ``ValueError`` naming the argument.
 
     ## Version History
     * v0: initial release.
     """
 
+    joint_names = ("pivot",)
     tracked_joints = (0,)
     torque_limits = (25.0,)
     default_reference = ReferenceSpec(offset=0.5, amplitude=1.0, min_frequency=0.1, max_frequency=0.5)

@@ -7,6 +7,15 @@ parameters (``tests/test_simulation.py``).
 
 Integrator: Euler with ``eulerdamp`` disabled, so damping is explicit and the finite-difference
 acceleration ``(v_{t+1} - v_t) / dt`` obeys the inverse dynamics at ``(q_t, v_t)`` exactly.
+
+MuJoCo's automatic reset is disabled (``autoreset``): on a huge or non-finite acceleration MuJoCo
+would otherwise put the state back to rest, zero its own warning counters and carry on, so a
+stepper could not tell that the transition is not the physics. With it disabled the state goes
+bad for everyone to see and ``data.warning[...].number`` only grows; the env reads both and ends
+the episode as diverged. On every valid, stable trajectory the flag changes nothing.
+
+The ``target`` site (the reference marker) hangs from the world body: its ``site_pos`` is a world
+position.
 """
 
 from __future__ import annotations
@@ -47,8 +56,9 @@ def chain_xml(
     view_reach: float | None = None,
 ) -> str:
     """The MJCF of a chain: ``links[0]`` hangs from the origin, each next link from the end of
-    the previous one; joint ``i`` is ``joint{i+1}``; the motors drive the ``actuated`` joints. The side camera frames a chain of length
-    ``view_reach`` (default: this one's)."""
+    the previous one; joint ``i`` is ``joint{i+1}``; the motors drive the ``actuated`` joints.
+    The side camera frames a chain of length ``view_reach`` (default: this one's); the ``target``
+    site is a child of the world body."""
     reach = sum(link.length for link in links)
     colours = ("0.20 0.45 0.80 1", "0.85 0.45 0.15 1", "0.3 0.7 0.3 1")
     body = ""
@@ -71,7 +81,7 @@ def chain_xml(
     return f"""<mujoco model="{name}">
   <compiler angle="radian" inertiafromgeom="false"/>
   <option timestep="{timestep!r}" gravity="0 0 {-gravity!r}" integrator="Euler">
-    <flag contact="disable" eulerdamp="disable"/>
+    <flag contact="disable" eulerdamp="disable" autoreset="disable"/>
   </option>
   <visual>
     <global offwidth="640" offheight="640"/>

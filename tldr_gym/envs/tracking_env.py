@@ -21,6 +21,33 @@ VELOCITY_WEIGHT = 0.1
 EFFORT_WEIGHT = 1e-3
 _REFERENCE_BLOCK = 1024
 
+#: MuJoCo's warnings that say a step is not the physics: a singular inertia matrix, or a bad
+#: position, velocity or acceleration (the ones on which MuJoCo resets the state when its
+#: autoreset is on; the chains here turn it off, see :mod:`tldr_gym.envs.simulation`).
+INSTABILITY_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_INERTIA,
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+# step() sums these counters by literal index (cheaper than four global look-ups)
+assert tuple(int(w) for w in INSTABILITY_WARNINGS) == (0, 3, 4, 5), "mjtWarning renumbered"
+_REAL_KINDS = "fiu"  # NumPy dtype kinds of real numbers: float, signed and unsigned int
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _real_number(name: str, value: Any, valid: str, positive: bool = False) -> float:
+    """``value`` as a float if it is a finite real number >= 0 (> 0 if ``positive``)."""
+    if _is_real(value):
+        number = float(value)
+        if math.isfinite(number) and (number > 0 if positive else number >= 0):
+            return number
+    raise ValueError(f"{name} = {value!r} is invalid; it must be a real number, valid range is {valid}")
+
+
+def _is_real(value: Any) -> bool:
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
+
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles mapped to [-pi, pi)."""
@@ -30,12 +57,19 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
 class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     """Track a smooth reference with a MuJoCo chain whose physics are redrawn every episode.
 
-    Subclasses set the closed-form system, the joints that are actuated and tracked, the torque
-    limits, the default reference and how parameters map to links (:meth:`links`).
+    Subclasses set the closed-form system, the joints' names (``joint_names``), the joints that
+    are tracked, the torque limits, the default reference and how parameters map to links
+    (:meth:`links`).
+
+    A step diverges (``truncated=True``, ``info["diverged"] = True``, the last finite state kept)
+    when the new state is non-finite or faster than ``max_velocity``, or when MuJoCo raised one of
+    :data:`INSTABILITY_WARNINGS` during it (its counters ``data.warning[...].number`` grew).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": int(1 / TIMESTEP)}
 
+    joint_names: ClassVar[tuple[str, ...]]
+    """what a person calls each joint, base first (plots and tables)"""
     tracked_joints: ClassVar[tuple[int, ...]]
     torque_limits: ClassVar[tuple[float, ...]]
     default_reference: ClassVar[ReferenceSpec]
@@ -53,21 +87,19 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         height: int = 480,
     ):
         self.split = check_split(split)
-        self.system = self.make_system(gravity)
-        self.fixed_params = dict(params or {})
-        self.system.params_cls.from_mapping(self.fixed_params, base=self.system.distribution.mean())
+        self.gravity = _real_number("gravity", gravity, "[0, inf) (m/s^2)")
+        self.max_velocity = _real_number("max_velocity", max_velocity, "(0, inf) (rad/s)", positive=True)
+        self.system = self.make_system(self.gravity)
+        self.fixed_params = self._check_params_mapping("params", params)
+        self._true_weights(self.system.params_cls.from_mapping(self.fixed_params, base=self.system.distribution.mean()))
+        if reference is not None and not isinstance(reference, ReferenceSpec):
+            raise ValueError(f"reference = {reference!r} is invalid; it must be a ReferenceSpec or None")
         self.reference_spec = reference if reference is not None else self.default_reference
-        if not (np.isfinite(gravity) and gravity >= 0):
-            raise ValueError(f"gravity = {gravity!r} is invalid; valid range is [0, inf)")
-        if not (np.isfinite(max_velocity) and max_velocity > 0):
-            raise ValueError(f"max_velocity = {max_velocity!r} is invalid; valid range is (0, inf)")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode = {render_mode!r} is not supported; valid modes are "
                 f"{self.metadata['render_modes']} or None"
             )
-        self.gravity = float(gravity)
-        self.max_velocity = float(max_velocity)
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
 
@@ -139,16 +171,39 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self.params is None:
             raise RuntimeError("call reset() before set_params()")
         if not isinstance(params, self.system.params_cls):
-            params = self.system.params_cls.from_mapping(dict(params), base=self.params)
+            params = self.system.params_cls.from_mapping(self._check_params_mapping("params", params), base=self.params)
         q, qd = self.state
         self._apply_params(params)
         self._qpos[:], self._qvel[:] = q, qd
         mujoco.mj_forward(self.model, self.data)
         return params
 
+    def _check_params_mapping(self, name: str, values: Any) -> dict[str, float]:
+        """A copy of ``values`` if it is a mapping (None for none), else a ValueError naming ``name``."""
+        if values is None:
+            return {}
+        if not isinstance(values, Mapping):
+            raise ValueError(
+                f"{name} = {values!r} is invalid; it must be a mapping of parameter name -> real "
+                f"number, valid names are {list(self.system.params_cls.names())}"
+            )
+        return dict(values)
+
+    def _true_weights(self, params: PhysicalParams) -> np.ndarray:
+        """The true weights of ``params``; a ValueError if they overflow at this gravity."""
+        weights = self.system.weights(params)
+        if not np.all(np.isfinite(weights)):
+            bad = [n for n, w in zip(self.system.weight_names, weights) if not np.isfinite(w)]
+            raise ValueError(
+                f"parameters {params} out of range at gravity = {self.gravity!r}: the true "
+                f"weight(s) {bad} overflow; every true weight must be finite"
+            )
+        return weights
+
     def _apply_params(self, params: PhysicalParams) -> None:
+        weights = self._true_weights(params)
         self.params = params
-        self.true_weights = self.system.weights(params)
+        self.true_weights = weights
         self.true_weights.flags.writeable = False
         apply_links(self.model, self.data, self.links(params))
 
@@ -166,7 +221,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"unknown reset option(s) {unknown}; valid options are ['params']")
         rng = self.np_random
         drawn = self.system.distribution.sample(rng, self.split)
-        overrides = {**self.fixed_params, **dict(options.get("params") or {})}
+        overrides = {**self.fixed_params, **self._check_params_mapping('options["params"]', options.get("params"))}
         params = self.system.params_cls.from_mapping(overrides, base=drawn)
 
         self._apply_params(params)
@@ -189,7 +244,10 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         # which keeps a step within a few times the cost of mj_step itself.
         if self.params is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
+        a = np.asarray(action)
+        dtype = a.dtype  # float64 and float32 (the action space's) go straight to tolist()
+        if dtype is not _FLOAT64 and (dtype.kind != "f" or dtype.itemsize > 8):
+            a = self._real_action(a)
         if a.shape != self._limits.shape:
             raise ValueError(f"action must have shape {self._limits.shape}, got shape {a.shape}")
         requested = a.tolist()
@@ -199,12 +257,16 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         q0, v0 = self._qpos.tolist(), self._qvel.tolist()
         sin0, cos0 = self._sin, self._cos
         self._ctrl[:] = tau
+        w = self._warnings.tolist()
+        warned = w[0] + w[3] + w[4] + w[5]  # INSTABILITY_WARNINGS
         mujoco.mj_step(self.model, self.data)
         self._step_count += 1
+        w = self._warnings.tolist()
+        warned -= w[0] + w[3] + w[4] + w[5]
         q1, v1 = self._qpos.tolist(), self._qvel.tolist()
         inv_dt = self._inv_dt
         qacc = [(b - a) * inv_dt for a, b in zip(v0, v1)]
-        diverged = not (max(map(abs, v1)) <= self.max_velocity and all(map(math.isfinite, q1)))
+        diverged = warned != 0 or not (max(map(abs, v1)) <= self.max_velocity and all(map(math.isfinite, q1)))
         if diverged:  # keep the last finite state, so no NaN ever reaches an observation
             self._qpos[:], self._qvel[:] = q0, v0
             mujoco.mj_forward(self.model, self.data)
@@ -233,7 +295,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             return None
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, self.height, self.width)
-        self.model.site_pos[self._site_target] = self._reference_tip()
+        self._place_target()
         self._renderer.update_scene(self.data, camera="side")
         return self._renderer.render()
 
@@ -243,6 +305,31 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             self._renderer = None
 
     # -- helpers ----------------------------------------------------------------------------
+    @staticmethod
+    def _real_action(a: np.ndarray) -> np.ndarray:
+        """``a`` as float64 if it holds real numbers (NumPy would drop an imaginary part, or
+        read a string or a boolean as a number, with at most a warning)."""
+        if a.dtype.kind in _REAL_KINDS or (a.dtype.kind == "O" and all(map(_is_real, a.flat))):
+            return a.astype(np.float64)
+        raise ValueError(f"action must hold real finite numbers, got {a.tolist()!r} of dtype {a.dtype}")
+
+    def _place_target(self) -> None:
+        """Put the reference marker (site ``target``) at :meth:`_reference_tip` and refresh the
+        kinematics, so the scene shows the chain at its current state and the marker there.
+
+        ``mj_step`` leaves ``data``'s positions at the state before its integration, and
+        ``update_scene`` draws those: without ``mj_kinematics`` the chain and the marker would
+        show an earlier step (or the previous episode, right after a reset). The positions are
+        pure functions of ``qpos``, so this changes no later step."""
+        model, data, site = self.model, self.data, self._site_target
+        tip = self._reference_tip()
+        mujoco.mj_kinematics(model, data)
+        body = model.site_bodyid[site]
+        # the site's position is in its parent body's frame (the world's, for the chains here)
+        frame = data.xmat[body].reshape(3, 3)
+        model.site_pos[site] = frame.T @ (tip - data.xpos[body])
+        mujoco.mj_kinematics(model, data)
+
     def _reference_at(self, step: int) -> np.ndarray:
         block, i = divmod(step, _REFERENCE_BLOCK)
         if block != self._ref_block:
@@ -276,10 +363,11 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _bind_views(self) -> None:
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
+        self._warnings = self.data.warning.number  # a view: MuJoCo's counters, read every step
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for view in ("_renderer", "_qpos", "_qvel", "_ctrl"):
+        for view in ("_renderer", "_qpos", "_qvel", "_ctrl", "_warnings"):
             state.pop(view, None)
         return state
 

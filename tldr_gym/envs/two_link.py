@@ -14,8 +14,11 @@ _COMMON_DOC = """
 
     ## Episode End
     Truncation after 1000 steps (10 s; ``max_episode_steps`` of the registration), or at once if
-    the state diverges (non-finite, or any ``|q'| > max_velocity``): then ``truncated=True`` and
-    ``info["diverged"] = True``, and the observation is the last finite state.
+    the state diverges (non-finite, any ``|q'| > max_velocity``, or MuJoCo warned of a singular
+    inertia or a bad position, velocity or acceleration during the step, which extreme but
+    accepted parameters such as ``damping1=1e12`` cause): then ``truncated=True`` and
+    ``info["diverged"] = True``, and the observation is the last finite state. The ``qacc`` and
+    ``model_input`` of that step describe the transition that diverged: drop them from data.
 
     ## Physical parameters
     Drawn from ``self.np_random`` at each reset from the ``split`` given to the constructor
@@ -34,9 +37,12 @@ _COMMON_DOC = """
     with the true model to about 1e-5 rad.
 
     ## Arguments
-    ``split`` (``"train" | "test" | "ood"``), ``params`` (fixed parameter overrides for every
-    episode), ``reference`` (a :class:`ReferenceSpec`), ``gravity`` (m/s^2), ``max_velocity``
-    (rad/s, the divergence bound), ``render_mode`` (``"rgb_array"`` or None), ``width``, ``height``.
+    ``split`` (``"train" | "test" | "ood"``), ``params`` (a mapping of parameter name -> real
+    number: fixed overrides for every episode), ``reference`` (a :class:`ReferenceSpec` or None),
+    ``gravity`` (a real number >= 0, m/s^2), ``max_velocity`` (a real number > 0, rad/s, the
+    divergence bound), ``render_mode`` (``"rgb_array"`` or None; the green marker is where the
+    tip would be with the tracked joints at their reference), ``width``, ``height``. Anything
+    else raises ``ValueError`` naming the argument.
 
     ## Version History
     * v0: initial release.
@@ -62,19 +68,24 @@ class TwoLinkArmEnv(TrackingEnv):
 
     ## Action Space
     ``Box([-60, -30], [60, 30], (2,), float32)``: shoulder and elbow torques in N m. Larger
-    actions are clipped (``info["applied_torque"]``); NaN, inf or a wrong shape raise
-    ``ValueError``.
+    actions are clipped (``info["applied_torque"]``); anything but real finite numbers (NaN,
+    inf, complex, strings, booleans) or a wrong shape raises ``ValueError``.
 
     ## Observation Space
     ``Box((12,), float64)``: ``cos q1, cos q2, sin q1, sin q2, q1', q2'`` then the reference
     angles, velocities and accelerations of both joints (rad, rad/s, rad/s^2). The physical
     parameters are hidden; :class:`tldr_gym.envs.ObserveParams` appends them.
 
+    ## Joints
+    ``joint_names = ("shoulder", "elbow")``: joint 1 (``q1``, MuJoCo's ``joint1``) at the base,
+    joint 2 (``q2``, ``joint2``) between the links; both actuated and tracked.
+
     ## Starting State
     The reference's start angles plus uniform offsets in [-0.05, 0.05] rad, at the reference's
     start velocities.
     """ + _COMMON_DOC
 
+    joint_names = ("shoulder", "elbow")
     tracked_joints = (0, 1)
     torque_limits = (60.0, 30.0)
     default_reference = ReferenceSpec(offset=0.5, amplitude=0.8, min_frequency=0.1, max_frequency=0.5)
@@ -101,18 +112,24 @@ class AcrobotEnv(TrackingEnv):
 
     ## Action Space
     ``Box(-30, 30, (1,), float32)``: the elbow torque in N m. Larger actions are clipped
-    (``info["applied_torque"]``); NaN, inf or a wrong shape raise ``ValueError``.
+    (``info["applied_torque"]``); anything but real finite numbers (NaN, inf, complex, strings,
+    booleans) or a wrong shape raises ``ValueError``.
 
     ## Observation Space
     ``Box((9,), float64)``: ``cos q1, cos q2, sin q1, sin q2, q1', q2'`` then the elbow's reference
     angle, velocity and acceleration (rad, rad/s, rad/s^2). The physical parameters are hidden;
     :class:`tldr_gym.envs.ObserveParams` appends them.
 
+    ## Joints
+    ``joint_names = ("shoulder", "elbow")``: joint 1 (``q1``, MuJoCo's ``joint1``) at the base,
+    passive; joint 2 (``q2``, ``joint2``) between the links, actuated and tracked.
+
     ## Starting State
     The shoulder at a uniform angle in [-0.05, 0.05] rad at rest; the elbow at the reference's
     start angle plus a uniform offset in [-0.05, 0.05] rad, at the reference's start velocity.
     """ + _COMMON_DOC
 
+    joint_names = ("shoulder", "elbow")
     tracked_joints = (1,)
     torque_limits = (30.0,)
     default_reference = ReferenceSpec(offset=0.3, amplitude=0.8, min_frequency=0.1, max_frequency=0.5)

@@ -14,6 +14,7 @@ Every distribution has three named splits:
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
@@ -58,15 +59,30 @@ class ParamRange:
         return f"[{self.low:g}, {self.high:g}]"
 
 
+_FLOAT_MAX = float(np.finfo(np.float64).max)
+
+
+def _monomial(term: tuple[str, ...]) -> str:
+    counts = {n: term.count(n) for n in dict.fromkeys(term)}
+    return " ".join(n if k == 1 else f"{n}^{k}" for n, k in counts.items())
+
+
 class PhysicalParams:
     """Mixin for the frozen parameter dataclasses: validation, vectors and dicts.
 
-    Subclasses list their strictly positive and their non-negative fields, and add
-    cross-field rules in ``_check_consistency``.
+    Subclasses list their strictly positive and their non-negative fields, the quantities
+    derived from them (``_derived``: a label and its terms, each term a product of fields, a field
+    repeated for a power), and add cross-field rules in ``_check_consistency``.
+
+    Every field must be a finite real number, and so must every derived quantity: a value such
+    as ``length1 = 1e300`` is finite but its square is not, so it is refused as out of range.
+    There is no other upper bound: a finite but extreme value (``damping = 1e12``) is accepted,
+    and a simulation that cannot follow it ends its episode as diverged.
     """
 
     _positive: ClassVar[tuple[str, ...]] = ()
     _nonnegative: ClassVar[tuple[str, ...]] = ()
+    _derived: ClassVar[tuple[tuple[str, tuple[tuple[str, ...], ...]], ...]] = ()
 
     def __post_init__(self) -> None:
         for name in self.names():
@@ -81,7 +97,24 @@ class PhysicalParams:
                 raise ValueError(f"parameter {name!r} = {value!r} is invalid; valid range is [0, inf)")
             if not np.isfinite(value):
                 raise ValueError(f"parameter {name!r} = {value!r} is invalid; it must be finite")
+        self._check_derived()
         self._check_consistency()
+
+    def _check_derived(self) -> None:
+        for label, terms in self._derived:
+            values = [math.prod(getattr(self, n) for n in term) for term in terms]
+            if all(map(math.isfinite, values)) and math.isfinite(sum(values)):
+                continue
+            bad = [term for term, v in zip(terms, values) if not math.isfinite(v)] or list(terms)
+            # only factors above 1 make a product overflow: those are the ones to name
+            names = list(dict.fromkeys(n for term in bad for n in term if getattr(self, n) > 1))
+            names = names or list(dict.fromkeys(n for term in bad for n in term))
+            formula = " + ".join(_monomial(term) for term in terms)
+            given = ", ".join(f"{n!r} = {getattr(self, n)!r}" for n in names)
+            raise ValueError(
+                f"parameter(s) {given} out of range: {label} = {formula} overflows; every "
+                f"quantity derived from the parameters must be finite (below {_FLOAT_MAX:.3g})"
+            )
 
     def _check_consistency(self) -> None:
         pass
@@ -98,8 +131,14 @@ class PhysicalParams:
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any], base: "PhysicalParams | None" = None):
-        """Build from a mapping; fields missing from it come from ``base``."""
-        unknown = sorted(set(values) - set(cls.names()))
+        """Build from a mapping of field name -> real number; fields missing from it come from
+        ``base``."""
+        if not isinstance(values, Mapping):
+            raise ValueError(
+                f"parameters must be a mapping of parameter name -> real number, got {values!r} "
+                f"({type(values).__name__}); valid names are {list(cls.names())}"
+            )
+        unknown = sorted(set(values) - set(cls.names()), key=repr)
         if unknown:
             raise ValueError(
                 f"unknown parameter name(s) {unknown} for {cls.__name__}; valid names are "

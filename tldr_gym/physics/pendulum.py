@@ -35,6 +35,10 @@ class PendulumParams(PhysicalParams):
 
     _positive = ("mass", "length", "com", "inertia")
     _nonnegative = ("damping",)
+    _derived = (
+        ("the inertia about the pivot", (("inertia",), ("mass", "com", "com"))),
+        ("the static moment", (("mass", "com"),)),
+    )
 
     def _check_consistency(self) -> None:
         if self.com > self.length:

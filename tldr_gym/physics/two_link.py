@@ -60,6 +60,13 @@ class TwoLinkParams(PhysicalParams):
 
     _positive = ("mass1", "mass2", "length1", "length2", "com1", "com2", "inertia1", "inertia2")
     _nonnegative = ("damping1", "damping2")
+    _derived = (  # the base parameters th1..th5 (see base_parameters)
+        ("th1", (("inertia1",), ("mass1", "com1", "com1"), ("mass2", "length1", "length1"))),
+        ("th2", (("inertia2",), ("mass2", "com2", "com2"))),
+        ("th3", (("mass2", "length1", "com2"),)),
+        ("th4", (("mass1", "com1"), ("mass2", "length1"))),
+        ("th5", (("mass2", "com2"),)),
+    )
 
     def _check_consistency(self) -> None:
         for i in (1, 2):
