@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from tldr_gym.meta import METHODS, make_learner
+from tldr_gym.meta import LinearPredictor as MetaLinearPredictor
+from tldr_gym.meta import TaskLinearLearner, learner_names, make_learner
 from tldr_gym.meta.base import MetaLearner, Predictor, TaskData
 from tldr_gym.meta.data import grid_tasks, relative_mse
 from tldr_gym.meta.tldr import TLDR, LinearPredictor, infer_rank
 
+METHODS = learner_names()
 TINY = {
     "tldr": {"steps": 300},
     "maml": {"steps": 20, "inner_steps": 2, "adapt_steps": 5},
@@ -104,6 +106,8 @@ def test_tldr_features_numpy_match_torch(trained, dipole_tasks):
     np.testing.assert_allclose(v, vt, rtol=1e-4, atol=1e-5)
     assert learner.features(x[0]).shape == (1, 2)
     assert learner.train_weights.shape == (9, 2)
+    assert isinstance(learner, TaskLinearLearner) and learner.bias_feature is None
+    assert LinearPredictor is MetaLinearPredictor and isinstance(learner.prior(), LinearPredictor)
 
 
 def test_tldr_recovers_exact_weights_on_its_own_features(dipole_tasks):
@@ -232,7 +236,7 @@ def test_tldr_projected_refinement_improves_the_fit(dipole_tasks):
     cfg = {"steps": 200, "dtype": "float64"}
     adam = make_learner("tldr", 2, 1, 2, **cfg).meta_train(train)
     proj = make_learner("tldr", 2, 1, 2, refine="projected", lbfgs_steps=150, **cfg).meta_train(train)
-    fit = lambda L: np.median([relative_mse(L.features(t.x)[:, 0] @ w, t.y[:, 0])  # noqa: E731
+    fit = lambda L: np.median([relative_mse(L.features(t.x)[:, 0] @ w, t.y[:, 0])
                                for t, w in zip(train, L.train_weights)])
     assert fit(proj) < 0.5 * fit(adam)
     # the projected training weights are the (1e-8 ridge) least-squares weights of the final features

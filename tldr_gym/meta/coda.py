@@ -6,15 +6,13 @@ is Adam jointly over ``theta``, ``Theta`` and one context per training task, wit
 penalties: ``lambda_context * |xi_t|^2`` on the contexts and ``lambda_hyper * |Theta|^2`` (plus an
 optional group norm ``lambda_hyper_group * sum_j |Theta_j|``, one group per network parameter) on
 the hypernetwork. Adaptation fits a new context by ``adapt_steps`` Adam steps, from the mean
-training context, with ``theta`` and ``Theta`` frozen.
+training context, with ``theta`` and ``Theta`` frozen, guarded as MAML's (non-finite or diverging
+losses keep the best context seen; a non-finite prior loss returns the prior).
 """
 
 from __future__ import annotations
 
-import warnings
-from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,21 +20,12 @@ import torch
 from tqdm.auto import tqdm
 
 from tldr_gym.meta.base import MetaLearner, TaskData
-from tldr_gym.meta.common import (
-    check_positive,
-    check_positive_int,
-    check_tasks,
-    check_xy,
-    learner_from_header,
-    learner_header,
-    expect_shapes,
-    pad_tasks,
-    read_checkpoint,
-    stack_xy,
-    write_checkpoint,
-)
-from tldr_gym.meta.gradient_common import NetworkPredictor
-from tldr_gym.meta.nets import check_activation, init_mlp, input_statistics, layer_sizes, torch_dtype
+from tldr_gym.meta.checkpoints import expect_shapes
+from tldr_gym.meta.common import check_field_types, check_positive, check_positive_int
+from tldr_gym.meta.data import experiment_system
+from tldr_gym.meta.gradient_common import AdaptationGuard, NetworkPredictor
+from tldr_gym.meta.nets import check_activation, init_mlp, layer_sizes, torch_dtype
+from tldr_gym.meta.registry import LearnerSpec, register_learner
 
 
 @dataclass
@@ -69,6 +58,7 @@ class CoDAConfig:
     """seed of the initialisation"""
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         check_positive_int("context_dim", self.context_dim)
         self.hidden = tuple(self.hidden)
         layer_sizes(1, self.hidden, 1)
@@ -100,18 +90,18 @@ class CoDA(MetaLearner):
     name = "coda"
 
     def __init__(self, input_dim: int, n_outputs: int, config: CoDAConfig | None = None):
-        self.config = config if config is not None else CoDAConfig()
-        self.input_dim, self.n_outputs = int(input_dim), int(n_outputs)
-        self._dtype = torch_dtype(self.config.dtype)
+        super().__init__(input_dim, n_outputs, config if config is not None else CoDAConfig())
         self._sizes = layer_sizes(self.input_dim, self.config.hidden, self.n_outputs)
         self._shapes = [((b, a), (b,)) for a, b in zip(self._sizes[:-1], self._sizes[1:])]
         self.n_params = sum(a * b + b for a, b in zip(self._sizes[:-1], self._sizes[1:]))
         self._init(torch.Generator().manual_seed(self.config.seed))
         self.contexts = torch.zeros(0, self.config.context_dim, dtype=self._dtype)
-        self.input_mean = torch.zeros(self.input_dim, dtype=self._dtype)
-        self.input_std = torch.ones(self.input_dim, dtype=self._dtype)
-        self.output_scale = 1.0
-        self.history: list[dict[str, float]] = []
+        """the training tasks' contexts (T, r)"""
+
+    @property
+    def rank(self) -> int:
+        """The context dimension."""
+        return self.config.context_dim
 
     def _init(self, gen: torch.Generator) -> None:
         params = init_mlp(self._sizes, gen, self._dtype)
@@ -153,15 +143,9 @@ class CoDA(MetaLearner):
         return pen
 
     # -- meta-training ----------------------------------------------------------------------------
-    def meta_train(self, tasks: Sequence[TaskData], progress: bool = False) -> "CoDA":
+    def _meta_train(self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor,
+                    progress: bool) -> None:
         cfg = self.config
-        tasks = check_tasks(tasks, self.input_dim, self.n_outputs)
-        x_all, y_all = stack_xy(tasks)
-        mean, std = input_statistics(x_all)
-        self.input_mean = torch.from_numpy(mean).to(self._dtype)
-        self.input_std = torch.from_numpy(std).to(self._dtype)
-        self.output_scale = float(np.sqrt(np.mean(y_all**2))) or 1.0
-        X, Y, M = pad_tasks(tasks)
         X, Y, M = X.to(self._dtype), (Y / self.output_scale).to(self._dtype), M.to(self._dtype)
         self._init(torch.Generator().manual_seed(cfg.seed))
         xi = torch.zeros(len(tasks), cfg.context_dim, dtype=self._dtype, requires_grad=True)
@@ -169,7 +153,6 @@ class CoDA(MetaLearner):
         self.hyper.requires_grad_(True)
         opt = torch.optim.Adam([self.theta, self.hyper, xi], lr=cfg.lr)
         denom = M.sum() * self.n_outputs
-        self.history = []
         bar = tqdm(range(cfg.steps), desc="coda meta-train", disable=not progress, leave=False)
         for i in bar:
             opt.zero_grad(set_to_none=True)
@@ -184,7 +167,6 @@ class CoDA(MetaLearner):
         self.theta = self.theta.detach()
         self.hyper = self.hyper.detach()
         self.contexts = xi.detach().clone()
-        return self
 
     # -- adaptation -------------------------------------------------------------------------------
     def _mean_context(self) -> torch.Tensor:
@@ -201,63 +183,71 @@ class CoDA(MetaLearner):
         """The network at the mean training context."""
         return self._predictor(self._mean_context())
 
-    def adapt(self, x: np.ndarray, y: np.ndarray, steps: int | None = None) -> NetworkPredictor:
+    def _adapt(self, x: np.ndarray, y: np.ndarray, *, steps: int | None = None) -> NetworkPredictor:
         """``steps`` (default ``config.adapt_steps``) Adam steps on the context alone."""
         cfg = self.config
         steps = cfg.adapt_steps if steps is None else check_positive_int("steps", steps, minimum=0)
-        x, y = check_xy(x, y, self.input_dim, self.n_outputs, what="support set")
-        if x.shape[0] == 0:
-            warnings.warn("empty support set: returning the prior", RuntimeWarning, stacklevel=2)
-            return self.prior()
         xt = torch.from_numpy(x).to(self._dtype)[None]
         yt = torch.from_numpy(y / self.output_scale).to(self._dtype)[None]
         xi = self._mean_context()[None].clone().requires_grad_(True)
         opt = torch.optim.Adam([xi], lr=cfg.adapt_lr)
-        loss = torch.zeros(())
-        for _ in range(steps):
+        guard = AdaptationGuard(self.name, steps)
+        for step in range(steps):
             opt.zero_grad(set_to_none=True)
-            loss = ((self._predict_norm(xi, xt) - yt) ** 2).mean() + cfg.lambda_context * (xi**2).sum()
+            mse = ((self._predict_norm(xi, xt) - yt) ** 2).mean()
+            loss = mse + cfg.lambda_context * (xi**2).sum()
+            if not guard.before_step(step, float(mse.detach()), xi.detach().clone()):
+                break
             loss.backward()
             opt.step()
-        with torch.no_grad():
-            final = float(((self._predict_norm(xi, xt) - yt) ** 2).mean())
-        return self._predictor(xi[0].detach(), final)
+            if not bool(torch.all(torch.isfinite(xi))):
+                guard.non_finite(step, "context")
+                break
+        else:
+            with torch.no_grad():
+                guard.final(float(((self._predict_norm(xi, xt) - yt) ** 2).mean()), xi.detach().clone())
+        if guard.prior_unusable:
+            return guard.mark(self.prior())
+        best, loss = guard.result(xi.detach())
+        return guard.mark(self._predictor(best[0], loss))
 
     # -- checkpoints -----------------------------------------------------------------------------
-    def save(self, directory: str | Path, metadata: dict[str, Any] | None = None) -> Path:
-        tensors = {
-            "theta": self.theta,
-            "hyper": self.hyper,
-            "contexts": self.contexts,
-            "input_mean": self.input_mean,
-            "input_std": self.input_std,
-        }
-        header = learner_header(self, metadata)
-        return write_checkpoint(directory, self.name, header, tensors)
+    def _checkpoint_tensors(self) -> dict[str, torch.Tensor]:
+        return {"theta": self.theta, "hyper": self.hyper, "contexts": self.contexts}
 
-    @classmethod
-    def load(cls, directory: str | Path) -> "CoDA":
-        meta, tensors = read_checkpoint(directory)
-        return cls._from_checkpoint(meta, tensors, str(directory))
-
-    @classmethod
-    def _from_checkpoint(cls, meta, tensors, where):
-        self = learner_from_header(cls, CoDAConfig, meta, where)
+    def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:
         r = self.config.context_dim
         T = tensors["contexts"].shape[0] if "contexts" in tensors else 0
-        expect_shapes(tensors, {
-            "theta": (self.n_params,), "hyper": (self.n_params, r), "contexts": (T, r),
-            "input_mean": (self.input_dim,), "input_std": (self.input_dim,),
-        }, where)
+        expect_shapes(tensors, {"theta": (self.n_params,), "hyper": (self.n_params, r), "contexts": (T, r)}, where)
         self.theta = tensors["theta"].to(self._dtype)
         self.hyper = tensors["hyper"].to(self._dtype)
         self.contexts = tensors["contexts"].to(self._dtype)
-        self.input_mean = tensors["input_mean"].to(self._dtype)
-        self.input_std = tensors["input_std"].to(self._dtype)
-        self.history = list(meta.get("history", []))
-        return self
 
 
 def _layer_key(name: str) -> tuple[int, int]:
     layer, kind = name[5:].split(".")
     return int(layer), 0 if kind == "weight" else 1
+
+
+def _paper(system: str, config: dict[str, Any]) -> dict[str, Any]:
+    return {"rank": experiment_system(system).rank, "config": config}
+
+
+_BENCH_CHAIN = {"rank": 7, "config": {"hidden": (64, 64), "seed": 0, "steps": 1500}}
+
+register_learner(LearnerSpec(
+    name="coda", config_cls=CoDAConfig, learner_cls=CoDA, rank_field="context_dim",
+    description="context-informed dynamics adaptation: parameters theta + Theta xi, the context fitted at adaptation",
+    presets={
+        # the paper's systems, context dimension = the paper's rank; 15000 Adam steps where TLDR
+        # refines with L-BFGS: about TLDR's training time
+        "dipole": _paper("dipole", {"steps": 15000}),
+        "pendulum": _paper("pendulum", {"hidden": (16, 16)}),
+        "acrobot": _paper("acrobot", {"steps": 15000, "hidden": (32, 32)}),
+        "arm": _paper("arm", {"hidden": (32, 32)}),
+        # the control benchmark's envs (tldr-gym benchmark): the env's true rank
+        "tldr_gym/Pendulum-v0": {"rank": 3, "config": {"hidden": (32, 32), "seed": 0, "steps": 1000}},
+        "tldr_gym/TwoLinkArm-v0": _BENCH_CHAIN,
+        "tldr_gym/Acrobot-v0": _BENCH_CHAIN,
+    },
+))

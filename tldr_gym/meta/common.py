@@ -1,21 +1,19 @@
-"""Shared plumbing: input validation, task padding, configs and safetensors checkpoints."""
+"""Shared plumbing: input validation, task padding and config dataclasses from plain data."""
 
 from __future__ import annotations
 
 import dataclasses
-import json
+import functools
+import types
+import typing
 from collections.abc import Mapping, Sequence
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
-from tldr_gym.meta.base import TaskData
-
-CHECKPOINT_FORMAT = "tldr-gym-meta/1"
-TENSORS_FILE = "model.safetensors"
-CONFIG_FILE = "config.json"
+if TYPE_CHECKING:
+    from tldr_gym.meta.base import TaskData
 
 
 # -- validation --------------------------------------------------------------------------------
@@ -68,7 +66,7 @@ def check_tasks(tasks: Sequence[TaskData], input_dim: int, n_outputs: int) -> li
 
 
 def pad_tasks(tasks: Sequence[TaskData]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Stack tasks of unequal sizes: X (T, N, d), Y (T, N, m) and a 0/1 mask (T, N)."""
+    """Stack tasks of unequal sizes: X (T, N, d), Y (T, N, m) and a 0/1 mask (T, N), float64."""
     n_max = max(t.x.shape[0] for t in tasks)
     d, m = tasks[0].x.shape[1], tasks[0].y.shape[1]
     X = np.zeros((len(tasks), n_max, d))
@@ -85,14 +83,23 @@ def stack_xy(tasks: Sequence[TaskData]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([t.x for t in tasks]), np.concatenate([t.y for t in tasks])
 
 
+def is_int(value: Any) -> bool:
+    """A true integer: ``int`` or a NumPy integer, not a bool, a float or a string."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
 def check_positive_int(name: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+    if not is_int(value) or value < minimum:
         raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= {minimum}")
     return int(value)
 
 
 def check_positive(name: str, value: Any, allow_zero: bool = False) -> float:
-    ok = isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool)
+    ok = is_number(value)
     if ok:
         value = float(value)
         ok = np.isfinite(value) and (value >= 0 if allow_zero else value > 0)
@@ -103,122 +110,53 @@ def check_positive(name: str, value: Any, allow_zero: bool = False) -> float:
 
 
 # -- configs -----------------------------------------------------------------------------------
+@functools.cache
+def _field_types(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _members(tp: Any) -> tuple[Any, ...]:
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return typing.get_args(tp)
+    return (tp,)
+
+
+def check_field_types(config: Any) -> None:
+    """Refuse a config field whose value has the wrong kind, naming the field and what it takes.
+
+    Checks the fields annotated ``bool``, ``str`` or ``tuple[int, ...]`` (alone or with
+    ``None``); numeric fields are left to the config's own range checks, which refuse a wrong
+    type with the valid range (``steps = 3.5 is invalid; valid range is integers >= 0``).
+    """
+    for f in dataclasses.fields(config):
+        members = _members(_field_types(type(config)).get(f.name))
+        value = getattr(config, f.name)
+        if value is None and type(None) in members:
+            continue
+        kinds = [m for m in members if m is not type(None)]
+        if kinds == [bool]:
+            if not isinstance(value, (bool, np.bool_)):
+                raise ValueError(f"{f.name} = {value!r} is invalid; valid values are true and false")
+        elif kinds == [str]:
+            if not isinstance(value, str):
+                raise ValueError(f"{f.name} = {value!r} is invalid; expected a string")
+        elif len(kinds) == 1 and typing.get_origin(kinds[0]) is tuple and typing.get_args(kinds[0]) == (int, Ellipsis):
+            if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) or not all(map(is_int, value)):
+                raise ValueError(f"{f.name} = {value!r} is invalid; expected a list of integers, e.g. [16, 16]")
+
+
 def config_from_dict(cls: type, values: Mapping[str, Any]) -> Any:
-    """A config dataclass from a mapping; unknown keys raise, naming the valid fields."""
+    """A config dataclass from a mapping; unknown keys and values of the wrong kind raise
+    ``ValueError`` naming the field and the valid fields or values."""
+    if not isinstance(values, Mapping):
+        raise ValueError(f"a {cls.__name__} needs a mapping of field names to values, got {type(values).__name__}")
     names = [f.name for f in dataclasses.fields(cls)]
-    unknown = sorted(set(values) - set(names))
+    unknown = sorted(set(values) - set(names), key=str)
     if unknown:
         raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; valid fields are {names}")
-    kwargs = dict(values)
-    for f in dataclasses.fields(cls):
-        if f.name in kwargs and isinstance(kwargs[f.name], list):
-            kwargs[f.name] = tuple(kwargs[f.name])
+    kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items()}
     return cls(**kwargs)
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(config).items()}
-
-
-# -- checkpoints -------------------------------------------------------------------------------
-def write_checkpoint(directory: str | Path, method: str, header: Mapping[str, Any],
-                     tensors: Mapping[str, torch.Tensor]) -> Path:
-    """``directory/model.safetensors`` (tensors) and ``directory/config.json`` (everything else)."""
-    from safetensors.torch import save_file
-
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().to(torch.float64).contiguous().clone() for k, v in tensors.items()}
-    save_file(tensors, str(directory / TENSORS_FILE), metadata={"format": CHECKPOINT_FORMAT, "method": method})
-    meta = {
-        "format": CHECKPOINT_FORMAT,
-        "method": method,
-        **header,
-        "tensors": {k: list(v.shape) for k, v in tensors.items()},
-    }
-    (directory / CONFIG_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    return directory
-
-
-def learner_header(learner: Any, metadata: Mapping[str, Any] | None, **extra: Any) -> dict[str, Any]:
-    """The checkpoint header fields every learner shares, plus its own ``extra`` ones."""
-    return {
-        "config": config_to_dict(learner.config),
-        "input_dim": learner.input_dim,
-        "n_outputs": learner.n_outputs,
-        "output_scale": learner.output_scale,
-        "history": learner.history,
-        "metadata": dict(metadata or {}),
-        **extra,
-    }
-
-
-def learner_from_header(cls: Any, config_cls: Any, meta: Mapping[str, Any], where: str) -> Any:
-    """A fresh ``cls`` learner as a checkpoint header describes it (its method checked, its
-    config, dimensions and output scale parsed); the caller loads its tensors."""
-    if meta.get("method") != cls.name:
-        raise ValueError(f"checkpoint {where} holds method {meta.get('method')!r}, not {cls.name!r}")
-    try:
-        learner = cls(int(meta["input_dim"]), int(meta["n_outputs"]), config_from_dict(config_cls, meta["config"]))
-        learner.output_scale = float(meta["output_scale"])
-    except (KeyError, TypeError) as exc:
-        raise ValueError(f"checkpoint {where}: malformed config ({exc!r})") from None
-    return learner
-
-
-def read_checkpoint(directory: str | Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    """The JSON header and the tensors of a checkpoint, validated against each other.
-
-    Raises ``ValueError`` for a missing, malformed, truncated or mismatched checkpoint.
-    """
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
-    directory = Path(directory)
-    if directory.is_file():
-        directory = directory.parent
-    cfg_path, ten_path = directory / CONFIG_FILE, directory / TENSORS_FILE
-    for p in (cfg_path, ten_path):
-        if not p.is_file():
-            raise ValueError(f"not a tldr-gym checkpoint: {p} is missing")
-    try:
-        meta = json.loads(cfg_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"malformed checkpoint config {cfg_path}: {exc}") from None
-    if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
-        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise ValueError(f"{cfg_path}: unknown checkpoint format {got!r}; expected {CHECKPOINT_FORMAT!r}")
-    try:
-        tensors = load_file(str(ten_path))
-    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
-        raise ValueError(f"malformed or truncated tensor file {ten_path}: {exc}") from None
-    expected = meta.get("tensors")
-    if not isinstance(expected, dict):
-        raise ValueError(f"{cfg_path}: the 'tensors' table is missing")
-    if set(expected) != set(tensors):
-        raise ValueError(
-            f"checkpoint mismatch in {directory}: config lists tensors {sorted(expected)}, "
-            f"file holds {sorted(tensors)}"
-        )
-    for k, shape in expected.items():
-        if list(tensors[k].shape) != list(shape):
-            raise ValueError(
-                f"checkpoint mismatch in {directory}: tensor {k!r} has shape {list(tensors[k].shape)}, "
-                f"config says {shape}"
-            )
-        if not torch.all(torch.isfinite(tensors[k])):
-            raise ValueError(f"checkpoint {directory}: tensor {k!r} holds NaN or inf")
-    return meta, tensors
-
-
-def expect_shapes(tensors: Mapping[str, torch.Tensor], expected: Mapping[str, tuple[int, ...]], where: str) -> None:
-    """Check the tensors a learner needs against the shapes its config implies."""
-    missing = sorted(set(expected) - set(tensors))
-    if missing:
-        raise ValueError(f"checkpoint {where} lacks tensor(s) {missing}")
-    for k, shape in expected.items():
-        if tuple(tensors[k].shape) != tuple(shape):
-            raise ValueError(
-                f"checkpoint {where}: tensor {k!r} has shape {tuple(tensors[k].shape)}, the config "
-                f"implies {tuple(shape)}"
-            )

@@ -14,7 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from tldr_gym.meta.base import TaskData
-from tldr_gym.physics import SYSTEM_NAMES, Dipole, Pendulum, TaskLinearSystem, acrobot, arm
+from tldr_gym.physics import (
+    SYSTEM_NAMES,
+    Dipole,
+    Pendulum,
+    TaskLinearSystem,
+    acrobot,
+    arm,
+)
 from tldr_gym.physics.parameters import check_split
 
 ROWS = ("elbow", "both")
@@ -127,14 +134,12 @@ def draw_shots(rng: np.random.Generator, n_points: int, shots: int) -> np.ndarra
     return rng.choice(n_points, size=shots, replace=False)
 
 
-def system_dims(system: TaskLinearSystem) -> tuple[int, int, int]:
-    return system.input_dim, system.n_outputs, system.rank
-
-
 __all__: Sequence[str] = [
     "DEFAULT_TEST_TASKS",
     "DEFAULT_TRAIN_TASKS",
-        "StateBox",
+    "ROWS",
+    "StateBox",
+    "check_system_name",
     "draw_shots",
     "experiment_system",
     "grid_tasks",

@@ -17,47 +17,22 @@ from typing import Any
 
 import numpy as np
 
-from tldr_gym.meta import METHODS, check_method, make_learner
 from tldr_gym.meta.common import config_to_dict
-from tldr_gym.meta.data import check_system_name, draw_shots, experiment_system, grid_tasks, relative_mse
+from tldr_gym.meta.data import (
+    check_system_name,
+    draw_shots,
+    experiment_system,
+    grid_tasks,
+    relative_mse,
+)
+from tldr_gym.meta.registry import (
+    check_method,
+    learner_names,
+    learner_preset,
+    make_learner,
+)
 
-#: Configs of the committed results. The networks are the paper's 2 x 8 tanh for the dipole and
-#: 2 x 32 for the acrobot (2 x 8 cannot fit its products such as cos q2 q1''; a learner of every
-#: method gets the same network). TLDR refines its 5000 Adam steps with L-BFGS by variable
-#: projection (the task weights solved by least squares at every evaluation), in float64; its
-#: features then fit the training tasks to a relative MSE of about 1e-6, which the identification
-#: needs (the acrobot's training weights span a weakly excited direction, see docs/results).
-#: CoDA gets 15000 Adam steps, about TLDR's training time; MAML and ANIL, second order and some
-#: 20x slower per step, train for 2000 outer steps.
-PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "dipole": {
-        "tldr": {"lbfgs_steps": 3000, "refine": "projected", "dtype": "float64"},
-        "maml": {"steps": 2000},
-        "anil": {"steps": 2000},
-        "coda": {"steps": 15000},
-    },
-    "pendulum": {
-        "tldr": {"lbfgs_steps": 1000, "hidden": (16, 16)},
-        "maml": {"steps": 2000, "hidden": (16, 16)},
-        "anil": {"steps": 2000, "hidden": (16, 16)},
-        "coda": {"hidden": (16, 16)},
-    },
-    "acrobot": {
-        "tldr": {"lbfgs_steps": 6000, "refine": "projected", "dtype": "float64", "hidden": (32, 32)},
-        "maml": {"steps": 2000, "hidden": (32, 32)},
-        "anil": {"steps": 2000, "hidden": (32, 32)},
-        "coda": {"steps": 15000, "hidden": (32, 32)},
-    },
-    "arm": {
-        "tldr": {"lbfgs_steps": 1000, "hidden": (32, 32)},
-        "maml": {"steps": 2000, "hidden": (32, 32)},
-        "anil": {"steps": 2000, "hidden": (32, 32)},
-        "coda": {"hidden": (32, 32)},
-    },
-}
-
-
-#: TLDR overrides of the identification runs (Figure 3) on top of ``PRESETS``; the few-shot runs
+#: TLDR overrides of the identification runs (Figure 3) on top of its system presets; the few-shot runs
 #: do not use them. The acrobot's feature error is its fit error amplified some 46x along the
 #: weakly excited weight direction (docs/results), so its identification refines longer: 10000
 #: projected L-BFGS iterations with a 250-pair history on the normalised objective (which keeps
@@ -73,8 +48,8 @@ class FewShotConfig:
 
     system: str = "dipole"
     """closed-form system: dipole, pendulum, acrobot or arm"""
-    methods: tuple[str, ...] = METHODS
-    """meta-learners to compare"""
+    methods: tuple[str, ...] = field(default_factory=learner_names)
+    """meta-learners to compare (default: every registered one)"""
     shots: tuple[int, ...] = (1, 2, 3, 5, 10, 20, 50)
     """support-set sizes"""
     draws: int = 5
@@ -89,7 +64,8 @@ class FewShotConfig:
 
 def learner_config(system: str, method: str, overrides: dict[str, Any] | None = None,
                    steps: int | None = None) -> dict[str, Any]:
-    cfg = dict(PRESETS[check_system_name(system)][check_method(method)])
+    """The config fields ``method`` trains with on ``system``: its preset, then ``steps`` and ``overrides``."""
+    _, cfg = learner_preset(check_method(method), check_system_name(system))
     if steps is not None:
         cfg["steps"] = steps
     cfg.update(overrides or {})
@@ -101,7 +77,8 @@ def train_learner(system: str, method: str, seed: int = 0, progress: bool = Fals
     """A learner of ``method`` meta-trained on ``system``'s training tasks; returns it and the tasks."""
     sys_ = experiment_system(system)
     tasks = grid_tasks(system, "train", seed=seed)
-    learner = make_learner(method, sys_.input_dim, sys_.n_outputs, sys_.rank,
+    rank, _ = learner_preset(method, system)
+    learner = make_learner(method, sys_.input_dim, sys_.n_outputs, rank,
                            **learner_config(system, method, overrides, steps))
     learner.meta_train(tasks, progress=progress)
     return learner, tasks
@@ -137,7 +114,7 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
         raise ValueError(f"shots {bad} are invalid; valid range is integers in [1, {n_min}]")
     sys_ = experiment_system(system)
     for method in config.methods:  # every config is validated before any training starts
-        make_learner(method, sys_.input_dim, sys_.n_outputs, sys_.rank,
+        make_learner(method, sys_.input_dim, sys_.n_outputs, learner_preset(method, system)[0],
                      **learner_config(system, method, config.overrides.get(method), config.steps))
     results, learners, timings, configs = [], {}, {}, {}
     for method in config.methods:
@@ -188,18 +165,39 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
     return payload
 
 
+def method_color(method: str) -> str:
+    """A fixed colour per method: tab10 in registry order (unregistered names after them)."""
+    names = list(learner_names())
+    i = names.index(method) if method in names else len(names) + sum(map(ord, method))
+    return f"C{i % 10}"
+
+
 def plot_fewshot(payload: dict[str, Any], path: Path) -> None:
+    """Median relative test MSE against shots per method, the band spanning the test tasks."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import FixedLocator, NullLocator, ScalarFormatter
+
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 4))
+    shots = sorted({r["shots"] for r in payload["results"]})
+    handles = []
     for method in dict.fromkeys(r["method"] for r in payload["results"]):
         rows = [r for r in payload["results"] if r["method"] == method]
         s = [r["shots"] for r in rows]
-        ax.plot(s, [r["median"] for r in rows], marker="o", label=method.upper())
-        ax.fill_between(s, [r["min"] for r in rows], [r["max"] for r in rows], alpha=0.2)
-    ax.axvline(payload["rank"], color="gray", ls=":", lw=1)
+        color = method_color(method)
+        handles += ax.plot(s, [r["median"] for r in rows], marker="o", color=color, label=method.upper())
+        ax.fill_between(s, [r["min"] for r in rows], [r["max"] for r in rows], color=color, alpha=0.2, lw=0)
+    r = payload["rank"]
+    ax.axvline(r, color="gray", ls=":", lw=1)
     ax.set(xscale="log", yscale="log", xlabel="shots", ylabel="relative test MSE",
-           title=f"{payload['system']}: few-shot adaptation (r = {payload['rank']})")
-    ax.legend()
+           title=f"{payload['system']}: few-shot adaptation (r = {r})")
+    ax.xaxis.set_major_locator(FixedLocator(shots))
+    ax.xaxis.set_major_formatter(ScalarFormatter())
+    ax.xaxis.set_minor_locator(NullLocator())
+    handles += [Patch(color="gray", alpha=0.3, label="min-max over test tasks"),
+                Line2D([], [], color="gray", ls=":", lw=1, label=f"r = {r}")]
+    ax.legend(handles=handles, fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -271,12 +269,17 @@ class IdentifyConfig:
     steps: int | None = None
     """override TLDR's Adam steps (None: the preset)"""
     overrides: dict[str, Any] = field(default_factory=dict)
-    """TLDR config overrides on top of the preset (``PRESETS``, then ``IDENTIFY_PRESETS``)"""
+    """TLDR config overrides on top of its system preset (then ``IDENTIFY_PRESETS``)"""
 
 
 def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False) -> dict[str, Any]:
     """Feature and parameter identification errors across training (the paper's Figure 3)."""
-    from tldr_gym.meta.identify import identify, identify_task, physical_parameters, relative_error
+    from tldr_gym.meta.identify import (
+        identify,
+        identify_task,
+        physical_parameters,
+        relative_error,
+    )
 
     system_name = check_system_name(config.system)
     system = experiment_system(system_name)
@@ -295,7 +298,7 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
 
     cfg = learner_config(system_name, "tldr", {**IDENTIFY_PRESETS.get(system_name, {}), **config.overrides},
                          config.steps)
-    learner = make_learner("tldr", system.input_dim, system.n_outputs, system.rank, **cfg)
+    learner = make_learner("tldr", system.input_dim, system.n_outputs, learner_preset("tldr", system_name)[0], **cfg)
     t0 = time.perf_counter()
     learner.meta_train(train, progress=progress, callback=callback, callback_every=config.every)
     seconds = time.perf_counter() - t0
@@ -384,12 +387,6 @@ def summary_lines(fewshot: dict[str, Any] | None = None, ident: dict[str, Any] |
             f"{ident['parameter_error']:.2e}, test-task parameter error {ident['test_parameter_error_median']:.2e}"
         )
     return lines
-
-
-def methods_arg(methods: Sequence[str]) -> tuple[str, ...]:
-    for m in methods:
-        check_method(m)
-    return tuple(methods)
 
 
 def reproduce_paper(out: str | Path = "docs/results", systems: Sequence[str] = ("dipole", "acrobot"),

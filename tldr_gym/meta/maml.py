@@ -4,38 +4,39 @@ Meta-training: each outer Adam step draws, per training task, a support set of `
 points and a query set; ``inner_steps`` SGD steps on the support loss adapt the parameters
 (``torch.func.grad``, batched over tasks with ``torch.func.vmap``); the outer loss is the query
 loss of the adapted parameters, differentiated through the inner steps (second order unless
-``first_order``). Adaptation at test time is ``adapt_steps`` (50, as in the paper) SGD steps.
+``first_order``). Adaptation at test time is ``adapt_steps`` (50, as in the paper) SGD steps,
+guarded: a step to non-finite parameters, or a support loss diverging above the prior's, stops it
+and the best parameters seen are kept (see :class:`~tldr_gym.meta.gradient_common.AdaptationGuard`).
 """
 
 from __future__ import annotations
 
-import warnings
-from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torch.func import grad, vmap
+from torch.func import grad, grad_and_value, vmap
 from tqdm.auto import tqdm
 
 from tldr_gym.meta.base import MetaLearner, TaskData
-from tldr_gym.meta.common import (
-    check_positive,
-    check_positive_int,
-    check_tasks,
-    check_xy,
-    learner_from_header,
-    learner_header,
-    expect_shapes,
-    pad_tasks,
-    read_checkpoint,
-    stack_xy,
-    write_checkpoint,
+from tldr_gym.meta.checkpoints import expect_shapes
+from tldr_gym.meta.common import check_field_types, check_positive, check_positive_int
+from tldr_gym.meta.gradient_common import (
+    AdaptationGuard,
+    NetworkPredictor,
+    gather_points,
+    sample_batch,
 )
-from tldr_gym.meta.gradient_common import NetworkPredictor, gather_points, sample_batch
-from tldr_gym.meta.nets import check_activation, init_mlp, input_statistics, layer_sizes, mlp_forward, n_layers, torch_dtype
+from tldr_gym.meta.nets import (
+    check_activation,
+    init_mlp,
+    layer_sizes,
+    mlp_forward,
+    n_layers,
+    torch_dtype,
+)
+from tldr_gym.meta.registry import LearnerSpec, register_learner
 
 
 @dataclass
@@ -70,6 +71,7 @@ class MAMLConfig:
     """seed of the initialisation and of the support/query draws"""
 
     def __post_init__(self) -> None:
+        check_field_types(self)
         self.hidden = tuple(self.hidden)
         layer_sizes(1, self.hidden, 1)
         check_activation(self.activation)
@@ -90,16 +92,10 @@ class MAML(MetaLearner):
     name = "maml"
 
     def __init__(self, input_dim: int, n_outputs: int, config: MAMLConfig | None = None):
-        self.config = config if config is not None else self._default_config()
-        self.input_dim, self.n_outputs = int(input_dim), int(n_outputs)
-        self._dtype = torch_dtype(self.config.dtype)
+        super().__init__(input_dim, n_outputs, config if config is not None else self._default_config())
         self._sizes = layer_sizes(self.input_dim, self.config.hidden, self.n_outputs)
         self._gen = torch.Generator().manual_seed(self.config.seed)
         self.params = init_mlp(self._sizes, self._gen, self._dtype)
-        self.input_mean = torch.zeros(self.input_dim, dtype=self._dtype)
-        self.input_std = torch.ones(self.input_dim, dtype=self._dtype)
-        self.output_scale = 1.0
-        self.history: list[dict[str, float]] = []
 
     @staticmethod
     def _default_config() -> MAMLConfig:
@@ -129,15 +125,9 @@ class MAML(MetaLearner):
         return adapted
 
     # -- meta-training ----------------------------------------------------------------------------
-    def meta_train(self, tasks: Sequence[TaskData], progress: bool = False) -> "MAML":
+    def _meta_train(self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor,
+                    progress: bool) -> None:
         cfg = self.config
-        tasks = check_tasks(tasks, self.input_dim, self.n_outputs)
-        x_all, y_all = stack_xy(tasks)
-        mean, std = input_statistics(x_all)
-        self.input_mean = torch.from_numpy(mean).to(self._dtype)
-        self.input_std = torch.from_numpy(std).to(self._dtype)
-        self.output_scale = float(np.sqrt(np.mean(y_all**2))) or 1.0
-        X, Y, M = pad_tasks(tasks)
         X, Y = X.to(self._dtype), (Y / self.output_scale).to(self._dtype)
         self._gen = torch.Generator().manual_seed(self.config.seed)
         self.params = init_mlp(self._sizes, self._gen, self._dtype)
@@ -153,7 +143,6 @@ class MAML(MetaLearner):
             return ((pred - yq) ** 2).mean()
 
         batched = vmap(task_query_loss, in_dims=(None, None, 0, 0, 0, 0))
-        self.history = []
         bar = tqdm(range(cfg.steps), desc=f"{self.name} meta-train", disable=not progress, leave=False)
         for i in bar:
             sup, qry = sample_batch(M, cfg.train_shots, cfg.query_points, self._gen)
@@ -171,7 +160,6 @@ class MAML(MetaLearner):
                     bar.set_postfix(query=f"{float(loss.detach()):.2e}")
         for p in self.params.values():
             p.requires_grad_(False)
-        return self
 
     # -- adaptation -------------------------------------------------------------------------------
     def _predictor(self, params, support_loss=None) -> NetworkPredictor:
@@ -182,53 +170,42 @@ class MAML(MetaLearner):
         """The meta-initialisation."""
         return self._predictor(self.params)
 
-    def adapt(self, x: np.ndarray, y: np.ndarray, steps: int | None = None) -> NetworkPredictor:
+    def _adapt(self, x: np.ndarray, y: np.ndarray, *, steps: int | None = None) -> NetworkPredictor:
         """``steps`` (default ``config.adapt_steps``) SGD steps from the meta-initialisation."""
         steps = self.config.adapt_steps if steps is None else check_positive_int("steps", steps, minimum=0)
-        x, y = check_xy(x, y, self.input_dim, self.n_outputs, what="support set")
-        if x.shape[0] == 0:
-            warnings.warn("empty support set: returning the prior", RuntimeWarning, stacklevel=2)
-            return self.prior()
         xt = torch.from_numpy(x).to(self._dtype)
         yt = torch.from_numpy(y / self.output_scale).to(self._dtype)
         names = self._adapted_names()
         adapted = {k: self.params[k].detach() for k in names}
         fixed = {k: v.detach() for k, v in self.params.items() if k not in adapted}
+        guard = AdaptationGuard(self.name, steps)
+        g_fn = grad_and_value(self._support_loss)
+        lr = self.config.inner_lr
         with torch.no_grad():
             for step in range(steps):
-                new = self._inner(adapted, fixed, xt, yt, 1, create_graph=False)
+                g, loss = g_fn(adapted, fixed, xt, yt)
+                if not guard.before_step(step, float(loss), adapted):
+                    break
+                new = {k: adapted[k] - lr * g[k].detach() for k in adapted}
                 if not all(bool(torch.all(torch.isfinite(v))) for v in new.values()):
-                    warnings.warn(f"{self.name} adaptation diverged at step {step + 1} of {steps} "
-                                  "(inner_lr too large for this support set): keeping the last finite "
-                                  "parameters", RuntimeWarning, stacklevel=2)
+                    guard.non_finite(step, "parameters")
                     break
                 adapted = new
-            loss = float(self._support_loss(adapted, fixed, xt, yt))
-        return self._predictor({**fixed, **adapted}, loss)
+            else:
+                guard.final(float(self._support_loss(adapted, fixed, xt, yt)), adapted)
+        if guard.prior_unusable:
+            return guard.mark(self.prior())
+        best, loss = guard.result(adapted)
+        return guard.mark(self._predictor({**fixed, **best}, loss))
 
     # -- checkpoints -----------------------------------------------------------------------------
-    def save(self, directory: str | Path, metadata: dict[str, Any] | None = None) -> Path:
-        tensors = {f"net.{k}": v for k, v in self.params.items()}
-        tensors["input_mean"], tensors["input_std"] = self.input_mean, self.input_std
-        header = learner_header(self, metadata)
-        return write_checkpoint(directory, self.name, header, tensors)
+    def _checkpoint_tensors(self) -> dict[str, torch.Tensor]:
+        return {f"net.{k}": v for k, v in self.params.items()}
 
-    @classmethod
-    def load(cls, directory: str | Path) -> "MAML":
-        meta, tensors = read_checkpoint(directory)
-        return cls._from_checkpoint(meta, tensors, str(directory))
-
-    @classmethod
-    def _from_checkpoint(cls, meta, tensors, where):
-        self = learner_from_header(cls, MAMLConfig, meta, where)
+    def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:
         expected = {f"net.{k}": tuple(v.shape) for k, v in self.params.items()}
-        expected["input_mean"] = expected["input_std"] = (self.input_dim,)
         expect_shapes(tensors, expected, where)
         self.params = {k[4:]: v.to(self._dtype) for k, v in tensors.items() if k.startswith("net.")}
-        self.input_mean = tensors["input_mean"].to(self._dtype)
-        self.input_std = tensors["input_std"].to(self._dtype)
-        self.history = list(meta.get("history", []))
-        return self
 
 
 class ANIL(MAML):
@@ -241,3 +218,29 @@ class ANIL(MAML):
         if not config.head_only:
             raise ValueError("ANIL adapts the head only: its config needs head_only=True")
         super().__init__(input_dim, n_outputs, config)
+
+
+#: Second order and some 20x slower per step than TLDR, MAML and ANIL train for 2000 outer steps
+#: on the paper's systems; a learner of every method gets the same network as TLDR there.
+_PAPER = {
+    "dipole": {"steps": 2000},
+    "pendulum": {"steps": 2000, "hidden": (16, 16)},
+    "acrobot": {"steps": 2000, "hidden": (32, 32)},
+    "arm": {"steps": 2000, "hidden": (32, 32)},
+    # the control benchmark's envs (tldr-gym benchmark)
+    "tldr_gym/Pendulum-v0": {"hidden": (32, 32), "seed": 0, "steps": 200},
+    "tldr_gym/TwoLinkArm-v0": {"hidden": (64, 64), "seed": 0, "steps": 300},
+    "tldr_gym/Acrobot-v0": {"hidden": (64, 64), "seed": 0, "steps": 300},
+}
+
+register_learner(LearnerSpec(
+    name="maml", config_cls=MAMLConfig, learner_cls=MAML, rank_field=None,
+    description="model-agnostic meta-learning (second order), SGD steps at adaptation",
+    presets={k: {"rank": None, "config": dict(v)} for k, v in _PAPER.items()},
+))
+register_learner(LearnerSpec(
+    name="anil", config_cls=MAMLConfig, learner_cls=ANIL, rank_field=None, config_defaults={"head_only": True},
+    description="almost no inner loop: MAML adapting the last layer only",
+    presets={k: {"rank": None, "config": {**v, **({"head_only": True} if k.startswith("tldr_gym/") else {})}}
+             for k, v in _PAPER.items()},
+))

@@ -98,7 +98,7 @@ class NumpyMLP:
     def __init__(self, params: Mapping[str, torch.Tensor | np.ndarray], activation: str,
                  input_mean: np.ndarray, input_std: np.ndarray):
         k = n_layers(params)
-        as_np = lambda t: t.detach().cpu().numpy().astype(np.float64) if isinstance(t, torch.Tensor) else np.asarray(t, np.float64)  # noqa: E731
+        as_np = lambda t: t.detach().cpu().numpy().astype(np.float64) if isinstance(t, torch.Tensor) else np.asarray(t, np.float64)
         self.weights = [np.ascontiguousarray(as_np(params[f"layer{i}.weight"]).T) for i in range(k)]
         self.biases = [as_np(params[f"layer{i}.bias"]).copy() for i in range(k)]
         self.activation = check_activation(activation)
@@ -135,6 +135,3 @@ def input_statistics(x: np.ndarray, min_std: float = 1e-3) -> tuple[np.ndarray, 
     scale = max(float(np.max(std)), 1.0)
     return mean, np.maximum(std, min_std * scale)
 
-
-def n_parameters(params: Mapping[str, torch.Tensor]) -> int:
-    return int(sum(p.numel() for p in params.values()))

@@ -1,0 +1,190 @@
+"""The learner registry: one :class:`LearnerSpec` per method name, and everything that reads it.
+
+Each learner registers itself at the bottom of its own module (``register_learner(LearnerSpec(...))``);
+:func:`make_learner`, :func:`load`, :func:`learner_names` and :func:`learner_preset` know a
+method only through its spec, so a learner defined anywhere (a test file, a plug-in) works with
+them once registered.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tldr_gym.meta.base import MetaLearner
+from tldr_gym.meta.common import config_from_dict, is_int
+
+_NAME = re.compile(r"^[a-z][a-z0-9_\-]*$")
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    """Everything a method name stands for."""
+
+    name: str
+    """the method name (lower case), also the learner class's ``name``"""
+    config_cls: type
+    """the config dataclass"""
+    learner_cls: type
+    """the :class:`~tldr_gym.meta.base.MetaLearner` subclass, built as ``learner_cls(input_dim, n_outputs, config)``"""
+    rank_field: str | None = None
+    """the config field that :func:`make_learner`'s ``rank`` sets (None: the method has no rank)"""
+    config_defaults: Mapping[str, Any] = field(default_factory=dict)
+    """config fields this name forces (ANIL: ``head_only=True``)"""
+    presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    """per target (a system name or an env id): ``{"rank": int | None, "config": {...}}``"""
+    description: str = ""
+    """one line for listings"""
+
+
+_REGISTRY: dict[str, LearnerSpec] = {}
+
+
+def _config_values(spec: LearnerSpec, rank: Any, config: Mapping[str, Any]) -> dict[str, Any]:
+    """The config fields of a learner of ``spec`` with ``rank`` and ``config`` given."""
+    values = dict(config)
+    for k, v in spec.config_defaults.items():
+        if k in values and values[k] != v:
+            raise ValueError(f"method {spec.name!r} forces {k} = {v!r}, got {values[k]!r}")
+        values[k] = v
+    if spec.rank_field is not None and rank is not None:
+        if spec.rank_field in values and values[spec.rank_field] != rank:
+            raise ValueError(f"rank = {rank!r} and {spec.rank_field} = {values[spec.rank_field]!r} disagree; give one")
+        values[spec.rank_field] = rank
+    return values
+
+
+def register_learner(spec: LearnerSpec) -> LearnerSpec:
+    """Add ``spec`` to the registry; raises ``ValueError`` for a taken name or an inconsistent spec
+    (every preset is built into a config, so a bad preset fails here, not at training)."""
+    if not isinstance(spec, LearnerSpec):
+        raise ValueError(f"register_learner needs a LearnerSpec, got {type(spec).__name__}")
+    if not (isinstance(spec.name, str) and _NAME.match(spec.name)):
+        raise ValueError(f"learner name {spec.name!r} is invalid; expected lower case letters, digits, '_' or '-'")
+    if spec.name in _REGISTRY:
+        raise ValueError(f"a learner named {spec.name!r} is already registered; registered: {', '.join(_REGISTRY)}")
+    if not dataclasses.is_dataclass(spec.config_cls) or not isinstance(spec.config_cls, type):
+        raise ValueError(f"learner {spec.name!r}: config_cls must be a dataclass type, got {spec.config_cls!r}")
+    if not (isinstance(spec.learner_cls, type) and issubclass(spec.learner_cls, MetaLearner)):
+        raise ValueError(f"learner {spec.name!r}: learner_cls must subclass MetaLearner, got {spec.learner_cls!r}")
+    if getattr(spec.learner_cls, "name", None) != spec.name:
+        raise ValueError(f"learner {spec.name!r}: {spec.learner_cls.__name__}.name is "
+                         f"{getattr(spec.learner_cls, 'name', None)!r}, not {spec.name!r}")
+    fields = [f.name for f in dataclasses.fields(spec.config_cls)]
+    if spec.rank_field is not None and spec.rank_field not in fields:
+        raise ValueError(f"learner {spec.name!r}: rank_field {spec.rank_field!r} is not a field of "
+                         f"{spec.config_cls.__name__}; valid fields are {fields}")
+    bad = sorted(set(spec.config_defaults) - set(fields))
+    if bad:
+        raise ValueError(f"learner {spec.name!r}: config_defaults names unknown field(s) {bad}; valid fields are {fields}")
+    for target, preset in spec.presets.items():
+        where = f"learner {spec.name!r} preset {target!r}"
+        if not (isinstance(preset, Mapping) and set(preset) == {"rank", "config"}):
+            raise ValueError(f"{where} must be a mapping with exactly the keys 'rank' and 'config'")
+        rank = preset["rank"]
+        if spec.rank_field is None and rank is not None:
+            raise ValueError(f"{where}: rank = {rank!r}, but the method has no rank (use None)")
+        if spec.rank_field is not None and not (rank == "auto" or (is_int(rank) and rank >= 1)):
+            raise ValueError(f"{where}: rank = {rank!r} is invalid; valid range is integers >= 1")
+        try:
+            config_from_dict(spec.config_cls, _config_values(spec, rank, preset["config"]))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where} is invalid: {exc}") from None
+    frozen = dataclasses.replace(spec, config_defaults=dict(spec.config_defaults),
+                                 presets={k: copy.deepcopy(dict(v)) for k, v in spec.presets.items()})
+    _REGISTRY[spec.name] = frozen
+    return frozen
+
+
+def unregister_learner(name: str) -> None:
+    """Remove a registered learner (for tests and plug-ins that clean up after themselves)."""
+    get_learner(name)
+    del _REGISTRY[name]
+
+
+def learner_names() -> tuple[str, ...]:
+    """The registered method names, in registration order."""
+    return tuple(_REGISTRY)
+
+
+def get_learner(name: str) -> LearnerSpec:
+    """The spec of ``name``; ``ValueError`` listing the valid names otherwise."""
+    if not isinstance(name, str) or name not in _REGISTRY:
+        raise ValueError(f"unknown method {name!r}; valid methods are {', '.join(_REGISTRY)}")
+    return _REGISTRY[name]
+
+
+def check_method(name: str) -> str:
+    """``name`` if it is registered; ``ValueError`` listing the valid names otherwise."""
+    return get_learner(name).name
+
+
+def config_class(name: str) -> type:
+    """The config dataclass of method ``name``."""
+    return get_learner(name).config_cls
+
+
+def learner_preset(method: str, target: str) -> tuple[int | str | None, dict[str, Any]]:
+    """The rank and config fields ``method`` uses on ``target`` (a system name or an env id).
+
+    Raises ``ValueError`` naming the valid targets. The result is a copy: change it freely.
+    """
+    spec = get_learner(method)
+    if target not in spec.presets:
+        valid = ", ".join(spec.presets) or "none"
+        raise ValueError(f"method {method!r} has no preset for {target!r}; valid targets are {valid}")
+    preset = spec.presets[target]
+    return preset["rank"], copy.deepcopy(dict(preset["config"]))
+
+
+def make_learner(method: str, input_dim: int, n_outputs: int, rank: int | str | None, **config: Any) -> MetaLearner:
+    """A fresh learner for ``x`` in R^input_dim and ``y`` in R^n_outputs.
+
+    ``rank`` sets the method's rank field (TLDR's r or ``"auto"``, CoDA's context dimension);
+    a method without one (MAML, ANIL) ignores it. ``config`` holds fields of the method's config
+    dataclass (unknown names or values of the wrong kind raise ``ValueError``).
+    """
+    spec = get_learner(method)
+    values = _config_values(spec, rank, config)
+    return spec.learner_cls(input_dim, n_outputs, config_from_dict(spec.config_cls, values))
+
+
+def checkpoint_info(path: str | Path) -> dict[str, Any]:
+    """The validated header of a checkpoint (method, dimensions, rank, config, output scale,
+    history, metadata, tensor shapes and checksum), without reading its tensors."""
+    from tldr_gym.meta.checkpoints import read_header
+
+    return read_header(path)
+
+
+def load(path: str | Path, method: str | None = None, env_id: str | None = None,
+         system: str | None = None) -> MetaLearner:
+    """Load a checkpoint directory written by any registered learner's ``save``.
+
+    ``method``, ``env_id`` and ``system``, when given, must match what the checkpoint holds
+    (its method, and the ``env_id`` or ``system`` its metadata records); a mismatch, or a
+    checkpoint that records no env or system when one is asked for, raises ``ValueError``
+    before any tensor is read.
+    """
+    from tldr_gym.meta.checkpoints import checkpoint_files
+
+    where = checkpoint_files(path)[0]
+    header = checkpoint_info(path)
+    if method is not None and header["method"] != method:
+        check_method(method)
+        raise ValueError(f"checkpoint {where} holds method {header['method']!r}, asked for {method!r}")
+    for key, asked in (("env_id", env_id), ("system", system)):
+        if asked is None:
+            continue
+        held = header["metadata"].get(key)
+        if held is None:
+            raise ValueError(f"checkpoint {where} records no {key} in its metadata, asked for {asked!r}: "
+                             "retrain it with the metadata, or load it without the check")
+        if held != asked:
+            raise ValueError(f"checkpoint {where} was trained for {key} {held!r}, asked for {asked!r}")
+    return get_learner(header["method"]).learner_cls.load(path)

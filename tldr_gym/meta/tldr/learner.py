@@ -1,0 +1,258 @@
+"""The TLDR learner: its feature network, trainer and Bayesian adapter put together."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from tldr_gym.meta.base import TaskData, TaskLinearLearner
+from tldr_gym.meta.checkpoints import expect_shapes, header_numbers, header_positive
+from tldr_gym.meta.common import as_batch
+from tldr_gym.meta.data import experiment_system
+from tldr_gym.meta.nets import layer_sizes
+from tldr_gym.meta.predictors import LinearPredictor
+from tldr_gym.meta.registry import LearnerSpec, register_learner
+from tldr_gym.meta.tldr.adapter import posterior, prior_moments
+from tldr_gym.meta.tldr.config import TLDRConfig
+from tldr_gym.meta.tldr.network import FeatureNetwork
+from tldr_gym.meta.tldr.trainers import Trainer
+
+
+class TLDR(TaskLinearLearner):
+    """The task-linear deep representation ``y = V(x; theta) w`` (``V`` in R^{m x r}).
+
+    Meta-training fits ``theta`` and one weight vector per training task (see
+    :mod:`tldr_gym.meta.tldr.trainers`); adaptation is closed-form Bayesian linear regression on
+    the learned features, with a Gaussian prior fitted to the training weights and the noise
+    variance estimated from the training residuals (see :mod:`tldr_gym.meta.tldr.adapter`).
+    """
+
+    name = "tldr"
+
+    def __init__(self, input_dim: int, n_outputs: int, config: TLDRConfig | None = None):
+        super().__init__(input_dim, n_outputs, config if config is not None else TLDRConfig())
+        layer_sizes(self.input_dim, self.config.hidden, self.n_outputs)
+        if self.config.acceleration_inputs >= self.input_dim:
+            raise ValueError(f"acceleration_inputs = {self.config.acceleration_inputs} is invalid for {self.input_dim} "
+                             f"inputs; valid range is [0, {self.input_dim - 1}]")
+        self.net = FeatureNetwork(self.input_dim, self.n_outputs, self.config, self._dtype)
+        self.net.set_normalisation(self.input_mean, self.input_std, self.output_scale)
+        self.net.reset(self.net.rank)
+        self.train_weights = np.zeros((0, self.rank))
+        """the training tasks' weights (T, r), one row per task in training order"""
+        self._noise_var = 1.0
+        self.singular_values = np.zeros(0)
+        """singular values of the training weights (with rank="auto": of the whitened ones it truncated)"""
+
+    @property
+    def rank(self) -> int:
+        return self.net.rank
+
+    @property
+    def noise_var(self) -> float:
+        return self._noise_var
+
+    @property
+    def params(self) -> dict[str, torch.Tensor]:
+        """The feature network's parameters."""
+        return self.net.params
+
+    # -- features --------------------------------------------------------------------------------
+    def _features_np(self, x: np.ndarray) -> np.ndarray:
+        return self.net.numpy_columns(x)[..., : self.rank]
+
+    def _bias_np(self, x: np.ndarray) -> np.ndarray:
+        return self.net.numpy_columns(x)[..., self.rank]
+
+    def features(self, x: np.ndarray) -> np.ndarray:
+        """The learned features ``V(x)``, (N, m, r) for x (N, d) or (m, r) for one point; NumPy only."""
+        xb, single = as_batch(x, self.input_dim)
+        v = self._features_np(xb)
+        return v[0] if single else v
+
+    @property
+    def bias_feature(self) -> Callable[[np.ndarray], np.ndarray] | None:
+        """The shared feature ``v0``: (N, d) -> (N, m) (or (d,) -> (m,)) of the task-affine
+        model; None without ``affine``."""
+        return self._bias_checked if self.config.affine else None
+
+    def _bias_checked(self, x: np.ndarray) -> np.ndarray:
+        xb, single = as_batch(x, self.input_dim)
+        b = self._bias_np(xb)
+        return b[0] if single else b
+
+    def features_torch(self, x: torch.Tensor) -> torch.Tensor:
+        """``V(x)`` as a differentiable torch tensor (..., m, r)."""
+        return self.net.torch_columns(x)[..., : self.rank]
+
+    # -- meta-training ---------------------------------------------------------------------------
+    def _meta_train(self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor, progress: bool,
+                    *, callback: Callable[[int, TLDR], None] | None = None, callback_every: int = 100) -> None:
+        """Algorithm 1 (or DAIML), then the optional L-BFGS refinement. ``callback(step, self)``
+        runs every ``callback_every`` steps and at the end (the identification curves use it);
+        it does not change the trained model."""
+        cfg = self.config
+        X, Y, M = (a.to(self._dtype) for a in (X, Y, M))
+        net = self.net
+        net.set_normalisation(self.input_mean, self.input_std, self.output_scale)
+        auto = cfg.rank == "auto"
+        gen = net.reset(cfg.max_rank if auto else int(cfg.rank))
+        W = torch.randn(len(tasks), self.rank, generator=gen, dtype=torch.float64).to(self._dtype)
+        trainer = Trainer(net, cfg, X, Y, M, self.history)
+
+        def report(step: int, W: torch.Tensor, project: bool) -> None:
+            self._finish(trainer, W, project)
+            callback(step, self)
+
+        rep = report if callback is not None else None
+        wd = cfg.auto_weight_decay if auto else cfg.weight_decay
+        trainer.head_decay = wd if auto else 0.0
+        W = trainer.adam(W, cfg.steps, wd, progress, rep, callback_every, offset=0)
+        trainer.head_decay = 0.0
+        total = cfg.steps
+        if auto:
+            W, self.singular_values = net.truncate_rank(W, X, M, cfg.rank_tol)
+            W = trainer.adam(W, cfg.auto_finetune_steps, cfg.weight_decay, progress, rep, callback_every, offset=total)
+            total += cfg.auto_finetune_steps
+        if cfg.lbfgs_steps > 0:
+            if rep is not None:
+                rep(total, W, False)
+            W = trainer.lbfgs(W, progress, rep, total)
+            total += cfg.lbfgs_steps
+        self._finish(trainer, W, project=cfg.lbfgs_steps > 0 and cfg.refine == "projected")
+        if callback is not None:
+            callback(total, self)
+
+    def _finish(self, trainer: Trainer, W: torch.Tensor, project: bool) -> None:
+        """Record the training weights, residual noise and singular values of the current model."""
+        with torch.no_grad():
+            _, sq, W_used = trainer.loss(W.detach(), 0.0, project=project)
+        self.train_weights = W_used.detach().to(torch.float64).numpy().copy()
+        floor = 1e-12 * self.output_scale**2
+        self._noise_var = float(self.config.noise_var) if self.config.noise_var is not None else max(float(sq), floor)
+        if self.config.rank != "auto":  # auto keeps the whitened values its truncation used
+            self.singular_values = np.linalg.svd(self.train_weights, compute_uv=False)
+        self.net.invalidate()
+
+    # -- adaptation ------------------------------------------------------------------------------
+    def _predictor(self, w: np.ndarray, cov: np.ndarray) -> LinearPredictor:
+        bias = self._bias_np if self.config.affine else None
+        return LinearPredictor(self._features_np, w, bias=bias, covariance=cov, noise_var=self.noise_var,
+                               input_dim=self.input_dim)
+
+    def prior(self) -> LinearPredictor:
+        """The Gaussian fitted to the training weights."""
+        return self._predictor(*prior_moments(self.train_weights, self.rank, self.config.prior_scale))
+
+    def _adapt(self, x: np.ndarray, y: np.ndarray) -> LinearPredictor:
+        """Closed-form Bayesian linear regression on the support set ``(x, y)``.
+
+        With fewer equations (N m) than r the prior keeps the solution finite, and a warning
+        says so. Targets too large for the closed form (its products overflow) raise ``ValueError``.
+        """
+        r = self.rank
+        if x.shape[0] * self.n_outputs < r:
+            warnings.warn(
+                f"support set gives {x.shape[0] * self.n_outputs} equations for r = {r} weights: "
+                "the solution is regularised by the prior", RuntimeWarning, stacklevel=3,
+            )
+        mu, cov = prior_moments(self.train_weights, r, self.config.prior_scale)
+        cols = self.net.numpy_columns(x)
+        V = cols[..., :r].reshape(-1, r)
+        t = y.reshape(-1)
+        if self.config.affine:
+            t = t - cols[..., r].reshape(-1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            w, post_cov = posterior(mu, cov, V, t, self.noise_var)
+            ok = bool(np.all(np.isfinite(w)) and np.all(np.isfinite(post_cov)))
+            loss = float(np.mean((V @ w - t) ** 2)) / self.output_scale**2 if ok else math.inf
+        if not ok:
+            raise ValueError(f"support targets up to {float(np.max(np.abs(y))):.3g} are out of range for this "
+                             f"model (output scale {self.output_scale:.3g}): the posterior is not finite")
+        pred = self._predictor(w, post_cov)
+        pred.support_loss = loss
+        return pred
+
+    # -- checkpoints ------------------------------------------------------------------------------
+    def _checkpoint_tensors(self) -> dict[str, torch.Tensor]:
+        tensors = {f"net.{k}": v for k, v in self.net.params.items()}
+        tensors["train_weights"] = torch.from_numpy(np.ascontiguousarray(self.train_weights))
+        return tensors
+
+    def _checkpoint_header(self) -> dict[str, Any]:
+        return {"noise_var": self.noise_var, "singular_values": [float(s) for s in self.singular_values]}
+
+    @classmethod
+    def _check_header(cls, header: dict[str, Any], where: Any) -> None:
+        header_positive(header, "noise_var", where)
+        header_numbers(header, "singular_values", where, minimum=0.0)
+        max_rank = header["config"].get("max_rank", TLDRConfig.max_rank)
+        if header["config"].get("rank") == "auto" and header["rank"] > max_rank:
+            raise ValueError(f"checkpoint {where}: field 'rank' = {header['rank']} exceeds config max_rank = {max_rank}")
+
+    def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:
+        rank = int(header["rank"])
+        self._noise_var = float(header["noise_var"])
+        singular_values = header["singular_values"]
+        sizes = self.net.layer_sizes(rank)
+        expected = {}
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            expected[f"net.layer{i}.weight"] = (b, a)
+            expected[f"net.layer{i}.bias"] = (b,)
+        T = tensors["train_weights"].shape[0] if "train_weights" in tensors else 0
+        expected["train_weights"] = (T, rank)
+        expect_shapes(tensors, expected, where)
+        self.net.rank = rank
+        self.net.params = {k[4:]: v.to(self._dtype) for k, v in tensors.items() if k.startswith("net.")}
+        self.net.set_normalisation(self.input_mean, self.input_std, self.output_scale)
+        self.train_weights = tensors["train_weights"].numpy().copy()
+        self.singular_values = np.asarray(singular_values, dtype=np.float64)
+
+
+def infer_rank(weights: np.ndarray, tol: float = 1e-2) -> int:
+    """The number of singular values of ``weights`` (T, r) above ``tol`` times the largest."""
+    s = np.linalg.svd(np.asarray(weights, dtype=np.float64), compute_uv=False)
+    if s.size == 0 or s[0] == 0 or not math.isfinite(float(s[0])):
+        return 0
+    return int(np.sum(s > tol * s[0]))
+
+
+def _paper(system: str, config: dict[str, Any]) -> dict[str, Any]:
+    return {"rank": experiment_system(system).rank, "config": config}
+
+
+#: On the two-link chains (true rank r = 7) TLDR learns 2r = 14 features: more features than r
+#: absorb what the learned ones miss of the true span (measured on the arm's ood split at K = 14:
+#: 7 features 1.1e-2 rad after adaptation, 14 features 7.5e-3, the true regressor 6.6e-3).
+_CHAIN = {"rank": 14, "config": {"hidden": (64, 64), "seed": 0, "steps": 3000, "lbfgs_steps": 300,
+                                 "refine": "projected", "lbfgs_normalize": True}}
+
+register_learner(LearnerSpec(
+    name="tldr",
+    config_cls=TLDRConfig,
+    learner_cls=TLDR,
+    rank_field="rank",
+    description="task-linear deep representation y = V(x) w, Bayesian linear regression at adaptation",
+    presets={
+        # the paper's systems at their paper ranks. Projected L-BFGS in float64 fits the dipole's and
+        # the acrobot's training tasks to a relative MSE of about 1e-6, which the identification needs
+        # (the acrobot's training weights span a weakly excited direction, see docs/results); 2 x 8
+        # cannot fit the acrobot's products such as cos q2 q1'', hence 2 x 32
+        "dipole": _paper("dipole", {"lbfgs_steps": 3000, "refine": "projected", "dtype": "float64"}),
+        "pendulum": _paper("pendulum", {"lbfgs_steps": 1000, "hidden": (16, 16)}),
+        "acrobot": _paper("acrobot", {"lbfgs_steps": 6000, "refine": "projected", "dtype": "float64",
+                                      "hidden": (32, 32)}),
+        "arm": _paper("arm", {"lbfgs_steps": 1000, "hidden": (32, 32)}),
+        # the control benchmark's envs (tldr-gym benchmark)
+        "tldr_gym/Pendulum-v0": {"rank": 3, "config": {"hidden": (32, 32), "seed": 0, "steps": 1500,
+                                                       "lbfgs_steps": 300, "refine": "projected",
+                                                       "lbfgs_normalize": True}},
+        "tldr_gym/TwoLinkArm-v0": _CHAIN,
+        "tldr_gym/Acrobot-v0": _CHAIN,
+    },
+))

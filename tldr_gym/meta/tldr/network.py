@@ -1,0 +1,161 @@
+"""TLDR's feature network: ``V(x; theta)`` as the columns of one MLP's output.
+
+The network maps the (standardised) non-acceleration inputs ``s`` to ``blocks * m * c`` outputs,
+``c = r (+ 1 with the task-affine bias column)``. Without acceleration inputs those are the
+columns of ``V`` directly; with ``k`` acceleration inputs ``a``, ``V = G_0(s) + sum_j a_j G_j(s)``.
+The same maths runs in torch (training) and NumPy (adaptation, control loops).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from tldr_gym.meta.nets import NumpyMLP, init_mlp, layer_sizes, mlp_hidden, mlp_hidden_t
+from tldr_gym.meta.tldr.config import TLDRConfig
+
+
+class FeatureNetwork:
+    """The parameters of ``V(x; theta)``, its torch and NumPy columns and its rank truncation.
+
+    The owning learner passes its input standardisation and output scale with
+    :meth:`set_normalisation` (the columns are ``output_scale`` times the network's output).
+    """
+
+    def __init__(self, input_dim: int, n_outputs: int, config: TLDRConfig, dtype: torch.dtype):
+        self.input_dim, self.n_outputs = input_dim, n_outputs
+        self.config = config
+        self.dtype = dtype
+        self.rank = config.max_rank if config.rank == "auto" else int(config.rank)
+        self.params: dict[str, torch.Tensor] = {}
+        self.input_mean = torch.zeros(input_dim, dtype=dtype)
+        self.input_std = torch.ones(input_dim, dtype=dtype)
+        self.output_scale = 1.0
+        self._np: NumpyMLP | None = None
+        self._np_accel: tuple[np.ndarray, np.ndarray] | None = None
+
+    def set_normalisation(self, input_mean: torch.Tensor, input_std: torch.Tensor, output_scale: float) -> None:
+        self.input_mean, self.input_std, self.output_scale = input_mean, input_std, output_scale
+        self.invalidate()
+
+    def invalidate(self) -> None:
+        """Drop the NumPy copy (after the parameters or the normalisation change)."""
+        self._np = None
+
+    # -- layout ------------------------------------------------------------------------------------
+    def n_columns(self, rank: int | None = None) -> int:
+        return (self.rank if rank is None else rank) + (1 if self.config.affine else 0)
+
+    @property
+    def blocks(self) -> int:
+        """Output blocks of the network: ``G_0`` and one ``G_j`` per acceleration input."""
+        return 1 + self.config.acceleration_inputs
+
+    @property
+    def net_inputs(self) -> int:
+        return self.input_dim - self.config.acceleration_inputs
+
+    def layer_sizes(self, rank: int) -> list[int]:
+        return layer_sizes(self.net_inputs, self.config.hidden, self.blocks * self.n_outputs * self.n_columns(rank))
+
+    def last_layer(self) -> int:
+        return max(int(n[5:].split(".")[0]) for n in self.params if n.endswith(".weight"))
+
+    def reset(self, rank: int) -> torch.Generator:
+        """Fresh parameters of rank ``rank`` from ``seed``; returns the generator for further draws."""
+        gen = torch.Generator().manual_seed(self.config.seed)
+        self.rank = rank
+        self.params = init_mlp(self.layer_sizes(rank), gen, self.dtype)
+        self.invalidate()
+        return gen
+
+    # -- columns -----------------------------------------------------------------------------------
+    def combine(self, out, accelerations):
+        """``G_0 + sum_j a_j G_j`` from the network's output (n, blocks * w) and the standardised
+        accelerations (n, k): (n, w). Works on torch tensors and NumPy arrays alike;
+        :meth:`columns_t` is the same sum features-major."""
+        if self.config.acceleration_inputs == 0:
+            return out
+        out = out.reshape(out.shape[0], self.blocks, -1)
+        return out[:, 0] + (accelerations[:, :, None] * out[:, 1:]).sum(1)
+
+    def torch_columns(self, x: torch.Tensor) -> torch.Tensor:
+        """The columns (..., m, c) of ``V`` (and the bias) at raw inputs ``x`` (..., d), in torch."""
+        lead, d = x.shape[:-1], self.net_inputs
+        xn = ((x - self.input_mean) / self.input_std).reshape(-1, x.shape[-1])
+        out = self.combine(mlp_hidden(self.params, xn[:, :d], self.config.activation), xn[:, d:])
+        return self.output_scale * out.reshape(*lead, self.n_outputs, self.n_columns())
+
+    def columns_t(self, Xt: torch.Tensor) -> torch.Tensor:
+        """The network's feature columns over ``output_scale``, features-major: (m c, n) from
+        standardised inputs (d, n)."""
+        d, k = self.net_inputs, self.config.acceleration_inputs
+        out = mlp_hidden_t(self.params, Xt[:d], self.config.activation)
+        if k == 0:
+            return out
+        out = out.reshape(self.blocks, -1, out.shape[-1])
+        return out[0] + (Xt[d:, None, :] * out[1:]).sum(0)
+
+    def _numpy_net(self) -> NumpyMLP:
+        """The NumPy copy of the network on the non-acceleration inputs (cached; the
+        accelerations' standardisation is cached beside it in ``_np_accel``)."""
+        if self._np is None:
+            d = self.net_inputs
+            mean, std = self.input_mean.numpy().astype(np.float64), self.input_std.numpy().astype(np.float64)
+            self._np = NumpyMLP(self.params, self.config.activation, mean[:d], std[:d])
+            self._np_accel = (mean[d:], 1.0 / std[d:])
+        return self._np
+
+    def numpy_columns(self, x: np.ndarray) -> np.ndarray:
+        """The columns (N, m, c) at raw inputs ``x`` (N, d), in NumPy float64 (unchecked)."""
+        d = self.net_inputs
+        out = self._numpy_net()(x[:, :d])
+        if self.config.acceleration_inputs:
+            mean, inv_std = self._np_accel
+            out = self.combine(out, (x[:, d:] - mean) * inv_std)
+        return (out * self.output_scale).reshape(x.shape[0], self.n_outputs, self.n_columns())
+
+    def head_square_norm(self) -> torch.Tensor:
+        """The squared norm of the last layer's rows that produce the r feature columns."""
+        A = self.params[f"layer{self.last_layer()}.weight"].reshape(self.blocks * self.n_outputs, self.n_columns(), -1)
+        return (A[:, : self.rank] ** 2).sum()
+
+    # -- rank truncation ---------------------------------------------------------------------------
+    def truncate_rank(self, W: torch.Tensor, X: torch.Tensor, M: torch.Tensor, rank_tol: float) -> tuple[torch.Tensor, np.ndarray]:
+        """Keep the singular directions of W above ``rank_tol``: fold them into the last layer.
+
+        The singular values are those of ``W L`` with ``L L^T`` the Gram matrix of the learned
+        features over the training inputs: the singular values of the predictions ``W V(x)^T``,
+        which do not change when the network rescales a feature and its weight inversely.
+        Returns the new weights (T, k) and all the singular values.
+        """
+        rank = self.rank
+        with torch.no_grad():
+            V = self.torch_columns(X)[..., :rank].to(torch.float64)
+            Vm = (V * M[..., None, None].to(torch.float64)).reshape(-1, rank)
+            G = Vm.T @ Vm / M.sum().to(torch.float64)
+            G = G + 1e-12 * torch.trace(G) * torch.eye(rank, dtype=torch.float64)
+            L = torch.linalg.cholesky(G)
+            U, S, Qt = torch.linalg.svd(W.to(torch.float64) @ L, full_matrices=False)
+        k = max(1, int((S > rank_tol * S[0]).sum()))
+        singular_values = S.numpy().copy()
+        # V' = V L^-T Q_k, W' = U_k S_k
+        Vt = torch.linalg.solve_triangular(L.T, Qt.T[:, :k], upper=True).T.to(self.dtype)
+        U, S = U.to(self.dtype), S.to(self.dtype)
+        last = self.last_layer()
+        A, b = self.params[f"layer{last}.weight"], self.params[f"layer{last}.bias"]
+        cols = self.n_columns(rank)
+        # every block G_j has the same column layout: fold the change of basis into each
+        rows = self.blocks * self.n_outputs
+        A3, b3 = A.reshape(rows, cols, -1), b.reshape(rows, cols)
+        P = Vt[:k]  # (k, r_old): new feature j = sum_i V_i Vt[j, i]
+        newA = torch.einsum("mrh,kr->mkh", A3[:, :rank], P)
+        newb = torch.einsum("mr,kr->mk", b3[:, :rank], P)
+        if self.config.affine:
+            newA = torch.cat([newA, A3[:, rank:]], dim=1)
+            newb = torch.cat([newb, b3[:, rank:]], dim=1)
+        self.rank = k
+        self.params[f"layer{last}.weight"] = newA.reshape(-1, A.shape[1]).contiguous()
+        self.params[f"layer{last}.bias"] = newb.reshape(-1).contiguous()
+        self.invalidate()
+        return (U[:, :k] * S[:k]).contiguous(), singular_values
