@@ -154,7 +154,9 @@ def config_from_dict(cls: type, values: Mapping[str, Any]) -> Any:
     unknown = sorted(set(values) - set(names), key=str)
     if unknown:
         raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; valid fields are {names}")
-    kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items()}
+    types_ = _field_types(cls)
+    tuples = {k for k, tp in types_.items() if any(typing.get_origin(m) is tuple for m in _members(tp))}
+    kwargs = {k: (tuple(v) if k in tuples and isinstance(v, list) else v) for k, v in values.items()}
     return cls(**kwargs)
 
 

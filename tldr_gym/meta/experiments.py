@@ -173,7 +173,16 @@ def method_color(method: str) -> str:
 
 
 def plot_fewshot(payload: dict[str, Any], path: Path) -> None:
-    """Median relative test MSE against shots per method, the band spanning the test tasks."""
+    """Write :func:`fewshot_figure` to ``path``."""
+    plt = _plt()
+    fig = fewshot_figure(payload)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def fewshot_figure(payload: dict[str, Any]):
+    """Median relative test MSE against shots per method, the band spanning the test tasks
+    (log axes, the shot axis ticked at the shot counts); returns the Figure."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
     from matplotlib.ticker import FixedLocator, NullLocator, ScalarFormatter
@@ -200,8 +209,7 @@ def plot_fewshot(payload: dict[str, Any], path: Path) -> None:
     ax.legend(handles=handles, fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
 
 
 def _field(predict, x: np.ndarray, h: float = 1e-4) -> np.ndarray:
