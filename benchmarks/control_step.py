@@ -50,11 +50,14 @@ def main() -> None:
 
     import tldr_gym  # noqa: F401
     from tldr_gym.controllers import tldr_model
-    from tldr_gym.evaluation.methods import ControllerPolicy, make_policy
     from tldr_gym.controllers.baselines import make_controller
+    from tldr_gym.defaults import default_shots
+    from tldr_gym.evaluation.methods import make_policy
+    from tldr_gym.evaluation.policy import ControllerPolicy
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoints", type=Path, default=None, help="suite checkpoints root (<Env>/<method>)")
+    ap.add_argument("--checkpoints", type=Path, default=None,
+                    help="checkpoints root (<Env>/<method>), e.g. runs/benchmark/checkpoints or tldr_gym/pretrained")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"),
                     help="a directory (writes control_step.json in it) or a .json file")
@@ -63,7 +66,7 @@ def main() -> None:
     rows = []
     for env_id in ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0"):
         env = gym.make(env_id, split="test")
-        shots = 2 * env.unwrapped.system.rank
+        shots = default_shots(env.unwrapped.system.rank)
         ck = args.checkpoints / env_id.split("/")[-1] if args.checkpoints else None
         if ck is None or not (ck / "tldr").exists():
             from tldr_gym.meta import make_learner
@@ -74,16 +77,16 @@ def main() -> None:
                                    hidden=(32, 32), steps=200)
             learner.meta_train(tasks)
             ck_dir = Path("/tmp/tldr_gym_control_step") / env_id.split("/")[-1]
-            learner.save(ck_dir / "tldr")
+            learner.save(ck_dir / "tldr", metadata={"env_id": env_id})
             ck = ck_dir
         from tldr_gym.meta import load
 
-        learner = load(ck / "tldr")
+        learner = load(ck / "tldr", method="tldr", env_id=env_id)
         result = {"env": env_id}
         for name in ("oracle", "regressor"):
             result[name] = time_steps(env, make_policy(name, env, shots), args.steps)
         numpy_model = tldr_model(learner, shots, 0.995)
-        result["tldr_numpy"] = time_steps(env, ControllerPolicy(make_controller(env, numpy_model), shots), args.steps)
+        result["tldr_numpy"] = time_steps(env, ControllerPolicy(make_controller(env, numpy_model)), args.steps)
 
         def torch_features(x, _f=learner.features_torch):
             with torch.no_grad():
@@ -92,7 +95,7 @@ def main() -> None:
         torch_model = tldr_model(learner, shots, 0.995)
         torch_model.features = torch_features
         torch_model.predictor.features = torch_features
-        result["tldr_torch"] = time_steps(env, ControllerPolicy(make_controller(env, torch_model), shots), args.steps)
+        result["tldr_torch"] = time_steps(env, ControllerPolicy(make_controller(env, torch_model)), args.steps)
         for m in ("maml", "coda"):
             if (ck / m).exists():
                 result[m] = time_steps(env, make_policy(m, env, shots, checkpoints=ck), max(args.steps // 4, 200))

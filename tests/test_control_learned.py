@@ -63,7 +63,7 @@ def tiny_checkpoints(tmp_path_factory):
     for method, cfg in (("tldr", {"steps": 40}), ("maml", {"steps": 3}), ("coda", {"steps": 20})):
         learner = make_learner(method, 4, 1, 3, **cfg)
         learner.meta_train(tasks)
-        learner.save(root / method)
+        learner.save(root / method, metadata={"env_id": "tldr_gym/Pendulum-v0"})
     return root
 
 
@@ -89,9 +89,9 @@ def test_rollout_with_a_learned_method(tiny_checkpoints, tmp_path, capsys):
     assert "tldr" in capsys.readouterr().out
 
 
-def test_adaptive_controller_default_shots_are_twice_the_true_rank():
+def test_adaptive_controller_default_shots_are_the_true_rank():
     """The README's loop: a learner with more features than the true rank still adapts after
-    K = 2r shots, r the env's true rank."""
+    K = r shots, r the env's true rank."""
     from tldr_gym.controllers import adaptive_controller
     from tldr_gym.meta import make_learner
     from tldr_gym.evaluation.data import env_tasks
@@ -100,7 +100,7 @@ def test_adaptive_controller_default_shots_are_twice_the_true_rank():
     learner = make_learner("tldr", 4, 1, 5, steps=20).meta_train(tasks)
     env = gym.make("tldr_gym/Pendulum-v0", split="test")
     ctrl = adaptive_controller(env, learner)
-    assert ctrl.model.shots == 2 * env.unwrapped.system.rank == 6
+    assert ctrl.model.shots == env.unwrapped.system.rank == 3
     obs, info = env.reset(seed=0)
     ctrl.reset()
     for _ in range(10):

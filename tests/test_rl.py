@@ -17,7 +17,7 @@ def test_train_rl_then_evaluate_on_the_controllers_episodes(tmp_path, algo, caps
                  "--out", str(ck / algo)]) == 0
     assert (ck / algo / "policy.safetensors").exists()
     cfg = json.loads((ck / algo / "config.json").read_text())
-    assert cfg["steps"] == 64 and cfg["algo"] == algo
+    assert cfg["training"]["steps"] == 64 and cfg["method"] == algo and cfg["env_id"] == "tldr_gym/Pendulum-v0"
     doc = evaluate(EvaluateConfig("tldr_gym/Pendulum-v0", ["oracle", algo], str(tmp_path / "ev"), episodes=1,
                                   checkpoints=str(ck), n_jobs=1, progress=False))
     rows = {r["method"]: r for r in doc["results"]}

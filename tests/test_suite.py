@@ -5,22 +5,26 @@ import json
 import pytest
 
 from tldr_gym.evaluation.data import load_training_data
-from tldr_gym.evaluation.suite import ENV_BUDGETS, SuiteConfig, env_config, run_suite
+from tldr_gym.evaluation.suite import SuiteConfig, run_suite
 
 
-def test_env_budgets_override_only_their_env():
-    cfg = SuiteConfig()
-    pendulum = env_config(cfg, "tldr_gym/Pendulum-v0")
-    assert pendulum.hidden == ENV_BUDGETS["tldr_gym/Pendulum-v0"]["hidden"] != cfg.hidden
-    arm = env_config(cfg, "tldr_gym/TwoLinkArm-v0")
-    assert arm.tldr_rank == 14 and arm.hidden == cfg.hidden
-    from tldr_gym.evaluation.suite import learner_spec
+def test_the_suite_trains_what_train_env_trains():
+    """One recipe: the suite's training spec is the env's data spec plus the learner's env preset."""
+    from tldr_gym.evaluation.data import data_spec
+    from tldr_gym.evaluation.training import training_spec
+    from tldr_gym.meta.registry import learner_preset
 
-    assert learner_spec(arm, "tldr_gym/TwoLinkArm-v0", "tldr")["rank"] == 14
-    assert learner_spec(arm, "tldr_gym/TwoLinkArm-v0", "maml")["rank"] == 7
-    assert learner_spec(pendulum, "tldr_gym/Pendulum-v0", "tldr")["rank"] == 3
-    quick = SuiteConfig(quick=True).budgets()
-    assert env_config(quick, "tldr_gym/Pendulum-v0") == quick
+    arm = training_spec("tldr_gym/TwoLinkArm-v0", "tldr")
+    assert arm["rank"] == 14 and arm["config"]["hidden"] == [64, 64]
+    assert training_spec("tldr_gym/TwoLinkArm-v0", "maml")["rank"] == 7  # no rank: the env's true rank
+    pendulum = training_spec("tldr_gym/Pendulum-v0", "tldr")
+    assert pendulum["rank"] == 3 and pendulum["data"] == data_spec("tldr_gym/Pendulum-v0")
+    assert pendulum["data"]["n_tasks"] == 40 and arm["data"]["n_tasks"] == 100
+    rank, config = learner_preset("coda", "tldr_gym/Acrobot-v0")
+    assert training_spec("tldr_gym/Acrobot-v0", "coda")["config"] == {
+        k: list(v) if isinstance(v, tuple) else v for k, v in config.items()}
+    quick = training_spec("tldr_gym/Pendulum-v0", "tldr", quick=True)
+    assert quick["quick"] and quick["config"]["steps"] == 30 and quick["data"]["n_tasks"] == 4
 
 
 @pytest.mark.slow
@@ -48,8 +52,7 @@ def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_
     import gymnasium as gym
     import numpy as np
 
-    from tldr_gym.evaluation.data import closed_loop_tasks, off_manifold_labels
-    from tldr_gym.evaluation.suite import data_spec
+    from tldr_gym.evaluation.data import closed_loop_tasks, data_spec, off_manifold_labels
 
     env = gym.make("tldr_gym/Acrobot-v0", split="train")
     env.reset(seed=3)
@@ -75,8 +78,7 @@ def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_
     for k in (2, 5, 10):  # the suite's subsampling keeps both kinds
         kept = tasks[0].y[::k, 0]
         assert np.any(kept == 0) and np.any(kept != 0)
-    assert data_spec(SuiteConfig(), "tldr_gym/Acrobot-v0")["off_manifold"] == 1.0
-    assert "off_manifold" not in data_spec(SuiteConfig(off_manifold=0.0), "tldr_gym/TwoLinkArm-v0")
+    assert data_spec("tldr_gym/Acrobot-v0")["off_manifold"] == 1.0
 
 
 def test_bad_shot_factors_are_rejected_before_any_work(tmp_path):

@@ -173,7 +173,8 @@ class TrackingController:
 
     def observe(self, info: Mapping[str, Any]) -> None:
         """Feed the transition of the last env step (its ``info``) to the online model."""
-        if self.model is not None and "model_input" in info:
+        # a diverged step's transition (a huge or NaN acceleration) is not data
+        if self.model is not None and "model_input" in info and not info.get("diverged", False):
             self.model.observe(info["model_input"], info["joint_torque"], info)
 
     # -- control ---------------------------------------------------------------------------

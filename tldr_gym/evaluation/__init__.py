@@ -1,20 +1,26 @@
-"""The benchmark harness: methods as policies, seeded episodes, resumable parallel evaluation,
-reports, RL training and the default suite.
+"""The benchmark harness: methods as policies, one rollout loop, resumable parallel evaluation,
+training for envs, reports, RL training and the default suite.
 
-Submodules: :mod:`~tldr_gym.evaluation.methods` (every method as a policy),
-:mod:`~tldr_gym.evaluation.episode` (one seeded episode as a job; the payload scenario),
-:mod:`~tldr_gym.evaluation.harness` (``tldr-gym evaluate``), :mod:`~tldr_gym.evaluation.report`
-(tables and plots), :mod:`~tldr_gym.evaluation.rl` (``tldr-gym train-rl``) and
-:mod:`~tldr_gym.evaluation.suite` (``tldr-gym benchmark``). Importing this package is cheap;
-the names below load their submodule on first use.
+Submodules: :mod:`~tldr_gym.evaluation.methods` (the methods' registry),
+:mod:`~tldr_gym.evaluation.policy` (the policy protocol), :mod:`~tldr_gym.evaluation.rollout`
+(the episode loop), :mod:`~tldr_gym.evaluation.episode` (one seeded episode as a job; the
+payload scenario), :mod:`~tldr_gym.evaluation.harness` (``tldr-gym evaluate``),
+:mod:`~tldr_gym.evaluation.data` and :mod:`~tldr_gym.evaluation.training` (meta-training data and
+models for an env), :mod:`~tldr_gym.evaluation.report` (tables and plots),
+:mod:`~tldr_gym.evaluation.rl` (``tldr-gym train-rl``) and :mod:`~tldr_gym.evaluation.suite`
+(``tldr-gym benchmark``). Importing this package is cheap; the names below load their submodule
+on first use.
 """
-
-from tldr_gym.evaluation.names import ADAPTIVE_METHODS, CLASSICAL_METHODS, LEARNED_METHODS, METHODS, RL_METHODS
 
 _LAZY = {
     "EpisodeJob": "episode", "run_job": "episode", "SCENARIOS": "episode",
     "EvaluateConfig": "harness", "evaluate": "harness", "BACKENDS": "harness",
-    "make_policy": "methods", "RLConfig": "rl", "train_rl": "rl",
+    "MethodSpec": "methods", "MethodContext": "methods", "register_method": "methods",
+    "method_names": "methods", "get_method": "methods", "make_policy": "methods",
+    "Policy": "policy", "BasePolicy": "policy", "ControllerPolicy": "policy",
+    "Episode": "rollout", "Event": "rollout", "rollout": "rollout",
+    "training_spec": "training", "train_for_env": "training",
+    "RLConfig": "rl", "train_rl": "rl",
     "SuiteConfig": "suite", "run_suite": "suite",
 }
 
@@ -27,4 +33,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'tldr_gym.evaluation' has no attribute {name!r}")
 
 
-__all__ = ["ADAPTIVE_METHODS", "CLASSICAL_METHODS", "LEARNED_METHODS", "METHODS", "RL_METHODS", *_LAZY]
+__all__ = list(_LAZY)

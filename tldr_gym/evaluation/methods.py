@@ -35,7 +35,10 @@ import numpy as np
 
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.envs import TrackingEnvSpec, env_spec_of
-from tldr_gym.evaluation.policy import ControllerPolicy, Policy, RandomPolicy, RLPolicy
+from tldr_gym.evaluation.policy import BasePolicy, ControllerPolicy, Policy, RandomPolicy, RLPolicy
+
+__all__ = ["BasePolicy", "MethodContext", "MethodSpec", "check_methods", "get_method", "make_policy", "method_names",
+           "register_method", "unregister_method"]
 
 NEEDS = ("nothing", "ground_truth", "checkpoint")
 #: the order methods are listed and tabulated in
@@ -102,13 +105,22 @@ def register_method(spec: MethodSpec) -> MethodSpec:
     return spec
 
 
+def unregister_method(name: str) -> None:
+    """Remove a registered method (tests and plug-ins that clean up after themselves)."""
+    get_method(name)
+    del _METHODS[name]
+
+
 def _sync_learners() -> None:
-    """Every registered meta-learner is a method of its name."""
+    """Every registered meta-learner is a method of its name (and an unregistered one is gone)."""
     from tldr_gym.meta.registry import learner_names
 
-    for name in learner_names():
+    learners = learner_names()
+    for name in learners:
         if name not in _METHODS:
             _METHODS[name] = learned_method(name)
+    for name in [m for m, spec in _METHODS.items() if spec.group == "learned" and m not in learners]:
+        del _METHODS[name]
 
 
 def method_names() -> tuple[str, ...]:
@@ -213,7 +225,15 @@ def _check_learner_checkpoint(method: str) -> Callable[[Path, TrackingEnvSpec], 
     def check(path: Path, spec: TrackingEnvSpec) -> None:
         from tldr_gym.meta import checkpoint_info
 
-        info = checkpoint_info(path, method=method, env_id=spec.id)
+        info = checkpoint_info(path)
+        if info.get("method") != method:
+            raise ValueError(f"checkpoint {path} holds method {info.get('method')!r}, asked for {method!r}")
+        env_id = (info.get("metadata") or {}).get("env_id")
+        if env_id is None:
+            raise ValueError(f"checkpoint {path} records no env (metadata env_id); it cannot be checked against "
+                             f"{spec.id}: train it with tldr-gym train --env")
+        if env_id != spec.id:
+            raise ValueError(f"checkpoint {path} was trained for env {env_id!r}, asked for {spec.id!r}")
         dims = (info.get("input_dim"), info.get("n_outputs"))
         if dims != (spec.input_dim, spec.n_outputs):
             raise ValueError(f"checkpoint {path} models inputs/outputs {dims}, {spec.id} needs "

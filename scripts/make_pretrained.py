@@ -1,0 +1,71 @@
+"""Retrain the pretrained checkpoints shipped in ``tldr_gym/pretrained`` and measure them.
+
+Each is exactly what ``tldr-gym train --env ID --method M`` trains (the env's data spec and the
+learner's preset); only ``config.json`` and ``model.safetensors`` are copied into the package.
+Then ``tldr-gym evaluate`` runs each on the first episodes of the test split at K = r and
+``index.json`` records the median tracking RMSE it reached (what ``tests/test_pretrained.py``
+checks against).
+
+    .venv/bin/python scripts/make_pretrained.py [--envs ...] [--methods ...] [--work runs/pretrained]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+from joblib import Parallel, delayed
+
+import tldr_gym  # noqa: F401
+from tldr_gym import pretrained
+from tldr_gym.evaluation import EvaluateConfig, evaluate
+from tldr_gym.evaluation.data import collect_training_data
+from tldr_gym.evaluation.training import train_for_env, trained_spec, training_spec
+
+ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
+METHODS = ("tldr", "maml", "anil", "coda")
+#: episodes of the test split each checkpoint is measured on (index.json; the slow test reruns them)
+EPISODES = 3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--envs", nargs="+", default=list(ENVS))
+    parser.add_argument("--methods", nargs="+", default=list(METHODS))
+    parser.add_argument("--work", default="runs/pretrained", help="training data and full checkpoints")
+    parser.add_argument("--jobs", type=int, default=2)
+    args = parser.parse_args()
+    work = Path(args.work)
+    t0 = time.perf_counter()
+    specs = {(e, m): training_spec(e, m) for e in args.envs for m in args.methods}
+    data = {e: work / "data" / f"{e.split('/')[-1]}.npz" for e in args.envs}
+    Parallel(n_jobs=args.jobs)(delayed(collect_training_data)(specs[(e, args.methods[0])]["data"], str(data[e]))
+                               for e in args.envs)
+    todo = [(e, m) for (e, m), s in specs.items() if trained_spec(work / e.split("/")[-1] / m) != s]
+    for r in Parallel(n_jobs=args.jobs, return_as="generator_unordered")(
+        delayed(train_for_env)(specs[k], str(work / k[0].split("/")[-1] / k[1]), str(data[k[0]])) for k in todo
+    ):
+        print(f"trained {r['method']} for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
+    index = pretrained.index()
+    for (env_id, method) in specs:
+        name = env_id.split("/")[-1]
+        target = pretrained.ROOT / name / method
+        target.mkdir(parents=True, exist_ok=True)
+        for f in ("config.json", "model.safetensors"):
+            shutil.copy2(work / name / method / f, target / f)
+        doc = evaluate(EvaluateConfig(env_id, [method], str(work / "eval" / name / method), episodes=EPISODES,
+                                      checkpoints=str(pretrained.ROOT / name), n_jobs=1, progress=False))
+        row = doc["summary"][0]
+        index[f"{name}/{method}"] = {"episodes": EPISODES, "split": "test", "shots": doc["shots"],
+                                     "median_rmse": row["median_rmse"],
+                                     "median_rmse_after_adaptation": row["median_rmse_after_adaptation"]}
+        print(f"{name}/{method}: median RMSE {row['median_rmse']:.2e} rad over {EPISODES} test episodes", flush=True)
+    pretrained.INDEX.write_text(json.dumps(dict(sorted(index.items())), indent=1) + "\n")
+    print(f"done in {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

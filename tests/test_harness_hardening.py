@@ -1,0 +1,142 @@
+"""The harness under hostile or careless input: crafted checkpoints, stale results, corrupted
+episode files, bad numbers, unreachable schedulers."""
+
+import json
+import pickle
+import zipfile
+
+import pytest
+
+from tldr_gym.cli import main
+from tldr_gym.evaluation import EvaluateConfig, evaluate
+
+ENV = "tldr_gym/Pendulum-v0"
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
+
+
+class _WritesMarker:
+    """Unpickling this writes a marker file: what a crafted checkpoint would do."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_a_crafted_sb3_zip_is_never_unpickled(tmp_path, capsys):
+    marker = tmp_path / "pwned"
+    ck = tmp_path / "ck" / "sac"
+    ck.mkdir(parents=True)
+    with zipfile.ZipFile(ck / "model.zip", "w") as z:
+        z.writestr("data", pickle.dumps(_WritesMarker(marker)))
+        z.writestr("policy.pth", pickle.dumps(_WritesMarker(marker)))
+    assert main(["evaluate", "--env", ENV, "--methods", "sac", "--checkpoints", str(tmp_path / "ck"),
+                 "--out", str(tmp_path / "ev"), "--episodes", "1"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert not marker.exists()
+    assert main(["rollout", "--env", ENV, "--method", "sac", "--checkpoint", str(ck), "--steps", "5"]) == 2
+    assert not marker.exists()
+
+
+@pytest.fixture(scope="module")
+def sac_checkpoint(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rl")
+    assert main(["train-rl", "--env", ENV, "--algo", "sac", "--steps", "64", "--out", str(root / "sac")]) == 0
+    return root
+
+
+def test_rl_checkpoint_checksum_and_env_are_checked(sac_checkpoint, tmp_path, capsys):
+    import shutil
+
+    bad = tmp_path / "ck"
+    shutil.copytree(sac_checkpoint, bad)
+    cfg = json.loads((bad / "sac" / "config.json").read_text())
+    cfg["env_id"] = "tldr_gym/Acrobot-v0"
+    (bad / "sac" / "config.json").write_text(json.dumps(cfg))
+    assert main(["evaluate", "--env", ENV, "--methods", "sac", "--checkpoints", str(bad), "--out",
+                 str(tmp_path / "a")]) == 2
+    assert "trained on env 'tldr_gym/Acrobot-v0', asked for 'tldr_gym/Pendulum-v0'" in capsys.readouterr().err
+    shutil.rmtree(bad)
+    shutil.copytree(sac_checkpoint, bad)
+    weights = bad / "sac" / "policy.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-3] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    assert main(["evaluate", "--env", ENV, "--methods", "sac", "--checkpoints", str(bad), "--out",
+                 str(tmp_path / "b")]) == 2
+    assert "does not match the checksum" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_changed_checkpoint_reruns_its_episodes(sac_checkpoint, tmp_path):
+    import shutil
+
+    ck = tmp_path / "ck"
+    shutil.copytree(sac_checkpoint, ck)
+    cfg = EvaluateConfig(ENV, ["oracle", "sac"], str(tmp_path / "ev"), episodes=1, checkpoints=str(ck), n_jobs=1,
+                         progress=False)
+    assert evaluate(cfg)["ran"] == 2
+    assert evaluate(cfg)["ran"] == 0
+    assert main(["train-rl", "--env", ENV, "--algo", "sac", "--steps", "64", "--seed", "1",
+                 "--out", str(ck / "sac")]) == 0  # new weights in the same folder
+    again = evaluate(cfg)
+    assert again["ran"] == 1 and again["skipped"] == 1
+    shutil.rmtree(ck / "sac")
+    with pytest.raises(ValueError, match="no checkpoint"):
+        evaluate(cfg)
+
+
+@pytest.mark.parametrize("content", [b"[]", b"null", b"\xff\xfe\x00garbage", b'{"method": "oracle"}', "dir"])
+def test_a_corrupted_episode_file_is_set_aside_and_rerun(tmp_path, content):
+    cfg = EvaluateConfig(ENV, ["oracle"], str(tmp_path / "ev"), episodes=2, n_jobs=1, progress=False)
+    first = evaluate(cfg)
+    path = sorted((tmp_path / "ev" / "episodes").glob("*.json"))[0]
+    path.unlink()
+    if content == "dir":
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    with pytest.warns(RuntimeWarning, match=path.name):
+        second = evaluate(cfg)
+    assert second["ran"] == 1 and second["summary"] == first["summary"]
+    assert list(path.parent.glob(path.name + ".corrupt*"))
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--seed", "-1"], "seed = -1 is invalid"),
+        (["--jobs", "0"], "jobs = 0 is invalid"),
+        (["--episodes", "0"], "episodes = 0 is invalid"),
+        (["--shots", "0"], "shots = 0 is invalid"),
+        (["--forgetting", "1.5"], "forgetting = 1.5 is invalid"),
+        (["--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], "no Dask scheduler answers"),
+    ],
+)
+def test_bad_numbers_fail_before_any_work(tmp_path, argv, message, capsys):
+    out = tmp_path / "never"
+    assert main(["evaluate", "--env", ENV, "--methods", "oracle", "--out", str(out), *argv]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_out_under_a_file_is_a_clear_error(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    assert main(["evaluate", "--env", ENV, "--methods", "oracle", "--out", str(tmp_path / "file" / "ev")]) == 2
+    assert "is a file, not a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--steps", "0"], "--steps = 0 is invalid"),
+        (["--shots", "0"], "--shots = 0 is invalid"),
+        (["--seed", "-1"], "--seed = -1 is invalid"),
+        (["--method", "tldr"], "needs --checkpoint"),
+    ],
+)
+def test_rollout_checks_its_numbers(argv, message, capsys):
+    assert main(["rollout", "--env", ENV, *argv]) == 2
+    assert message in capsys.readouterr().err

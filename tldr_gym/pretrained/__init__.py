@@ -1,0 +1,57 @@
+"""Small pretrained checkpoints shipped with the package: the benchmark's models, one per env and
+learned method, so a model is at hand right after installation.
+
+>>> from tldr_gym import pretrained
+>>> learner = pretrained.load("TwoLinkArm-v0", "tldr")        # or "tldr_gym/TwoLinkArm-v0"
+>>> pretrained.available()                                     # [("tldr_gym/Pendulum-v0", "tldr"), ...]
+
+Each one is exactly what ``tldr-gym train --env ID --method M`` trains today (its training spec
+is in the checkpoint's metadata; ``tests/test_pretrained.py`` checks it against the current
+code). ``scripts/make_pretrained.py`` retrains them all; ``index.json`` holds the tracking error
+each reached when it was made (``tldr-gym evaluate``, K = r, the first episodes of the test split).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).parent
+INDEX = ROOT / "index.json"
+
+
+def _env_id(env: str) -> str:
+    from tldr_gym.envs import env_ids, env_spec
+
+    full = env if "/" in env else f"tldr_gym/{env}"
+    if full not in env_ids():
+        env_spec(env)  # raises, listing the valid ids
+    return full
+
+
+def path(env: str, method: str) -> Path:
+    """The directory of the pretrained ``method`` checkpoint for ``env`` (``TwoLinkArm-v0`` or a full id)."""
+    env_id = _env_id(env)
+    directory = ROOT / env_id.split("/")[-1] / method
+    if not (directory / "config.json").is_file():
+        have = ", ".join(f"{e.split('/')[-1]}/{m}" for e, m in available())
+        raise ValueError(f"no pretrained checkpoint {env_id.split('/')[-1]}/{method}; shipped are {have or 'none'}")
+    return directory
+
+
+def load(env: str, method: str) -> Any:
+    """The pretrained learner, validated against its method and env."""
+    from tldr_gym.meta import load as load_checkpoint
+
+    return load_checkpoint(path(env, method), method=method, env_id=_env_id(env))
+
+
+def available() -> list[tuple[str, str]]:
+    """(env id, method) of every shipped checkpoint."""
+    return [(f"tldr_gym/{d.parent.name}", d.name) for d in sorted(ROOT.glob("*/*")) if (d / "config.json").is_file()]
+
+
+def index() -> dict[str, Any]:
+    """What each shipped checkpoint reached when it was made (see the module docstring)."""
+    return json.loads(INDEX.read_text()) if INDEX.is_file() else {}
