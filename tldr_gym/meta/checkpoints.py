@@ -211,12 +211,6 @@ def read_tensors(directory: str | Path, header: Mapping[str, Any]) -> dict[str, 
     return tensors
 
 
-def read_checkpoint(directory: str | Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    """The validated header and tensors of a checkpoint."""
-    header = read_header(directory)
-    return header, read_tensors(directory, header)
-
-
 def expect_shapes(tensors: Mapping[str, torch.Tensor], expected: Mapping[str, tuple[int, ...]], where: Any) -> None:
     """Check the tensors a learner needs against the shapes its config implies."""
     missing = sorted(set(expected) - set(tensors))
