@@ -37,7 +37,12 @@ def edit_config(saved, path, value):
     (saved / "config.json").write_text(json.dumps(cfg))
 
 
-DELETE = object()
+class _Delete:
+    def __repr__(self):
+        return "DELETE"  # a stable test id, the same in every xdist worker
+
+
+DELETE = _Delete()
 
 
 def rewrite_tensors(saved, edit):
