@@ -7,7 +7,7 @@ import pytest
 from tldr_gym.controllers import (
     FixedModel,
     GradientModel,
-    LinearModel,
+    LinearPredictor,
     LinearRLSModel,
     TorqueFunction,
     TrackingController,
@@ -202,7 +202,7 @@ def test_gradient_model_adapts_on_the_first_k_transitions_then_every_n():
 def test_non_finite_model_output_falls_back_to_pd_and_is_counted(env_id):
     env = gym.make(env_id, split="test")
     base = env.unwrapped
-    truth = LinearModel(base.system.features, base.system.weights(base.system.distribution.mean()))
+    truth = LinearPredictor(base.system.features, base.system.weights(base.system.distribution.mean()))
 
     def sometimes_nan(x):
         y = truth.predict(x)

@@ -1,6 +1,7 @@
 """Learned models in the loop: TLDR's least squares + RLS path, gradient learners, checkpoints."""
 
 import json
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -12,33 +13,60 @@ from tldr_gym.evaluation.policy import ControllerPolicy
 from tldr_gym.evaluation.rollout import rollout
 from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.controllers import tldr_model
+from tldr_gym.meta import LinearPredictor, TaskLinearLearner
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")
 
 
-class TrueFeatureLearner:
+@dataclass
+class NoConfig:
+    seed: int = 0
+
+
+class TrueFeatureLearner(TaskLinearLearner):
     """A stand-in TLDR whose learned features are the true ones: the wiring must then match the
     true-regressor baseline."""
 
-    def __init__(self, system, rank_scale=1.0):
+    name = "true-features"
+
+    def __init__(self, system):
+        super().__init__(system.input_dim, system.n_outputs, NoConfig())
         self.system = system
         rng = np.random.default_rng(0)
         ws = np.stack([system.weights(system.distribution.sample(rng, "train")) for _ in range(200)])
         self._mu, self._cov = ws.mean(0), np.cov(ws, rowvar=False)
 
+    @property
+    def rank(self):
+        return self.system.rank
+
+    @property
+    def noise_var(self):
+        return 1e-4
+
     def features(self, x):
         return self.system.features(x)
 
     def prior(self):
-        class P:
-            weights, covariance, noise_var = self._mu, self._cov, 1e-4
-        return P()
+        return LinearPredictor(self.features, self._mu, covariance=self._cov, noise_var=self.noise_var)
+
+    def _meta_train(self, tasks, X, Y, M, progress):
+        raise NotImplementedError
+
+    def _adapt(self, x, y):
+        raise NotImplementedError
+
+    def _checkpoint_tensors(self):
+        raise NotImplementedError
+
+    def _restore(self, header, tensors, where):
+        raise NotImplementedError
+
 
 def run_episode(env, controller, seed, max_steps=None):
     """One episode through the package's rollout loop: tracking errors, applied torques, diverged."""
     ep = rollout(env, ControllerPolicy(controller), seed=seed, max_steps=max_steps)
     return {"errors": ep["tracking_error"], "torques": ep["applied_torque"], "diverged": ep.diverged}
-
 
 
 @pytest.mark.parametrize("env_id", ["tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0"])

@@ -23,7 +23,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, E, "shots", type=int, help="adaptation shots K (default K = r, r the env's true rank)")
     add_field(p, E, "sweep", type=int, nargs="*", metavar="K")
     add_field(p, E, "out", required=True, help="output directory (rerun to resume)")
-    add_field(p, E, "checkpoints", help="directory holding <method>/ checkpoints (learned and RL methods)")
+    add_field(p, E, "checkpoints", help="directory holding <method>/ checkpoints (learned and RL methods), or "
+              "'pretrained': the models shipped with tldr-gym")
     add_field(p, E, "scenario")
     add_field(p, E, "bandwidth")
     add_field(p, E, "forgetting")

@@ -15,7 +15,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
     p.add_argument("--method", default="pd", help=f"the policy: one of {', '.join(method_names())} (default pd)")
     p.add_argument("--checkpoint", type=Path, default=None,
-                   help="the method's checkpoint directory (learned and RL methods)")
+                   help="the method's checkpoint directory (learned and RL methods), or 'pretrained': the "
+                   "model shipped with tldr-gym")
     p.add_argument("--shots", type=int, default=None, help="adaptation shots K (default K = r, r the true rank)")
     p.add_argument("--bandwidth", type=float, default=DEFAULTS.bandwidth,
                    help=f"error-dynamics bandwidth, rad/s (default {DEFAULTS.bandwidth:g})")
@@ -56,7 +57,7 @@ def rollout_command(args: argparse.Namespace) -> int:
     if not (args.bandwidth > 0 and np.isfinite(args.bandwidth)):
         raise ValueError(f"--bandwidth = {args.bandwidth} is invalid; valid range is (0, inf) rad/s")
     if method.needs == "checkpoint" and args.checkpoint is None:
-        raise ValueError(f"method {args.method!r} needs --checkpoint DIR")
+        raise ValueError(f"method {args.method!r} needs --checkpoint DIR (or --checkpoint pretrained)")
     check_checkpoint(args.method, args.env, checkpoint=args.checkpoint)
     for path, suffixes in ((args.video, (".mp4", ".gif")), (args.plot, (".png",))):
         if path is not None:

@@ -18,7 +18,7 @@ from tldr_gym.controllers.adaptation import (
 )
 from tldr_gym.controllers.gains import GAIN_METHODS, Gains, design_gains
 from tldr_gym.controllers.learned import adaptive_controller, gradient_model, online_model, tldr_model
-from tldr_gym.controllers.models import LinearModel, TorqueFunction
+from tldr_gym.controllers.models import LinearPredictor, TorqueFunction
 from tldr_gym.controllers.tracking import LAWS, TrackingController, default_pd_gains
 
 __all__ = [
@@ -27,7 +27,7 @@ __all__ = [
     "FixedModel",
     "Gains",
     "GradientModel",
-    "LinearModel",
+    "LinearPredictor",
     "LinearRLSModel",
     "OnlineModel",
     "TorqueFunction",

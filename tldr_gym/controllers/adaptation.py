@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from tldr_gym.controllers.models import FeatureMap, LinearModel
+from tldr_gym.controllers.models import FeatureMap, LinearPredictor
 from tldr_gym.meta.base import Predictor
 
 
@@ -83,7 +83,7 @@ class TrueModel(OnlineModel):
 
     def __init__(self, features: FeatureMap, weights: np.ndarray):
         self._initial = np.array(weights, dtype=np.float64)
-        self._model = LinearModel(features, self._initial)
+        self._model = LinearPredictor(features, self._initial)
 
     @property
     def predictor(self) -> Predictor:
@@ -164,11 +164,11 @@ class LinearRLSModel(OnlineModel):
         self._precision_prior = np.linalg.inv(self._p_prior)
         self._max_trace = float(np.trace(self._p_prior))
         self.bias = bias
-        self._model = LinearModel(features, w0, bias)
+        self._model = LinearPredictor(features, w0, bias)
         self.reset()
 
     @property
-    def predictor(self) -> LinearModel:
+    def predictor(self) -> LinearPredictor:
         return self._model
 
     @property

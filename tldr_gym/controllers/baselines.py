@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel
-from tldr_gym.controllers.models import LinearModel
+from tldr_gym.controllers.models import LinearPredictor
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
 
@@ -65,7 +65,7 @@ def classical_controller(
         w = base.true_weights if base.true_weights is not None else nominal_w
         model = TrueModel(system.features, w)
     elif method == "nominal":
-        model = FixedModel(LinearModel(system.features, nominal_w))
+        model = FixedModel(LinearPredictor(system.features, nominal_w))
     else:
         _, cov = weight_prior(system)
         model = LinearRLSModel(

@@ -13,22 +13,19 @@ from tldr_gym.controllers.adaptation import GradientModel, LinearRLSModel, Onlin
 from tldr_gym.controllers.baselines import make_controller
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
+from tldr_gym.meta.base import MetaLearner, TaskLinearLearner
 
 
-def tldr_model(learner: Any, shots: int, forgetting: float = DEFAULTS.forgetting) -> LinearRLSModel:
+def tldr_model(learner: TaskLinearLearner, shots: int, forgetting: float = DEFAULTS.forgetting) -> LinearRLSModel:
     """TLDR's online model: its NumPy features ``learner.features``, the prior (mean training
     weights, their covariance and the learner's noise variance), least squares after ``shots``
     transitions, then RLS with forgetting."""
     prior = learner.prior()
-    cov = getattr(prior, "covariance", None)
-    noise_var = float(getattr(prior, "noise_var", None) or getattr(learner, "noise_var", None) or 1e-4)
-    config = getattr(learner, "config", None)
-    bias = learner.bias_feature if getattr(config, "affine", False) else None
-    return LinearRLSModel(learner.features, prior.weights, cov, shots, forgetting=forgetting,
-                          noise_var=max(noise_var, 1e-8), bias=bias)
+    return LinearRLSModel(learner.features, prior.weights, prior.covariance, shots, forgetting=forgetting,
+                          noise_var=max(float(learner.noise_var), 1e-8), bias=learner.bias_feature)
 
 
-def gradient_model(learner: Any, shots: int, readapt_every: int | None = DEFAULTS.readapt_every,
+def gradient_model(learner: MetaLearner, shots: int, readapt_every: int | None = DEFAULTS.readapt_every,
                    window: int | None = None) -> GradientModel:
     """MAML / ANIL / CoDA online: the prior, ``learner.adapt`` after ``shots`` transitions, and
     again every ``readapt_every`` transitions on the latest ``window`` (default
@@ -37,14 +34,15 @@ def gradient_model(learner: Any, shots: int, readapt_every: int | None = DEFAULT
                          window=window or max(shots, DEFAULTS.window))
 
 
-def online_model(learner: Any, shots: int, forgetting: float = DEFAULTS.forgetting) -> OnlineModel:
-    """TLDR (a learner with NumPy ``features``) gets least squares + RLS; others gradient steps."""
-    if getattr(learner, "name", None) == "tldr" or (hasattr(learner, "features") and hasattr(learner.prior(), "weights")):
+def online_model(learner: MetaLearner, shots: int, forgetting: float = DEFAULTS.forgetting) -> OnlineModel:
+    """A task-linear learner (:class:`~tldr_gym.meta.base.TaskLinearLearner`: TLDR) gets least
+    squares + RLS on its features; any other its own gradient steps."""
+    if isinstance(learner, TaskLinearLearner):
         return tldr_model(learner, shots, forgetting)
     return gradient_model(learner, shots)
 
 
-def adaptive_controller(env: Any, learner: Any, shots: int | None = None, bandwidth: float = DEFAULTS.bandwidth,
+def adaptive_controller(env: Any, learner: MetaLearner, shots: int | None = None, bandwidth: float = DEFAULTS.bandwidth,
                         forgetting: float = DEFAULTS.forgetting) -> TrackingController:
     """Computed torque (or PFL on the acrobot) driven by ``learner`` adapted online from ``shots``
     transitions (default K = r, r the env's true rank, as in ``tldr-gym evaluate`` and the

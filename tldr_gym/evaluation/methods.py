@@ -156,12 +156,25 @@ def check_methods(methods: list[str] | tuple[str, ...]) -> list[str]:
 
 
 # -- checkpoints ---------------------------------------------------------------------------------
-def checkpoint_dir(method: str, checkpoints: str | Path | None = None, checkpoint: str | Path | None = None) -> Path:
-    """The checkpoint directory of ``method``: ``checkpoint`` if given, else ``<checkpoints>/<method>``."""
+#: ``--checkpoints pretrained`` (or ``--checkpoint pretrained``): the models shipped in the package
+PRETRAINED = "pretrained"
+
+
+def checkpoint_dir(method: str, env_id: str, checkpoints: str | Path | None = None,
+                   checkpoint: str | Path | None = None) -> Path:
+    """The checkpoint directory of ``method``: ``checkpoint`` if given, else ``<checkpoints>/<method>``;
+    either may be ``"pretrained"``, the package's own model of ``method`` for ``env_id``."""
+    from tldr_gym import pretrained
+
     if checkpoint is None:
         if checkpoints is None:
-            raise ValueError(f"method {method!r} needs --checkpoints DIR holding {method}/")
+            raise ValueError(f"method {method!r} needs --checkpoints DIR holding {method}/ (or --checkpoints "
+                             f"{PRETRAINED}: the models shipped with tldr-gym)")
+        if str(checkpoints) == PRETRAINED:
+            return pretrained.path(env_id, method)
         checkpoint = Path(checkpoints) / method
+    if str(checkpoint) == PRETRAINED:
+        return pretrained.path(env_id, method)
     return Path(checkpoint)
 
 
@@ -174,7 +187,7 @@ def check_checkpoint(method: str, env_id: str, checkpoints: str | Path | None = 
     spec = get_method(method)
     if spec.needs != "checkpoint":
         return None
-    path = checkpoint_dir(method, checkpoints, checkpoint)
+    path = checkpoint_dir(method, env_id, checkpoints, checkpoint)
     missing = [f for f in spec.checkpoint_files if not (path / f).is_file()]
     if not path.is_dir() or missing:
         raise ValueError(f"method {method!r}: no checkpoint at {path}" + (f" (missing {', '.join(missing)})" if missing else ""))
