@@ -56,11 +56,19 @@ def main() -> None:
     from tldr_gym.evaluation.policy import ControllerPolicy
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--checkpoints", type=Path, default=None,
-                    help="checkpoints root (<Env>/<method>), e.g. runs/benchmark/checkpoints or tldr_gym/pretrained")
+    ap.add_argument(
+        "--checkpoints",
+        type=Path,
+        default=None,
+        help="checkpoints root (<Env>/<method>), e.g. runs/benchmark/checkpoints or tldr_gym/pretrained",
+    )
     ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--out", type=Path, default=Path("benchmarks/results"),
-                    help="a directory (writes control_step.json in it) or a .json file")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=Path("benchmarks/results"),
+        help="a directory (writes control_step.json in it) or a .json file",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     rows = []
@@ -69,12 +77,13 @@ def main() -> None:
         shots = default_shots(env.unwrapped.system.rank)
         ck = args.checkpoints / env_id.split("/")[-1] if args.checkpoints else None
         if ck is None or not (ck / "tldr").exists():
-            from tldr_gym.meta import make_learner
             from tldr_gym.evaluation.data import env_tasks
+            from tldr_gym.meta import make_learner
 
             tasks = env_tasks(env_id, 6, 100, seed=0, rows="both")
-            learner = make_learner("tldr", tasks[0].x.shape[1], tasks[0].y.shape[1], env.unwrapped.system.rank,
-                                   hidden=(32, 32), steps=200)
+            learner = make_learner(
+                "tldr", tasks[0].x.shape[1], tasks[0].y.shape[1], env.unwrapped.system.rank, hidden=(32, 32), steps=200
+            )
             learner.meta_train(tasks)
             ck_dir = Path("/tmp/tldr_gym_control_step") / env_id.split("/")[-1]
             learner.save(ck_dir / "tldr", metadata={"env_id": env_id})

@@ -87,7 +87,7 @@ def main() -> None:
         {"env": name, "steps_per_s": round(rate), "vs_gymnasium_acrobot": round(rate / reference, 2)}
         for name, rate in rates.items()
     ]
-    print(f"\n| env | steps/s | x Gymnasium Acrobot-v1 |\n|---|---:|---:|")
+    print("\n| env | steps/s | x Gymnasium Acrobot-v1 |\n|---|---:|---:|")
     for row in rows:
         print(f"| {row['env']} | {row['steps_per_s']:,} | {row['vs_gymnasium_acrobot']:.2f} |")
     ratio = rates["tldr_gym/Acrobot-v0"] / reference
@@ -97,9 +97,13 @@ def main() -> None:
         "benchmark": "env_speed",
         "steps_per_round": args.steps,
         "rounds": args.rounds,
-        "machine": {"python": platform.python_version(), "processor": platform.machine(),
-                    "mujoco": mujoco.__version__, "gymnasium": gym.__version__,
-                    "tldr_gym": tldr_gym.__version__},
+        "machine": {
+            "python": platform.python_version(),
+            "processor": platform.machine(),
+            "mujoco": mujoco.__version__,
+            "gymnasium": gym.__version__,
+            "tldr_gym": tldr_gym.__version__,
+        },
         "results": rows,
         "acrobot_ratio": round(ratio, 3),
     }

@@ -43,7 +43,14 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="runs/meta_speed.json", help="JSON output path")
     parser.add_argument("--repeats", type=int, default=50, help="timed repeats per adaptation figure")
     parser.add_argument("--train-steps", type=int, default=5000, help="TLDR meta-training Adam steps")
-    parser.add_argument("--threads", type=int, nargs="+", default=[1], help="torch thread counts for meta-training (2 threads on a shared 2-core machine oversubscribed: 627 s measured)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="torch thread counts for meta-training "
+        "(2 threads on a shared 2-core machine oversubscribed: 627 s measured)",
+    )
     args = parser.parse_args(argv)
 
     torch.set_num_threads(1)
@@ -59,9 +66,10 @@ def main(argv=None) -> int:
         x, y = test.x[idx], test.y[idx]
         for m, learner in learners.items():
             reps = args.repeats if m == "tldr" else max(5, args.repeats // 5)
-            adapt[(m, shots)] = median_seconds(lambda: learner.adapt(x, y), reps)
+            adapt[(m, shots)] = median_seconds(lambda learner=learner, x=x, y=y: learner.adapt(x, y), reps)
     xq = test.x[:1]
-    predict_1 = median_seconds(lambda p=learners["tldr"].adapt(test.x[:2], test.y[:2]): p.predict(xq[0]), 2000)
+    adapted = learners["tldr"].adapt(test.x[:2], test.y[:2])
+    predict_1 = median_seconds(lambda: adapted.predict(xq[0]), 2000)
     features_1 = median_seconds(lambda: learners["tldr"].features(xq[0]), 2000)
 
     train_times = {}
@@ -70,8 +78,10 @@ def main(argv=None) -> int:
         learner = make_learner("tldr", 2, 1, 2, steps=args.train_steps)
         t0 = time.perf_counter()
         learner.meta_train(train)
-        train_times[threads] = {"seconds": time.perf_counter() - t0,
-                                "final_relative_mse": learner.history[-1]["relative_mse"]}
+        train_times[threads] = {
+            "seconds": time.perf_counter() - t0,
+            "final_relative_mse": learner.history[-1]["relative_mse"],
+        }
     torch.set_num_threads(1)
 
     rows = []
@@ -81,12 +91,21 @@ def main(argv=None) -> int:
         r2, r50 = a2 / adapt[("tldr", 2)], a50 / adapt[("tldr", 50)]
         steps = "closed form" if m == "tldr" else "50 steps"
         print(f"{m + ' (' + steps + ')':<28}{a2 * 1e3:>10.3f}ms{a50 * 1e3:>10.3f}ms{r2:>11.0f}x{r50:>11.0f}x")
-        rows.append({"method": m, "adapt_seconds_2_shots": a2, "adapt_seconds_50_shots": a50,
-                     "ratio_to_tldr_2_shots": r2, "ratio_to_tldr_50_shots": r50})
+        rows.append(
+            {
+                "method": m,
+                "adapt_seconds_2_shots": a2,
+                "adapt_seconds_50_shots": a50,
+                "ratio_to_tldr_2_shots": r2,
+                "ratio_to_tldr_50_shots": r50,
+            }
+        )
     print(f"TLDR predict, one point: {predict_1 * 1e6:.1f} us; features, one point: {features_1 * 1e6:.1f} us")
     for threads, t in train_times.items():
-        print(f"TLDR meta-training, {args.train_steps} Adam steps, T=9 x 400 points, {threads} thread(s): "
-              f"{t['seconds']:.2f} s (final relative MSE {t['final_relative_mse']:.1e})")
+        print(
+            f"TLDR meta-training, {args.train_steps} Adam steps, T=9 x 400 points, {threads} thread(s): "
+            f"{t['seconds']:.2f} s (final relative MSE {t['final_relative_mse']:.1e})"
+        )
     payload = {
         "adaptation": rows,
         "tldr_predict_one_point_seconds": predict_1,
@@ -94,8 +113,12 @@ def main(argv=None) -> int:
         "tldr_meta_training": {str(k): v for k, v in train_times.items()},
         "train_steps": args.train_steps,
         "network": "2 x 8 tanh, dipole (2 inputs, 1 output, r = 2)",
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "torch": torch.__version__,
-                    "load_average": os.getloadavg()},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "torch": torch.__version__,
+            "load_average": os.getloadavg(),
+        },
     }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -46,8 +46,9 @@ def main(run: Path) -> None:
         best_k = {k: min(r["median_rmse_after_adaptation"] for r in rows if r["shots"] == k) for k in shots}
         for method in dict.fromkeys(r["method"] for r in rows):
             by_k = {r["shots"]: r["median_rmse_after_adaptation"] for r in rows if r["method"] == method}
-            cells = [("**{:.2e}**" if by_k[k] == best_k[k] else "{:.2e}").format(by_k[k]) if k in by_k else ""
-                     for k in shots]
+            cells = [
+                ("**{:.2e}**" if by_k[k] == best_k[k] else "{:.2e}").format(by_k[k]) if k in by_k else "" for k in shots
+            ]
             print(f"| {method} | " + " | ".join(cells) + " |")
 
 

@@ -42,26 +42,40 @@ def main() -> None:
     t0 = time.perf_counter()
     specs = {(e, m): training_spec(e, m) for e in args.envs for m in args.methods}
     data = {e: work / "data" / f"{e.split('/')[-1]}.npz" for e in args.envs}
-    Parallel(n_jobs=args.jobs)(delayed(collect_training_data)(specs[(e, args.methods[0])]["data"], str(data[e]))
-                               for e in args.envs)
+    Parallel(n_jobs=args.jobs)(
+        delayed(collect_training_data)(specs[(e, args.methods[0])]["data"], str(data[e])) for e in args.envs
+    )
     todo = [(e, m) for (e, m), s in specs.items() if trained_spec(work / e.split("/")[-1] / m) != s]
     for r in Parallel(n_jobs=args.jobs, return_as="generator_unordered")(
         delayed(train_for_env)(specs[k], str(work / k[0].split("/")[-1] / k[1]), str(data[k[0]])) for k in todo
     ):
         print(f"trained {r['method']} for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
     index = pretrained.index()
-    for (env_id, method) in specs:
+    for env_id, method in specs:
         name = env_id.split("/")[-1]
         target = pretrained.ROOT / name / method
         target.mkdir(parents=True, exist_ok=True)
         for f in ("config.json", "model.safetensors"):
             shutil.copy2(work / name / method / f, target / f)
-        doc = evaluate(EvaluateConfig(env_id, [method], str(work / "eval" / name / method), episodes=EPISODES,
-                                      checkpoints=str(pretrained.ROOT / name), n_jobs=1, progress=False))
+        doc = evaluate(
+            EvaluateConfig(
+                env_id,
+                [method],
+                str(work / "eval" / name / method),
+                episodes=EPISODES,
+                checkpoints=str(pretrained.ROOT / name),
+                n_jobs=1,
+                progress=False,
+            )
+        )
         row = doc["summary"][0]
-        index[f"{name}/{method}"] = {"episodes": EPISODES, "split": "test", "shots": doc["shots"],
-                                     "median_rmse": row["median_rmse"],
-                                     "median_rmse_after_adaptation": row["median_rmse_after_adaptation"]}
+        index[f"{name}/{method}"] = {
+            "episodes": EPISODES,
+            "split": "test",
+            "shots": doc["shots"],
+            "median_rmse": row["median_rmse"],
+            "median_rmse_after_adaptation": row["median_rmse_after_adaptation"],
+        }
         print(f"{name}/{method}: median RMSE {row['median_rmse']:.2e} rad over {EPISODES} test episodes", flush=True)
     pretrained.INDEX.write_text(json.dumps(dict(sorted(index.items())), indent=1) + "\n")
     print(f"done in {time.perf_counter() - t0:.0f} s")

@@ -2,7 +2,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import torch  # noqa: E402
+import torch
 
 # Two pytest-xdist workers share two cores: more torch threads per worker only oversubscribe.
 torch.set_num_threads(1)

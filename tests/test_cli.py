@@ -8,10 +8,9 @@ from pathlib import Path
 import imageio.v2 as imageio
 import imageio_ffmpeg
 import pytest
+from conftest import ALL_ENV_IDS
 
 from tldr_gym.cli import main
-
-from conftest import ALL_ENV_IDS
 
 ROOT = Path(__file__).parents[1]
 
@@ -36,8 +35,23 @@ def test_envs_lists_ids_parameters_and_ranges_per_split(capsys):
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
 def test_rollout_records_a_video_and_plot(tmp_path, suffix, capsys):
     video, plot = tmp_path / f"episode{suffix}", tmp_path / "tracking.png"
-    code = main(["rollout", "--env", "tldr_gym/Acrobot-v0", "--method", "pd", "--steps", "40",
-                 "--size", "64", "--video", str(video), "--plot", str(plot)])
+    code = main(
+        [
+            "rollout",
+            "--env",
+            "tldr_gym/Acrobot-v0",
+            "--method",
+            "pd",
+            "--steps",
+            "40",
+            "--size",
+            "64",
+            "--video",
+            str(video),
+            "--plot",
+            str(plot),
+        ]
+    )
     assert code == 0
     if suffix == ".gif":
         frames = imageio.mimread(video)
@@ -67,7 +81,19 @@ def test_console_script_and_env_benchmark_run(tmp_path):
     bindir = Path(sys.executable).parent
     out = subprocess.run([str(bindir / "tldr-gym"), "--help"], capture_output=True, text=True, check=True)
     assert "rollout" in out.stdout
-    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "env_speed.py"), "--steps", "50", "--rounds", "1",
-                    "--out", str(tmp_path)], check=True, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "env_speed.py"),
+            "--steps",
+            "50",
+            "--rounds",
+            "1",
+            "--out",
+            str(tmp_path),
+        ],
+        check=True,
+        capture_output=True,
+    )
     result = json.loads((tmp_path / "env_speed.json").read_text())
     assert {row["env"] for row in result["results"]} >= set(ALL_ENV_IDS) | {"Acrobot-v1"}

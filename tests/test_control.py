@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ALL_ENV_IDS
 
 from tldr_gym.controllers import (
     FixedModel,
@@ -17,15 +18,13 @@ from tldr_gym.controllers.baselines import classical_controller, make_controller
 from tldr_gym.evaluation.policy import ControllerPolicy
 from tldr_gym.evaluation.rollout import rollout
 
-from conftest import ALL_ENV_IDS
-
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
+
 
 def run_episode(env, controller, seed, max_steps=None):
     """One episode through the package's rollout loop: tracking errors, applied torques, diverged."""
     ep = rollout(env, ControllerPolicy(controller), seed=seed, max_steps=max_steps)
     return {"errors": ep["tracking_error"], "torques": ep["applied_torque"], "diverged": ep.diverged}
-
 
 
 def rmse(e):
@@ -103,8 +102,10 @@ def test_midpoint_velocity_reference_removes_the_sampling_error():
 @pytest.mark.parametrize("env_id", ALL_ENV_IDS)
 def test_model_error_shows_out_of_range_and_adaptation_removes_it(env_id):
     env = gym.make(env_id, split="ood")
-    r = {m: rmse(run_episode(env, classical_controller(m, env), seed=11, max_steps=400)["errors"][200:])
-         for m in ("oracle", "nominal", "pd", "regressor")}
+    r = {
+        m: rmse(run_episode(env, classical_controller(m, env), seed=11, max_steps=400)["errors"][200:])
+        for m in ("oracle", "nominal", "pd", "regressor")
+    }
     assert r["oracle"] < 1e-4
     assert r["regressor"] < 0.2 * r["nominal"]
     assert min(r["nominal"], r["pd"]) > 10 * r["oracle"]
@@ -171,8 +172,10 @@ def test_rls_forgetting_tracks_a_weight_change():
         x = rng.normal(size=2)
         for m in (fast, slow, resetting):
             m.observe(x, np.array([x @ w]))
-    err = {name: np.abs(m.predictor.weights - [2.0, 0.0]).max()
-           for name, m in (("fast", fast), ("slow", slow), ("resetting", resetting))}
+    err = {
+        name: np.abs(m.predictor.weights - [2.0, 0.0]).max()
+        for name, m in (("fast", fast), ("slow", slow), ("resetting", resetting))
+    }
     assert err["fast"] < 1e-3 < err["slow"]
     # covariance resetting re-learns the abrupt change even without forgetting
     assert resetting.n_resets >= 1 and err["resetting"] < 1e-3

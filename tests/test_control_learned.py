@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from tldr_gym.cli import main
+from tldr_gym.controllers import tldr_model
 from tldr_gym.controllers.baselines import make_controller
+from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.evaluation.policy import ControllerPolicy
 from tldr_gym.evaluation.rollout import rollout
-from tldr_gym.evaluation import EvaluateConfig, evaluate
-from tldr_gym.controllers import tldr_model
 from tldr_gym.meta import LinearPredictor, TaskLinearLearner
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")
@@ -83,8 +83,8 @@ def test_tldr_path_with_exact_features_tracks_like_the_oracle(env_id):
 @pytest.fixture(scope="module")
 def tiny_checkpoints(tmp_path_factory):
     """Tiny TLDR, MAML and CoDA checkpoints for the pendulum (a few optimiser steps each)."""
-    from tldr_gym.meta import make_learner
     from tldr_gym.evaluation.data import env_tasks
+    from tldr_gym.meta import make_learner
 
     root = tmp_path_factory.mktemp("ck")
     tasks = env_tasks("tldr_gym/Pendulum-v0", 4, 60, seed=0, rows="both")
@@ -97,8 +97,17 @@ def tiny_checkpoints(tmp_path_factory):
 
 @pytest.mark.slow
 def test_learned_methods_run_on_the_same_episodes_and_never_send_nan(tiny_checkpoints, tmp_path):
-    doc = evaluate(EvaluateConfig("tldr_gym/Pendulum-v0", ["oracle", "tldr", "maml", "coda"], str(tmp_path / "ev"),
-                                  episodes=1, checkpoints=str(tiny_checkpoints), n_jobs=1, progress=False))
+    doc = evaluate(
+        EvaluateConfig(
+            "tldr_gym/Pendulum-v0",
+            ["oracle", "tldr", "maml", "coda"],
+            str(tmp_path / "ev"),
+            episodes=1,
+            checkpoints=str(tiny_checkpoints),
+            n_jobs=1,
+            progress=False,
+        )
+    )
     rows = {r["method"]: r for r in doc["results"]}
     assert {r["seed"] for r in rows.values()} == {rows["oracle"]["seed"]}
     for m in ("tldr", "maml", "coda"):
@@ -111,8 +120,24 @@ def test_learned_methods_run_on_the_same_episodes_and_never_send_nan(tiny_checkp
 @pytest.mark.slow
 def test_rollout_with_a_learned_method(tiny_checkpoints, tmp_path, capsys):
     plot = tmp_path / "ro.png"
-    assert main(["rollout", "--env", "tldr_gym/Pendulum-v0", "--method", "tldr", "--checkpoint",
-                 str(tiny_checkpoints / "tldr"), "--steps", "50", "--plot", str(plot)]) == 0
+    assert (
+        main(
+            [
+                "rollout",
+                "--env",
+                "tldr_gym/Pendulum-v0",
+                "--method",
+                "tldr",
+                "--checkpoint",
+                str(tiny_checkpoints / "tldr"),
+                "--steps",
+                "50",
+                "--plot",
+                str(plot),
+            ]
+        )
+        == 0
+    )
     assert plot.stat().st_size > 0
     assert "tldr" in capsys.readouterr().out
 
@@ -121,8 +146,8 @@ def test_adaptive_controller_default_shots_are_the_true_rank():
     """The README's loop: a learner with more features than the true rank still adapts after
     K = r shots, r the env's true rank."""
     from tldr_gym.controllers import adaptive_controller
-    from tldr_gym.meta import make_learner
     from tldr_gym.evaluation.data import env_tasks
+    from tldr_gym.meta import make_learner
 
     tasks = env_tasks("tldr_gym/Pendulum-v0", 3, 40, seed=0, rows="both")
     learner = make_learner("tldr", 4, 1, 5, steps=20).meta_train(tasks)

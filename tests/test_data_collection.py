@@ -7,10 +7,15 @@ from tldr_gym.evaluation.data import env_tasks
 from tldr_gym.physics import acrobot
 
 
-@pytest.mark.parametrize("env_id,rows,m", [
-    ("tldr_gym/Acrobot-v0", "elbow", 1), ("tldr_gym/Acrobot-v0", "both", 2),
-    ("tldr_gym/Pendulum-v0", "elbow", 1), ("tldr_gym/TwoLinkArm-v0", "both", 2),
-])
+@pytest.mark.parametrize(
+    "env_id,rows,m",
+    [
+        ("tldr_gym/Acrobot-v0", "elbow", 1),
+        ("tldr_gym/Acrobot-v0", "both", 2),
+        ("tldr_gym/Pendulum-v0", "elbow", 1),
+        ("tldr_gym/TwoLinkArm-v0", "both", 2),
+    ],
+)
 def test_env_tasks_match_closed_form(env_id, rows, m):
     from tldr_gym.envs import env_class
 

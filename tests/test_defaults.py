@@ -30,8 +30,9 @@ def parsed(argv):
     return build_parser().parse_args(argv)
 
 
-@pytest.mark.parametrize("fn", [TrackingController.__init__, make_controller, classical_controller,
-                                adaptive_controller, make_policy])
+@pytest.mark.parametrize(
+    "fn", [TrackingController.__init__, make_controller, classical_controller, adaptive_controller, make_policy]
+)
 def test_bandwidth_default_everywhere(fn):
     assert default_of(fn, "bandwidth") == DEFAULTS.bandwidth
 

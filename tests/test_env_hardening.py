@@ -6,11 +6,10 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import ALL_ENV_IDS
 
 from tldr_gym.envs import ObserveParams, env_class
 from tldr_gym.envs.tracking_env import INSTABILITY_WARNINGS, TrackingEnv
-
-from conftest import ALL_ENV_IDS
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 
@@ -121,11 +120,15 @@ def test_true_weights_that_overflow_with_gravity_are_out_of_range():
         ({"gravity": 9.8 + 0j}, r"gravity = \(9.8\+0j\) is invalid"),
         ({"gravity": -1.0}, r"gravity = -1.0 is invalid; it must be a real number, valid range is \[0, inf\)"),
         ({"gravity": float("nan")}, r"gravity = nan is invalid"),
-        ({"max_velocity": "50"},
-         r"max_velocity = '50' is invalid; it must be a real number, valid range is \(0, inf\)"),
+        (
+            {"max_velocity": "50"},
+            r"max_velocity = '50' is invalid; it must be a real number, valid range is \(0, inf\)",
+        ),
         ({"max_velocity": 0}, r"max_velocity = 0 is invalid"),
-        ({"reference": {"amplitude": 1.0}},
-         r"reference = \{'amplitude': 1.0\} is invalid; it must be a ReferenceSpec or None"),
+        (
+            {"reference": {"amplitude": 1.0}},
+            r"reference = \{'amplitude': 1.0\} is invalid; it must be a ReferenceSpec or None",
+        ),
     ],
 )
 def test_bad_constructor_arguments_name_the_argument_and_valid_values(kwargs, match):
@@ -147,8 +150,13 @@ def test_non_real_actions_are_refused(env_id):
     env = gym.make(env_id)
     env.reset(seed=0)
     shape = env.action_space.shape
-    for bad in (np.full(shape, 1 + 2j), np.full(shape, 1 + 0j), np.full(shape, True), np.full(shape, "1.0"),
-                np.full(shape, None, dtype=object)):
+    for bad in (
+        np.full(shape, 1 + 2j),
+        np.full(shape, 1 + 0j),
+        np.full(shape, True),
+        np.full(shape, "1.0"),
+        np.full(shape, None, dtype=object),
+    ):
         with pytest.raises(ValueError, match="action must hold real finite numbers"):
             env.step(bad)
 
@@ -158,8 +166,14 @@ def test_real_actions_of_any_real_dtype_act_alike(env_id):
     cls = env_class(env_id)
     action = np.ones(cls().action_space.shape)
     trajectories = []
-    for a in (action, action.astype(np.float32), action.astype(np.int64), action.astype(np.uint8),
-              action.astype(object), action.tolist()):
+    for a in (
+        action,
+        action.astype(np.float32),
+        action.astype(np.int64),
+        action.astype(np.uint8),
+        action.astype(object),
+        action.tolist(),
+    ):
         env = cls()
         env.reset(seed=0)
         out = [env.step(a) for _ in range(5)]
@@ -171,8 +185,11 @@ def test_real_actions_of_any_real_dtype_act_alike(env_id):
 
 @pytest.mark.parametrize(
     "env_id, params",
-    [(ARM, {"mass1": 10.0}), (PENDULUM, {"damping": 0.0, "mass": 50.0, "inertia": 5.0}),
-     (ACROBOT, {"length1": 100.0, "com1": 0.01, "inertia2": 1e-4})],
+    [
+        (ARM, {"mass1": 10.0}),
+        (PENDULUM, {"damping": 0.0, "mass": 50.0, "inertia": 5.0}),
+        (ACROBOT, {"length1": 100.0, "com1": 0.01, "inertia2": 1e-4}),
+    ],
 )
 def test_observe_params_space_contains_explicit_extreme_parameters(env_id, params):
     env = ObserveParams(gym.make(env_id, params=params))

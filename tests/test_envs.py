@@ -7,12 +7,11 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import ALL_ENV_IDS
 from gymnasium.utils.env_checker import check_env
 
 from tldr_gym.envs import ObserveParams, ReferenceSpec, env_class, state_from_observation
 from tldr_gym.envs.simulation import inverse_dynamics
-
-from conftest import ALL_ENV_IDS
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 
@@ -62,9 +61,7 @@ def test_round_trip_with_non_default_arguments_behaves_identically(env_id, clone
     for _ in range(10):
         env.step(env.action_space.sample())
     twin = clone(pickle.dumps(env)) if clone is pickle.loads else clone(env)
-    assert (twin.split, twin.gravity, twin.max_velocity, twin.reference_spec) == (
-        "ood", 5.0, 30.0, kwargs["reference"]
-    )
+    assert (twin.split, twin.gravity, twin.max_velocity, twin.reference_spec) == ("ood", 5.0, 30.0, kwargs["reference"])
     actions = np.random.default_rng(0).uniform(-1, 1, (20,) + env.action_space.shape)
     for a in actions:
         o1, r1, *_ = env.step(a)
@@ -117,8 +114,18 @@ def test_acrobot_accelerations_match_gymnasium_book_equations():
     from gymnasium.envs.classic_control.acrobot import AcrobotEnv as GymAcrobot
 
     gym_acrobot = GymAcrobot()
-    params = dict(mass1=1.1, mass2=0.9, length1=1.05, length2=0.95, com1=0.45, com2=0.4,
-                  inertia1=0.08, inertia2=0.08, damping1=0.0, damping2=0.0)
+    params = dict(
+        mass1=1.1,
+        mass2=0.9,
+        length1=1.05,
+        length2=0.95,
+        com1=0.45,
+        com2=0.4,
+        inertia1=0.08,
+        inertia2=0.08,
+        damping1=0.0,
+        damping2=0.0,
+    )
     gym_acrobot.LINK_MASS_1, gym_acrobot.LINK_MASS_2 = params["mass1"], params["mass2"]
     gym_acrobot.LINK_LENGTH_1 = params["length1"]
     gym_acrobot.LINK_COM_POS_1, gym_acrobot.LINK_COM_POS_2 = params["com1"], params["com2"]
@@ -192,7 +199,7 @@ def test_divergence_truncates_without_nan(env_id):
     env = gym.make(env_id, max_velocity=3.0)
     env.reset(seed=0)
     limits = np.asarray(env.unwrapped.torque_limits)
-    for step in range(500):
+    for _ in range(500):
         obs, reward, terminated, truncated, info = env.step(limits)
         assert np.all(np.isfinite(obs)) and np.isfinite(reward)
         if truncated:
@@ -257,7 +264,9 @@ def test_set_params_mid_episode_keeps_state_and_matches_fresh_reset():
     np.testing.assert_array_equal(u.state[1], qd)
     _, _, _, _, info = env.step(np.array([3.0, -1.0]))
     assert info["params"].mass2 == 1.8
-    np.testing.assert_allclose(u.true_features(info["model_input"]) @ info["true_weights"], info["joint_torque"], atol=1e-8)
+    np.testing.assert_allclose(
+        u.true_features(info["model_input"]) @ info["true_weights"], info["joint_torque"], atol=1e-8
+    )
     fresh = mujoco.MjModel.from_xml_string(u.xml(new))
     np.testing.assert_allclose(u.model.body_subtreemass, fresh.body_subtreemass)
     with pytest.raises(ValueError, match="'mass2' = -1.0 is invalid"):

@@ -16,8 +16,14 @@ ENV = "tldr_gym/Pendulum-v0"
 
 
 def small(tmp_path, **kw):
-    base = dict(env_id=ENV, methods=["oracle", "nominal", "pd", "regressor"], out=str(tmp_path / "ev"),
-                episodes=2, n_jobs=1, progress=False)
+    base = dict(
+        env_id=ENV,
+        methods=["oracle", "nominal", "pd", "regressor"],
+        out=str(tmp_path / "ev"),
+        episodes=2,
+        n_jobs=1,
+        progress=False,
+    )
     base.update(kw)
     return EvaluateConfig(**base)
 
@@ -60,15 +66,16 @@ def test_rerun_skips_done_episodes_and_redoes_missing_ones(tmp_path):
 def test_same_seed_same_results_serial_and_joblib(tmp_path):
     a = evaluate(small(tmp_path, out=str(tmp_path / "a"), n_jobs=1))
     b = evaluate(small(tmp_path, out=str(tmp_path / "b"), n_jobs=2))
-    key = lambda d: sorted((r["method"], r["episode"], r["rmse"]) for r in d["results"])  # noqa: E731
+    key = lambda d: sorted((r["method"], r["episode"], r["rmse"]) for r in d["results"])
     assert key(a) == key(b)
 
 
 def test_dask_backend_on_a_local_cluster(tmp_path):
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
-                      dashboard_address=None) as cluster:
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
+    ) as cluster:
         d = evaluate(small(tmp_path, methods=["oracle", "pd"], backend="dask", scheduler=cluster.scheduler_address))
     ref = evaluate(small(tmp_path, methods=["oracle", "pd"], out=str(tmp_path / "ref")))
     assert sorted(r["rmse"] for r in d["results"]) == sorted(r["rmse"] for r in ref["results"])
@@ -110,7 +117,25 @@ def test_bad_names_fail_before_any_work(tmp_path, argv, message, capsys):
 
 
 def test_cli_evaluate_prints_the_table(tmp_path, capsys):
-    assert main(["evaluate", "--env", "tldr_gym/Acrobot-v0", "--methods", "oracle", "pd", "--episodes", "1",
-                 "--out", str(tmp_path / "cli"), "--jobs", "1", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--env",
+                "tldr_gym/Acrobot-v0",
+                "--methods",
+                "oracle",
+                "pd",
+                "--episodes",
+                "1",
+                "--out",
+                str(tmp_path / "cli"),
+                "--jobs",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "| oracle | 1 |" in out and "| pd | 1 |" in out

@@ -32,8 +32,24 @@ def test_a_crafted_sb3_zip_is_never_unpickled(tmp_path, capsys):
     with zipfile.ZipFile(ck / "model.zip", "w") as z:
         z.writestr("data", pickle.dumps(_WritesMarker(marker)))
         z.writestr("policy.pth", pickle.dumps(_WritesMarker(marker)))
-    assert main(["evaluate", "--env", ENV, "--methods", "sac", "--checkpoints", str(tmp_path / "ck"),
-                 "--out", str(tmp_path / "ev"), "--episodes", "1"]) == 2
+    assert (
+        main(
+            [
+                "evaluate",
+                "--env",
+                ENV,
+                "--methods",
+                "sac",
+                "--checkpoints",
+                str(tmp_path / "ck"),
+                "--out",
+                str(tmp_path / "ev"),
+                "--episodes",
+                "1",
+            ]
+        )
+        == 2
+    )
     assert "no checkpoint" in capsys.readouterr().err
     assert not marker.exists()
     assert main(["rollout", "--env", ENV, "--method", "sac", "--checkpoint", str(ck), "--steps", "5"]) == 2
@@ -55,8 +71,10 @@ def test_rl_checkpoint_checksum_and_env_are_checked(sac_checkpoint, tmp_path, ca
     cfg = json.loads((bad / "sac" / "config.json").read_text())
     cfg["env_id"] = "tldr_gym/Acrobot-v0"
     (bad / "sac" / "config.json").write_text(json.dumps(cfg))
-    assert main(["evaluate", "--env", ENV, "--methods", "sac", "--checkpoints", str(bad), "--out",
-                 str(tmp_path / "a")]) == 2
+    assert (
+        main(["evaluate", "--env", ENV, "--methods", "sac", "--checkpoints", str(bad), "--out", str(tmp_path / "a")])
+        == 2
+    )
     assert "trained on env 'tldr_gym/Acrobot-v0', asked for 'tldr_gym/Pendulum-v0'" in capsys.readouterr().err
     shutil.rmtree(bad)
     shutil.copytree(sac_checkpoint, bad)
@@ -64,8 +82,10 @@ def test_rl_checkpoint_checksum_and_env_are_checked(sac_checkpoint, tmp_path, ca
     data = bytearray(weights.read_bytes())
     data[-3] ^= 0xFF
     weights.write_bytes(bytes(data))
-    assert main(["evaluate", "--env", ENV, "--methods", "sac", "--checkpoints", str(bad), "--out",
-                 str(tmp_path / "b")]) == 2
+    assert (
+        main(["evaluate", "--env", ENV, "--methods", "sac", "--checkpoints", str(bad), "--out", str(tmp_path / "b")])
+        == 2
+    )
     assert "does not match the checksum" in capsys.readouterr().err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
@@ -75,12 +95,14 @@ def test_a_changed_checkpoint_reruns_its_episodes(sac_checkpoint, tmp_path):
 
     ck = tmp_path / "ck"
     shutil.copytree(sac_checkpoint, ck)
-    cfg = EvaluateConfig(ENV, ["oracle", "sac"], str(tmp_path / "ev"), episodes=1, checkpoints=str(ck), n_jobs=1,
-                         progress=False)
+    cfg = EvaluateConfig(
+        ENV, ["oracle", "sac"], str(tmp_path / "ev"), episodes=1, checkpoints=str(ck), n_jobs=1, progress=False
+    )
     assert evaluate(cfg)["ran"] == 2
     assert evaluate(cfg)["ran"] == 0
-    assert main(["train-rl", "--env", ENV, "--algo", "sac", "--steps", "64", "--seed", "1",
-                 "--out", str(ck / "sac")]) == 0  # new weights in the same folder
+    assert (
+        main(["train-rl", "--env", ENV, "--algo", "sac", "--steps", "64", "--seed", "1", "--out", str(ck / "sac")]) == 0
+    )  # new weights in the same folder
     again = evaluate(cfg)
     assert again["ran"] == 1 and again["skipped"] == 1
     shutil.rmtree(ck / "sac")

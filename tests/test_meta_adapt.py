@@ -23,7 +23,9 @@ def support_mse(predictor, x, y):
 
 @pytest.fixture(scope="module")
 def pendulum():
-    return grid_tasks("pendulum", "train", n_points=300), grid_tasks("pendulum", "test", n_tasks=3, n_points=300, seed=1)
+    return grid_tasks("pendulum", "train", n_points=300), grid_tasks(
+        "pendulum", "test", n_tasks=3, n_points=300, seed=1
+    )
 
 
 @pytest.fixture(scope="module")

@@ -109,8 +109,11 @@ def saved(tmp_path, tasks):
 @pytest.fixture(scope="module")
 def maml_saved(tmp_path_factory, tasks):
     path = tmp_path_factory.mktemp("maml") / "ck"
-    return make_learner("maml", 2, 1, None, **TINY["maml"]).meta_train(tasks).save(
-        path, metadata={"env_id": "tldr_gym/TwoLinkArm-v0", "rows": "both"})
+    return (
+        make_learner("maml", 2, 1, None, **TINY["maml"])
+        .meta_train(tasks)
+        .save(path, metadata={"env_id": "tldr_gym/TwoLinkArm-v0", "rows": "both"})
+    )
 
 
 def test_missing_files(tmp_path):
@@ -218,17 +221,42 @@ def test_unknown_config_field(saved):
 
 
 BAD_FIELDS = [
-    (["input_dim"], "2"), (["input_dim"], 2.0), (["input_dim"], 0), (["input_dim"], True), (["input_dim"], DELETE),
-    (["n_outputs"], "1"), (["n_outputs"], 1.5), (["n_outputs"], -1),
-    (["rank"], "2"), (["rank"], 2.9), (["rank"], 0), (["rank"], None), (["rank"], 3),
-    (["output_scale"], -1.0), (["output_scale"], 0), (["output_scale"], "1"), (["output_scale"], math.nan),
+    (["input_dim"], "2"),
+    (["input_dim"], 2.0),
+    (["input_dim"], 0),
+    (["input_dim"], True),
+    (["input_dim"], DELETE),
+    (["n_outputs"], "1"),
+    (["n_outputs"], 1.5),
+    (["n_outputs"], -1),
+    (["rank"], "2"),
+    (["rank"], 2.9),
+    (["rank"], 0),
+    (["rank"], None),
+    (["rank"], 3),
+    (["output_scale"], -1.0),
+    (["output_scale"], 0),
+    (["output_scale"], "1"),
+    (["output_scale"], math.nan),
     (["output_scale"], math.inf),
-    (["noise_var"], 0.0), (["noise_var"], -1e-3), (["noise_var"], math.nan), (["noise_var"], "small"),
-    (["singular_values"], "big"), (["singular_values"], [math.nan]), (["singular_values"], [-1.0]),
-    (["history"], "long"), (["history"], [1, 2]), (["history"], [{"step": "a"}]), (["history"], [{"step": math.inf}]),
+    (["noise_var"], 0.0),
+    (["noise_var"], -1e-3),
+    (["noise_var"], math.nan),
+    (["noise_var"], "small"),
+    (["singular_values"], "big"),
+    (["singular_values"], [math.nan]),
+    (["singular_values"], [-1.0]),
+    (["history"], "long"),
+    (["history"], [1, 2]),
+    (["history"], [{"step": "a"}]),
+    (["history"], [{"step": math.inf}]),
     (["metadata"], []),
-    (["config"], []), (["config", "hidden"], 16), (["config", "steps"], 3.5), (["config", "affine"], "yes"),
-    (["tensors"], []), (["tensors_sha256"], "zz"),
+    (["config"], []),
+    (["config", "hidden"], 16),
+    (["config", "steps"], 3.5),
+    (["config", "affine"], "yes"),
+    (["tensors"], []),
+    (["tensors_sha256"], "zz"),
 ]
 
 

@@ -75,16 +75,71 @@ def test_cli_rejects_unknown_names_before_work(capsys):
 
 
 def test_cli_train_fewshot_identify(tmp_path):
-    assert main(["train", "--system", "dipole", "--method", "tldr", "--steps", "50", "--out",
-                 str(tmp_path / "ck"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--system",
+                "dipole",
+                "--method",
+                "tldr",
+                "--steps",
+                "50",
+                "--out",
+                str(tmp_path / "ck"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "ck" / "model.safetensors").is_file()
-    assert main(["train", "--system", "dipole", "--method", "tldr", "--set", "hiden=[4]",
-                 "--out", str(tmp_path / "bad")]) == 2
-    assert main(["fewshot", "--system", "dipole", "--methods", "tldr", "coda", "--shots", "1", "2", "5",
-                 "--steps", "40", "--draws", "1", "--set", "tldr.lbfgs_steps=0", "--out", str(tmp_path / "fs"),
-                 "--no-progress"]) == 0
-    assert main(["fewshot", "--system", "dipole", "--methods", "tldr", "coda", "--set", "coda.bogus=1",
-                 "--out", str(tmp_path / "fs2")]) == 2
+    assert (
+        main(["train", "--system", "dipole", "--method", "tldr", "--set", "hiden=[4]", "--out", str(tmp_path / "bad")])
+        == 2
+    )
+    assert (
+        main(
+            [
+                "fewshot",
+                "--system",
+                "dipole",
+                "--methods",
+                "tldr",
+                "coda",
+                "--shots",
+                "1",
+                "2",
+                "5",
+                "--steps",
+                "40",
+                "--draws",
+                "1",
+                "--set",
+                "tldr.lbfgs_steps=0",
+                "--out",
+                str(tmp_path / "fs"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "fewshot",
+                "--system",
+                "dipole",
+                "--methods",
+                "tldr",
+                "coda",
+                "--set",
+                "coda.bogus=1",
+                "--out",
+                str(tmp_path / "fs2"),
+            ]
+        )
+        == 2
+    )
     assert not (tmp_path / "fs2" / "checkpoints").exists()  # rejected before any training
     payload = json.loads((tmp_path / "fs" / "fewshot.json").read_text())
     assert payload["system"] == "dipole"
@@ -92,8 +147,25 @@ def test_cli_train_fewshot_identify(tmp_path):
     assert {(r["method"], r["shots"]) for r in rows} == {(m, s) for m in ("tldr", "coda") for s in (1, 2, 5)}
     assert all(r["min"] <= r["median"] <= r["max"] for r in rows)
     assert (tmp_path / "fs" / "fewshot.png").stat().st_size > 1000
-    assert main(["identify", "--system", "dipole", "--steps", "60", "--every", "20", "--set", "lbfgs_steps=0",
-                 "--out", str(tmp_path / "id"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                "--system",
+                "dipole",
+                "--steps",
+                "60",
+                "--every",
+                "20",
+                "--set",
+                "lbfgs_steps=0",
+                "--out",
+                str(tmp_path / "id"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     ident = json.loads((tmp_path / "id" / "identification.json").read_text())
     assert {"feature_error", "parameter_error", "curve"} <= set(ident)
     assert [c["step"] for c in ident["curve"]][:3] == [20, 40, 60]

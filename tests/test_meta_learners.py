@@ -236,8 +236,9 @@ def test_tldr_projected_refinement_improves_the_fit(dipole_tasks):
     cfg = {"steps": 200, "dtype": "float64"}
     adam = make_learner("tldr", 2, 1, 2, **cfg).meta_train(train)
     proj = make_learner("tldr", 2, 1, 2, refine="projected", lbfgs_steps=150, **cfg).meta_train(train)
-    fit = lambda L: np.median([relative_mse(L.features(t.x)[:, 0] @ w, t.y[:, 0])
-                               for t, w in zip(train, L.train_weights)])
+    fit = lambda L: np.median(
+        [relative_mse(L.features(t.x)[:, 0] @ w, t.y[:, 0]) for t, w in zip(train, L.train_weights)]
+    )
     assert fit(proj) < 0.5 * fit(adam)
     # the projected training weights are the (1e-8 ridge) least-squares weights of the final features
     for t, w in zip(train, proj.train_weights):
@@ -246,7 +247,9 @@ def test_tldr_projected_refinement_improves_the_fit(dipole_tasks):
     # and the reported training fit is the fit of those weights
     assert proj.history[-1]["relative_mse"] == pytest.approx(
         np.mean([np.mean((proj.features(t.x)[:, 0] @ w - t.y[:, 0]) ** 2) for t, w in zip(train, proj.train_weights)])
-        / np.mean(np.concatenate([t.y for t in train]) ** 2), rel=1e-6)
+        / np.mean(np.concatenate([t.y for t in train]) ** 2),
+        rel=1e-6,
+    )
 
 
 def test_tldr_callback_does_not_change_the_model(dipole_tasks):
@@ -264,7 +267,9 @@ def test_tldr_masked_loss_matches_the_plain_mean():
     full = grid_tasks("dipole", "train", n_points=100)
     tasks = [TaskData(t.x[: 40 + 10 * i], t.y[: 40 + 10 * i], t.true_weights, t.params) for i, t in enumerate(full)]
     L = make_learner("tldr", 2, 1, 2, steps=30, dtype="float64").meta_train(tasks)
-    mse = np.mean(np.concatenate([(L.features(t.x)[:, 0] @ w - t.y[:, 0]) ** 2 for t, w in zip(tasks, L.train_weights)]))
+    mse = np.mean(
+        np.concatenate([(L.features(t.x)[:, 0] @ w - t.y[:, 0]) ** 2 for t, w in zip(tasks, L.train_weights)])
+    )
     assert L.noise_var == pytest.approx(mse, rel=1e-9)
 
 
@@ -274,8 +279,9 @@ def test_tldr_acceleration_affine_features(tmp_path):
     from tldr_gym.meta import load
 
     tasks = grid_tasks("arm", "train", n_tasks=4, n_points=60)
-    tldr = make_learner("tldr", 8, 2, 7, steps=200, hidden=(16, 16), acceleration_inputs=2, lbfgs_steps=20,
-                        refine="projected").meta_train(tasks)
+    tldr = make_learner(
+        "tldr", 8, 2, 7, steps=200, hidden=(16, 16), acceleration_inputs=2, lbfgs_steps=20, refine="projected"
+    ).meta_train(tasks)
     x = tasks[0].x[:5]
     v = tldr.features(x)
     for j in range(2):  # affine in each acceleration: equal second differences vanish
@@ -287,8 +293,9 @@ def test_tldr_acceleration_affine_features(tmp_path):
     assert relative_mse(tldr.adapt(tasks[1].x, tasks[1].y).predict(tasks[1].x), tasks[1].y) < 0.1
     tldr.save(tmp_path / "ck")
     np.testing.assert_array_equal(load(tmp_path / "ck").features(x), v)
-    auto = make_learner("tldr", 8, 2, "auto", steps=100, hidden=(8,), acceleration_inputs=2, max_rank=8,
-                        auto_finetune_steps=20).meta_train(tasks)
+    auto = make_learner(
+        "tldr", 8, 2, "auto", steps=100, hidden=(8,), acceleration_inputs=2, max_rank=8, auto_finetune_steps=20
+    ).meta_train(tasks)
     assert auto.features(x).shape == (5, 2, auto.rank)
     with pytest.raises(ValueError, match=r"acceleration_inputs = 8 is invalid for 8 inputs; valid range is \[0, 7\]"):
         make_learner("tldr", 8, 2, 7, acceleration_inputs=8)
@@ -301,8 +308,10 @@ def test_tldr_balanced_outputs_fit_a_small_output_better():
     for _ in range(6):
         x = rng.uniform(-2, 2, size=(80, 2))
         w = rng.uniform(0.5, 1.5, size=2)
-        y = np.stack([100 * (w[0] * np.sin(x[:, 0]) + w[1] * x[:, 1] ** 2),
-                      w[0] * np.cos(x[:, 0] * x[:, 1]) + w[1] * x[:, 0]], axis=1)
+        y = np.stack(
+            [100 * (w[0] * np.sin(x[:, 0]) + w[1] * x[:, 1] ** 2), w[0] * np.cos(x[:, 0] * x[:, 1]) + w[1] * x[:, 0]],
+            axis=1,
+        )
         tasks.append(TaskData(x, y, w))
     errors = {}
     for balance in (False, True):

@@ -77,9 +77,15 @@ class ShrunkMean(MetaLearner):
 
 @pytest.fixture
 def toy():
-    spec = register_learner(LearnerSpec("shrunk-mean", ShrinkConfig, ShrunkMean,
-                                        presets={"dipole": {"rank": None, "config": {"shrink": 0.25}}},
-                                        description="a constant"))
+    spec = register_learner(
+        LearnerSpec(
+            "shrunk-mean",
+            ShrinkConfig,
+            ShrunkMean,
+            presets={"dipole": {"rank": None, "config": {"shrink": 0.25}}},
+            description="a constant",
+        )
+    )
     yield spec
     unregister_learner("shrunk-mean")
 
@@ -130,8 +136,10 @@ def test_register_learner_refuses_duplicates_and_bad_specs(toy):
         (LearnerSpec("other", ShrinkConfig, Other, config_defaults={"bogus": 1}), "bogus"),
         (LearnerSpec("other", ShrinkConfig, Other, presets={"dipole": {"config": {}}}), "exactly the keys"),
         (LearnerSpec("other", ShrinkConfig, Other, presets={"dipole": {"rank": 3, "config": {}}}), "has no rank"),
-        (LearnerSpec("other", ShrinkConfig, Other, presets={"dipole": {"rank": None, "config": {"shrnk": 1}}}),
-         "preset 'dipole' is invalid.*shrnk"),
+        (
+            LearnerSpec("other", ShrinkConfig, Other, presets={"dipole": {"rank": None, "config": {"shrnk": 1}}}),
+            "preset 'dipole' is invalid.*shrnk",
+        ),
     ]
     for spec, match in bad:
         with pytest.raises(ValueError, match=match):
@@ -151,8 +159,12 @@ def test_system_presets_carry_the_paper_ranks():
         assert learner_preset("tldr", system)[0] == experiment_system(system).rank
         assert learner_preset("coda", system)[0] == experiment_system(system).rank
         assert learner_preset("maml", system)[0] is None and learner_preset("anil", system)[0] is None
-    assert learner_preset("tldr", "acrobot")[1] == {"lbfgs_steps": 6000, "refine": "projected", "dtype": "float64",
-                                                    "hidden": (32, 32)}
+    assert learner_preset("tldr", "acrobot")[1] == {
+        "lbfgs_steps": 6000,
+        "refine": "projected",
+        "dtype": "float64",
+        "hidden": (32, 32),
+    }
     assert learner_preset("anil", "dipole")[1] == {"steps": 2000}
 
 
@@ -201,21 +213,24 @@ def test_make_learner_rank_and_forced_fields():
         make_learner("tldr", 2, 1, 2, steps=1).meta_train(grid_tasks("dipole", n_points=49), callbak=print)
 
 
-@pytest.mark.parametrize(("cls", "field", "value", "match"), [
-    (TLDRConfig, "hidden", 16, r"hidden = 16 is invalid; expected a list of integers"),
-    (TLDRConfig, "hidden", [16, 2.5], "hidden"),
-    (TLDRConfig, "hidden", "16", "hidden"),
-    (TLDRConfig, "steps", 3.5, r"steps = 3.5 is invalid; valid range is integers >= 0"),
-    (TLDRConfig, "steps", True, "steps"),
-    (TLDRConfig, "affine", "yes", "affine = 'yes' is invalid; valid values are true and false"),
-    (TLDRConfig, "lbfgs_normalize", 1, "lbfgs_normalize"),
-    (TLDRConfig, "activation", ["tanh"], "activation = \\['tanh'\\] is invalid; expected a string"),
-    (TLDRConfig, "lr", "0.1", r"lr = '0.1' is invalid; valid range is \(0, inf\)"),
-    (TLDRConfig, "rank", "3", "rank = '3' is invalid"),
-    (TLDRConfig, "noise_var", "none", "noise_var"),
-    (MAMLConfig, "first_order", "true", "first_order = 'true' is invalid; valid values are true and false"),
-    (MAMLConfig, "inner_steps", 2.0, "inner_steps"),
-])
+@pytest.mark.parametrize(
+    ("cls", "field", "value", "match"),
+    [
+        (TLDRConfig, "hidden", 16, r"hidden = 16 is invalid; expected a list of integers"),
+        (TLDRConfig, "hidden", [16, 2.5], "hidden"),
+        (TLDRConfig, "hidden", "16", "hidden"),
+        (TLDRConfig, "steps", 3.5, r"steps = 3.5 is invalid; valid range is integers >= 0"),
+        (TLDRConfig, "steps", True, "steps"),
+        (TLDRConfig, "affine", "yes", "affine = 'yes' is invalid; valid values are true and false"),
+        (TLDRConfig, "lbfgs_normalize", 1, "lbfgs_normalize"),
+        (TLDRConfig, "activation", ["tanh"], "activation = \\['tanh'\\] is invalid; expected a string"),
+        (TLDRConfig, "lr", "0.1", r"lr = '0.1' is invalid; valid range is \(0, inf\)"),
+        (TLDRConfig, "rank", "3", "rank = '3' is invalid"),
+        (TLDRConfig, "noise_var", "none", "noise_var"),
+        (MAMLConfig, "first_order", "true", "first_order = 'true' is invalid; valid values are true and false"),
+        (MAMLConfig, "inner_steps", 2.0, "inner_steps"),
+    ],
+)
 def test_config_values_of_the_wrong_kind_name_the_field(cls, field, value, match):
     with pytest.raises(ValueError, match=match):
         config_from_dict(cls, {field: value})
@@ -241,8 +256,11 @@ def test_meta_never_imports_envs_controllers_or_evaluation():
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
-            offenders += [f"{path.relative_to(root)}:{node.lineno} {n}" for n in names
-                          if any(n == b or n.startswith(b + ".") for b in banned)]
+            offenders += [
+                f"{path.relative_to(root)}:{node.lineno} {n}"
+                for n in names
+                if any(n == b or n.startswith(b + ".") for b in banned)
+            ]
     assert not offenders, offenders
     assert len(list(root.rglob("*.py"))) >= 15  # the walk saw the package, subpackages included
 
@@ -254,8 +272,11 @@ def test_fewshot_plot_ticks_the_shot_counts_and_explains_its_marks():
     from tldr_gym.meta.experiments import fewshot_figure, method_color
 
     shots = [1, 2, 3, 5, 10, 20, 50]
-    rows = [{"method": m, "shots": s, "min": 0.5 / s, "median": 1.0 / s, "max": 2.0 / s}
-            for m in ("tldr", "maml", "coda") for s in shots]
+    rows = [
+        {"method": m, "shots": s, "min": 0.5 / s, "median": 1.0 / s, "max": 2.0 / s}
+        for m in ("tldr", "maml", "coda")
+        for s in shots
+    ]
     fig = fewshot_figure({"system": "dipole", "rank": 2, "results": rows})
     ax = fig.axes[0]
     fig.canvas.draw()
@@ -264,4 +285,8 @@ def test_fewshot_plot_ticks_the_shot_counts_and_explains_its_marks():
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
     assert legend == ["TLDR", "MAML", "CODA", "min-max over test tasks", "r = 2"]
     colors = [method_color(m) for m in BUILTIN]
-    assert len(set(colors)) == 4 and [line.get_color() for line in ax.get_lines()[:3]] == [colors[0], colors[1], colors[3]]
+    assert len(set(colors)) == 4 and [line.get_color() for line in ax.get_lines()[:3]] == [
+        colors[0],
+        colors[1],
+        colors[3],
+    ]

@@ -175,10 +175,18 @@ def test_ood_ranges_must_enclose_training_range():
     [
         (TwoLinkParams, {"length1": 1e300}, "'length1' = 1e\\+300", "th1"),
         (TwoLinkParams, {"mass2": 1e160, "length1": 1e160}, "'mass2' = 1e\\+160, 'length1' = 1e\\+160", "th1"),
-        (TwoLinkParams, {"inertia1": 1.7e308, "mass1": 1e308, "com1": 1.0, "length1": 1.0},
-         "'inertia1' = 1.7e\\+308, 'mass1' = 1e\\+308", "th1"),
-        (PendulumParams, {"mass": 1e300, "com": 1e300, "length": 1e300},
-         "'mass' = 1e\\+300, 'com' = 1e\\+300", "the inertia about the pivot"),
+        (
+            TwoLinkParams,
+            {"inertia1": 1.7e308, "mass1": 1e308, "com1": 1.0, "length1": 1.0},
+            "'inertia1' = 1.7e\\+308, 'mass1' = 1e\\+308",
+            "th1",
+        ),
+        (
+            PendulumParams,
+            {"mass": 1e300, "com": 1e300, "length": 1e300},
+            "'mass' = 1e\\+300, 'com' = 1e\\+300",
+            "the inertia about the pivot",
+        ),
     ],
 )
 def test_parameters_whose_derived_quantities_overflow_are_out_of_range(cls, values, named, quantity):

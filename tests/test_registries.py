@@ -67,10 +67,18 @@ class ZeroTorque(BasePolicy):
 
 @pytest.fixture
 def toys():
-    register_learner(LearnerSpec("toy-mean", MeanConfig, MeanTorque, presets={ENV: {"rank": None, "config": {}}},
-                                 description="the mean training torque"))
-    register_method(MethodSpec("toy-zero", lambda ctx: ZeroTorque(len(ctx.spec.torque_limits)),
-                               description="zero torque"))
+    register_learner(
+        LearnerSpec(
+            "toy-mean",
+            MeanConfig,
+            MeanTorque,
+            presets={ENV: {"rank": None, "config": {}}},
+            description="the mean training torque",
+        )
+    )
+    register_method(
+        MethodSpec("toy-zero", lambda ctx: ZeroTorque(len(ctx.spec.torque_limits)), description="zero torque")
+    )
     yield
     unregister_learner("toy-mean")
     unregister_method("toy-zero")
@@ -91,10 +99,18 @@ def test_toys_are_in_the_cli_help_and_the_checks(toys, capsys):
 
 def test_toys_train_and_evaluate_like_the_built_in_methods(toys, tmp_path, capsys):
     ck = tmp_path / "ck"
-    assert main(["train", "--env", ENV, "--method", "toy-mean", "--out", str(ck / "toy-mean"),
-                 "--no-progress"]) == 0
-    doc = evaluate(EvaluateConfig(ENV, ["oracle", "toy-mean", "toy-zero"], str(tmp_path / "ev"), episodes=1,
-                                  checkpoints=str(ck), n_jobs=1, progress=False))
+    assert main(["train", "--env", ENV, "--method", "toy-mean", "--out", str(ck / "toy-mean"), "--no-progress"]) == 0
+    doc = evaluate(
+        EvaluateConfig(
+            ENV,
+            ["oracle", "toy-mean", "toy-zero"],
+            str(tmp_path / "ev"),
+            episodes=1,
+            checkpoints=str(ck),
+            n_jobs=1,
+            progress=False,
+        )
+    )
     rows = {r["method"]: r for r in doc["results"]}
     assert set(rows) == {"oracle", "toy-mean", "toy-zero"}
     assert rows["toy-mean"]["adapted"] and rows["toy-zero"]["effort"] == 0.0

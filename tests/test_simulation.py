@@ -4,10 +4,9 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import ALL_ENV_IDS
 
 from tldr_gym.envs import state_from_observation, wrap_angle
-
-from conftest import ALL_ENV_IDS
 
 VISUAL_ONLY = ("cam_", "light_", "site_", "stat_", "vis_")
 

@@ -22,15 +22,22 @@ def test_the_suite_trains_what_train_env_trains():
     assert pendulum["data"]["n_tasks"] == 40 and arm["data"]["n_tasks"] == 100
     rank, config = learner_preset("coda", "tldr_gym/Acrobot-v0")
     assert training_spec("tldr_gym/Acrobot-v0", "coda")["config"] == {
-        k: list(v) if isinstance(v, tuple) else v for k, v in config.items()}
+        k: list(v) if isinstance(v, tuple) else v for k, v in config.items()
+    }
     quick = training_spec("tldr_gym/Pendulum-v0", "tldr", quick=True)
     assert quick["quick"] and quick["config"]["steps"] == 30 and quick["data"]["n_tasks"] == 4
 
 
 @pytest.mark.slow
 def test_quick_suite_trains_evaluates_and_reuses(tmp_path, capsys):
-    cfg = SuiteConfig(out=str(tmp_path), quick=True, envs=("tldr_gym/Pendulum-v0",),
-                      methods=("oracle", "nominal", "tldr"), splits=("test",), n_jobs=1)
+    cfg = SuiteConfig(
+        out=str(tmp_path),
+        quick=True,
+        envs=("tldr_gym/Pendulum-v0",),
+        methods=("oracle", "nominal", "tldr"),
+        splits=("test",),
+        n_jobs=1,
+    )
     run_suite(cfg)
     out = capsys.readouterr().out
     assert "1 training job(s)" in out and "tldr median rmse" in out

@@ -10,7 +10,7 @@ import os
 if "DISPLAY" not in os.environ:
     os.environ.setdefault("MUJOCO_GL", "egl")
 
-from tldr_gym.envs import register_envs  # noqa: E402
+from tldr_gym.envs import register_envs
 
 __version__ = "0.1.0"
 

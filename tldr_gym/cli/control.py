@@ -23,21 +23,33 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, E, "shots", type=int, help="adaptation shots K (default K = r, r the env's true rank)")
     add_field(p, E, "sweep", type=int, nargs="*", metavar="K")
     add_field(p, E, "out", required=True, help="output directory (rerun to resume)")
-    add_field(p, E, "checkpoints", help="directory holding <method>/ checkpoints (learned and RL methods), or "
-              "'pretrained': the models shipped with tldr-gym")
+    add_field(
+        p,
+        E,
+        "checkpoints",
+        help="directory holding <method>/ checkpoints (learned and RL methods), or "
+        "'pretrained': the models shipped with tldr-gym",
+    )
     add_field(p, E, "scenario")
     add_field(p, E, "bandwidth")
     add_field(p, E, "forgetting")
     add_field(p, E, "seed", type=int, help="seed of episode 0 (default: fixed per split)")
     add_field(p, E, "n_jobs", "--jobs")
     add_field(p, E, "backend", help=f"{', '.join(BACKENDS)} (default joblib)")
-    add_field(p, E, "scheduler", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (trusted clusters only: "
-              "Dask's transport unpickles what it receives)")
+    add_field(
+        p,
+        E,
+        "scheduler",
+        help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (trusted clusters only: "
+        "Dask's transport unpickles what it receives)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=evaluate_command)
 
     R = RLConfig
-    p = sub.add_parser("train-rl", help="train a stable-baselines3 SAC or PPO tracking policy with domain randomisation")
+    p = sub.add_parser(
+        "train-rl", help="train a stable-baselines3 SAC or PPO tracking policy with domain randomisation"
+    )
     add_field(p, R, "env_id", "--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
     add_field(p, R, "algo")
     add_field(p, R, "steps", type=int, required=True)
@@ -47,7 +59,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=train_rl_command)
 
     S = SuiteConfig
-    p = sub.add_parser("benchmark", help="the default suite: meta-train or reuse, evaluate every method on every env and split")
+    p = sub.add_parser(
+        "benchmark", help="the default suite: meta-train or reuse, evaluate every method on every env and split"
+    )
     add_field(p, S, "out")
     add_field(p, S, "episodes")
     add_field(p, S, "rl_steps", type=int)
@@ -58,33 +72,34 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
-    from tldr_gym.evaluation import EvaluateConfig, evaluate
-
     from tldr_gym.cli.options import config_kwargs
+    from tldr_gym.evaluation import EvaluateConfig, evaluate
 
     cfg = EvaluateConfig(**config_kwargs(args, EvaluateConfig), progress=not args.no_progress)
     doc = evaluate(cfg)
     print(doc["table"])
-    print(f"\n{doc['ran']} episodes run, {doc['skipped']} reused; wrote {args.out}/tracking.json, tracking.md, "
-          "tracking_error.png, rmse_distribution.png" + (", shots_sweep.png" if args.sweep else ""))
+    print(
+        f"\n{doc['ran']} episodes run, {doc['skipped']} reused; wrote {args.out}/tracking.json, tracking.md, "
+        "tracking_error.png, rmse_distribution.png" + (", shots_sweep.png" if args.sweep else "")
+    )
     return 0
 
 
 def train_rl_command(args: argparse.Namespace) -> int:
+    from tldr_gym.cli.options import config_kwargs
     from tldr_gym.evaluation.rl import RLConfig, train_rl
 
-    from tldr_gym.cli.options import config_kwargs
-
     meta = train_rl(RLConfig(**config_kwargs(args, RLConfig)))
-    print(f"trained {args.algo} on {args.env_id} for {args.steps} steps in {meta['wall_time']:.1f} s "
-          f"({meta['steps_per_second']:.0f} steps/s); wrote {args.out}/policy.safetensors")
+    print(
+        f"trained {args.algo} on {args.env_id} for {args.steps} steps in {meta['wall_time']:.1f} s "
+        f"({meta['steps_per_second']:.0f} steps/s); wrote {args.out}/policy.safetensors"
+    )
     return 0
 
 
 def benchmark_command(args: argparse.Namespace) -> int:
-    from tldr_gym.evaluation.suite import SuiteConfig, run_suite
-
     from tldr_gym.cli.options import config_kwargs
+    from tldr_gym.evaluation.suite import SuiteConfig, run_suite
 
     run_suite(SuiteConfig(**config_kwargs(args, SuiteConfig)))
     return 0

@@ -6,7 +6,6 @@ import argparse
 import json
 
 
-
 def _systems() -> tuple[str, ...]:
     from tldr_gym.physics import SYSTEM_NAMES
 
@@ -31,34 +30,56 @@ def _common(p: argparse.ArgumentParser, system_required: bool = True) -> None:
 def add_commands(sub: argparse._SubParsersAction) -> None:
     from tldr_gym.envs import env_ids
 
-    p = sub.add_parser("train", help="meta-train one learner, for an env (the benchmark's model) or on a closed-form "
-                       "system's training tasks, and write its checkpoint")
+    p = sub.add_parser(
+        "train",
+        help="meta-train one learner, for an env (the benchmark's model) or on a closed-form "
+        "system's training tasks, and write its checkpoint",
+    )
     _common(p, system_required=False)
-    p.add_argument("--env", default=None, choices=env_ids(), metavar="ID",
-                   help="train exactly the model the benchmark uses for this env (its data and preset): "
-                   f"{', '.join(env_ids())}")
+    p.add_argument(
+        "--env",
+        default=None,
+        choices=env_ids(),
+        metavar="ID",
+        help=f"train exactly the model the benchmark uses for this env (its data and preset): {', '.join(env_ids())}",
+    )
     p.add_argument("--method", required=True, choices=_learners(), help="meta-learner")
     p.add_argument("--data", default=None, help="--env: the training-data cache (default OUT/training_data.npz)")
-    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=JSON",
-                   help="config overrides, e.g. --set hidden=[16,16] lr=0.003 (--system only: an --env model "
-                   "is the benchmark's)")
+    p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=JSON",
+        help="config overrides, e.g. --set hidden=[16,16] lr=0.003 (--system only: an --env model is the benchmark's)",
+    )
     p.set_defaults(func=train)
 
-    p = sub.add_parser("fewshot", help="few-shot relative test MSE per method and shots (the paper's Figure 2; Figure 1 for the dipole)")
+    p = sub.add_parser(
+        "fewshot",
+        help="few-shot relative test MSE per method and shots (the paper's Figure 2; Figure 1 for the dipole)",
+    )
     _common(p)
     p.add_argument("--methods", nargs="+", default=list(_learners()), choices=_learners(), help="meta-learners")
     p.add_argument("--shots", nargs="+", type=int, default=[1, 2, 3, 5, 10, 20, 50], help="support-set sizes")
     p.add_argument("--draws", type=int, default=5, help="random support sets per test task and shot count")
-    p.add_argument("--set", nargs="*", default=[], metavar="METHOD.FIELD=JSON",
-                   help="config overrides per method, e.g. --set tldr.lbfgs_steps=0 maml.inner_lr=0.05")
+    p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="METHOD.FIELD=JSON",
+        help="config overrides per method, e.g. --set tldr.lbfgs_steps=0 maml.inner_lr=0.05",
+    )
     p.set_defaults(func=fewshot)
 
-    p = sub.add_parser("identify", help="feature and parameter identification errors across training (the paper's Figure 3)")
+    p = sub.add_parser(
+        "identify", help="feature and parameter identification errors across training (the paper's Figure 3)"
+    )
     _common(p)
     p.add_argument("--every", type=int, default=250, help="evaluate every this many training steps")
     p.add_argument("--shots", type=int, default=10, help="shots per test task for identifying new tasks")
-    p.add_argument("--set", nargs="*", default=[], metavar="FIELD=JSON",
-                   help="TLDR config overrides, e.g. --set lbfgs_steps=0")
+    p.add_argument(
+        "--set", nargs="*", default=[], metavar="FIELD=JSON", help="TLDR config overrides, e.g. --set lbfgs_steps=0"
+    )
     p.set_defaults(func=identify)
 
     p = sub.add_parser("paper", help="regenerate Figures 1-3 for the dipole and the acrobot into --out")
@@ -146,8 +167,15 @@ def fewshot(args) -> int:
         if not dot or method not in _learners():
             raise ValueError(f"--set expects METHOD.FIELD=JSON with METHOD in {', '.join(_learners())}, got {key!r}")
         per_method.setdefault(method, {})[name] = value
-    cfg = FewShotConfig(system=args.system, methods=tuple(args.methods), shots=tuple(args.shots),
-                        draws=args.draws, seed=args.seed, steps=args.steps, overrides=per_method)
+    cfg = FewShotConfig(
+        system=args.system,
+        methods=tuple(args.methods),
+        shots=tuple(args.shots),
+        draws=args.draws,
+        seed=args.seed,
+        steps=args.steps,
+        overrides=per_method,
+    )
     if args.draws < 1:
         raise ValueError(f"--draws = {args.draws} is invalid; valid range is integers >= 1")
     payload = run_fewshot(cfg, args.out, progress=not args.no_progress)
@@ -162,8 +190,14 @@ def identify(args) -> int:
 
     if args.every < 1:
         raise ValueError(f"--every = {args.every} is invalid; valid range is integers >= 1")
-    cfg = IdentifyConfig(system=args.system, seed=args.seed, every=args.every, shots=args.shots, steps=args.steps,
-                         overrides=_overrides(args.set))
+    cfg = IdentifyConfig(
+        system=args.system,
+        seed=args.seed,
+        every=args.every,
+        shots=args.shots,
+        steps=args.steps,
+        overrides=_overrides(args.set),
+    )
     payload = run_identify(cfg, args.out, progress=not args.no_progress)
     print("\n".join(summary_lines(ident=payload)))
     print(f"wrote {args.out}/identification.json, identification.csv, identification.png")

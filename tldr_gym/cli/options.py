@@ -12,7 +12,7 @@ import textwrap
 from typing import Any
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def field_docs(cls: type) -> dict[str, str]:
     """The docstring under each field of a dataclass (what CleanRL-style configs document)."""
     docs: dict[str, str] = {}
@@ -25,8 +25,13 @@ def field_docs(cls: type) -> dict[str, str]:
             continue
         body = tree.body[0].body  # type: ignore[attr-defined]
         for node, nxt in zip(body, body[1:]):
-            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(nxt, ast.Expr)
-                    and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
                 docs[node.target.id] = " ".join(nxt.value.value.split())
     return docs
 
@@ -42,8 +47,9 @@ def field_default(cls: type, name: str) -> Any:
     raise ValueError(f"{cls.__name__} has no field {name!r}")
 
 
-def add_field(parser: argparse.ArgumentParser, cls: type, name: str, *flags: str, show_default: bool = True,
-              **kwargs: Any) -> argparse.Action:
+def add_field(
+    parser: argparse.ArgumentParser, cls: type, name: str, *flags: str, show_default: bool = True, **kwargs: Any
+) -> argparse.Action:
     """``--name`` (or ``flags``) with the default and the help of ``cls.name``."""
     flags = flags or (f"--{name.replace('_', '-')}",)
     default = field_default(cls, name)

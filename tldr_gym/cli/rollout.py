@@ -14,12 +14,20 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("rollout", help="run one episode and record it as a video (.mp4) or GIF (.gif)")
     p.add_argument("--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
     p.add_argument("--method", default="pd", help=f"the policy: one of {', '.join(method_names())} (default pd)")
-    p.add_argument("--checkpoint", type=Path, default=None,
-                   help="the method's checkpoint directory (learned and RL methods), or 'pretrained': the "
-                   "model shipped with tldr-gym")
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="the method's checkpoint directory (learned and RL methods), or 'pretrained': the "
+        "model shipped with tldr-gym",
+    )
     p.add_argument("--shots", type=int, default=None, help="adaptation shots K (default K = r, r the true rank)")
-    p.add_argument("--bandwidth", type=float, default=DEFAULTS.bandwidth,
-                   help=f"error-dynamics bandwidth, rad/s (default {DEFAULTS.bandwidth:g})")
+    p.add_argument(
+        "--bandwidth",
+        type=float,
+        default=DEFAULTS.bandwidth,
+        help=f"error-dynamics bandwidth, rad/s (default {DEFAULTS.bandwidth:g})",
+    )
     p.add_argument("--split", default="test", help="parameter split: train, test or ood (default test)")
     p.add_argument("--seed", type=int, default=0, help="seed of the episode (default 0)")
     p.add_argument("--steps", type=int, default=None, help="steps to run (default: the full episode)")
@@ -66,24 +74,41 @@ def rollout_command(args: argparse.Namespace) -> int:
             check_output_dir(path.parent)
 
     record = args.video is not None
-    env = gym.make(args.env, split=args.split, render_mode="rgb_array" if record else None,
-                   width=args.size, height=args.size)
-    policy = make_policy(args.method, env, args.shots, bandwidth=args.bandwidth, checkpoint=args.checkpoint,
-                         seed=args.seed)
-    ep = rollout(env, policy, seed=args.seed, max_steps=args.steps, record=("tracking_error", "reference", "time"),
-                 render_every=args.frame_skip if record else 0, record_states=True)
+    env = gym.make(
+        args.env, split=args.split, render_mode="rgb_array" if record else None, width=args.size, height=args.size
+    )
+    policy = make_policy(
+        args.method, env, args.shots, bandwidth=args.bandwidth, checkpoint=args.checkpoint, seed=args.seed
+    )
+    ep = rollout(
+        env,
+        policy,
+        seed=args.seed,
+        max_steps=args.steps,
+        record=("tracking_error", "reference", "time"),
+        render_every=args.frame_skip if record else 0,
+        record_states=True,
+    )
     env.close()
     rmse = float(np.sqrt(np.mean(ep["tracking_error"] ** 2)))
-    print(f"{args.env} {args.method} split={args.split} seed={args.seed}: {ep.steps} steps, "
-          f"tracking RMSE {rmse:.4f} rad, return {ep.rewards.sum():.2f}")
+    print(
+        f"{args.env} {args.method} split={args.split} seed={args.seed}: {ep.steps} steps, "
+        f"tracking RMSE {rmse:.4f} rad, return {ep.rewards.sum():.2f}"
+    )
     if record:
         write_video(args.video, ep.frames, fps=max(1, round(100 / args.frame_skip)))
         print(f"wrote {args.video}")
     if args.plot is not None:
         assert ep.states is not None
         tracked = list(spec.tracked_joints)
-        plot_tracking(args.plot, ep["time"], ep["reference"][:, 0, :], ep.states[:, tracked],
-                      [spec.joint_names[j] for j in tracked], title=f"{args.env} ({args.method})")
+        plot_tracking(
+            args.plot,
+            ep["time"],
+            ep["reference"][:, 0, :],
+            ep.states[:, tracked],
+            [spec.joint_names[j] for j in tracked],
+            title=f"{args.env} ({args.method})",
+        )
         print(f"wrote {args.plot}")
     return 0
 

@@ -35,8 +35,8 @@ __all__ = [
     "TrueModel",
     "adaptive_controller",
     "default_pd_gains",
+    "design_gains",
     "gradient_model",
     "online_model",
     "tldr_model",
-    "design_gains",
 ]

@@ -232,8 +232,11 @@ class LinearRLSModel(OnlineModel):
         nis = float(innovation @ np.linalg.solve(s, innovation)) / self.noise_var
         self._since_reset += 1
         if self.reset_factor is not None and np.isfinite(nis):
-            if (self._nis_mean is not None and self._since_reset > self.shots
-                    and nis > self.reset_factor * max(self._nis_mean, float(v.shape[0]))):
+            if (
+                self._nis_mean is not None
+                and self._since_reset > self.shots
+                and nis > self.reset_factor * max(self._nis_mean, float(v.shape[0]))
+            ):
                 p = self._p_prior.copy()
                 pv = p @ v.T
                 s = self.forgetting * np.eye(v.shape[0]) + v @ pv
@@ -324,7 +327,7 @@ class GradientModel(OnlineModel):
             self._adapted and self.readapt_every is not None and (self._seen - self.shots) % self.readapt_every == 0
         )
         if due:
-            data = list(self._buffer)[-(self.shots if not self._adapted else self.window):]
+            data = list(self._buffer)[-(self.shots if not self._adapted else self.window) :]
             xs = np.stack([d[0] for d in data])
             ys = np.stack([d[1] for d in data])
             candidate = self._adapt(xs, ys)

@@ -33,8 +33,9 @@ def weight_prior(system: Any, n_samples: int = 2000, seed: int = 0) -> tuple[np.
     return ws.mean(axis=0), np.cov(ws, rowvar=False)
 
 
-def make_controller(env: Any, model: OnlineModel | None, bandwidth: float = DEFAULTS.bandwidth,
-                    **kwargs: Any) -> TrackingController:
+def make_controller(
+    env: Any, model: OnlineModel | None, bandwidth: float = DEFAULTS.bandwidth, **kwargs: Any
+) -> TrackingController:
     """A :class:`TrackingController` for a tldr-gym env and an online model."""
     base = unwrapped(env)
     kwargs.setdefault("sample_time", getattr(base, "dt", None))

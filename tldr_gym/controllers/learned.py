@@ -21,17 +21,26 @@ def tldr_model(learner: TaskLinearLearner, shots: int, forgetting: float = DEFAU
     weights, their covariance and the learner's noise variance), least squares after ``shots``
     transitions, then RLS with forgetting."""
     prior = learner.prior()
-    return LinearRLSModel(learner.features, prior.weights, prior.covariance, shots, forgetting=forgetting,
-                          noise_var=max(float(learner.noise_var), 1e-8), bias=learner.bias_feature)
+    return LinearRLSModel(
+        learner.features,
+        prior.weights,
+        prior.covariance,
+        shots,
+        forgetting=forgetting,
+        noise_var=max(float(learner.noise_var), 1e-8),
+        bias=learner.bias_feature,
+    )
 
 
-def gradient_model(learner: MetaLearner, shots: int, readapt_every: int | None = DEFAULTS.readapt_every,
-                   window: int | None = None) -> GradientModel:
+def gradient_model(
+    learner: MetaLearner, shots: int, readapt_every: int | None = DEFAULTS.readapt_every, window: int | None = None
+) -> GradientModel:
     """MAML / ANIL / CoDA online: the prior, ``learner.adapt`` after ``shots`` transitions, and
     again every ``readapt_every`` transitions on the latest ``window`` (default
     max(shots, DEFAULTS.window))."""
-    return GradientModel(learner.prior(), learner.adapt, shots, readapt_every=readapt_every,
-                         window=window or max(shots, DEFAULTS.window))
+    return GradientModel(
+        learner.prior(), learner.adapt, shots, readapt_every=readapt_every, window=window or max(shots, DEFAULTS.window)
+    )
 
 
 def online_model(learner: MetaLearner, shots: int, forgetting: float = DEFAULTS.forgetting) -> OnlineModel:
@@ -42,8 +51,13 @@ def online_model(learner: MetaLearner, shots: int, forgetting: float = DEFAULTS.
     return gradient_model(learner, shots)
 
 
-def adaptive_controller(env: Any, learner: MetaLearner, shots: int | None = None, bandwidth: float = DEFAULTS.bandwidth,
-                        forgetting: float = DEFAULTS.forgetting) -> TrackingController:
+def adaptive_controller(
+    env: Any,
+    learner: MetaLearner,
+    shots: int | None = None,
+    bandwidth: float = DEFAULTS.bandwidth,
+    forgetting: float = DEFAULTS.forgetting,
+) -> TrackingController:
     """Computed torque (or PFL on the acrobot) driven by ``learner`` adapted online from ``shots``
     transitions (default K = r, r the env's true rank, as in ``tldr-gym evaluate`` and the
     benchmark; a learner may have more features than r)."""

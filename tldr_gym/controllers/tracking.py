@@ -45,9 +45,9 @@ class ControlLaw:
 
     name: str
     needs_model: bool
-    check: Callable[["TrackingController"], None]
+    check: Callable[[TrackingController], None]
     """raises ValueError when the law cannot drive the controller's chain"""
-    torque: Callable[["TrackingController", np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
+    torque: Callable[[TrackingController, np.ndarray, np.ndarray, np.ndarray], np.ndarray | None]
     description: str = ""
 
 
@@ -185,9 +185,7 @@ class TrackingController:
         qd = np.asarray(qd, dtype=np.float64)
         ref = np.asarray(reference, dtype=np.float64)
         if q.shape != (self.n_dof,) or qd.shape != (self.n_dof,):
-            raise ValueError(
-                f"state must be q and qd of shape ({self.n_dof},), got {q.shape} and {qd.shape}"
-            )
+            raise ValueError(f"state must be q and qd of shape ({self.n_dof},), got {q.shape} and {qd.shape}")
         k = len(self.tracked)
         if ref.shape != (3, k):
             raise ValueError(f"reference must have shape (3, {k}), got {ref.shape}")
@@ -286,8 +284,22 @@ def _check_pd(c: TrackingController) -> None:
         raise ValueError("the PD law needs the tracked joints to be the actuated ones")
 
 
-register_law(ControlLaw("computed_torque", True, _check_computed_torque, TrackingController._computed_torque,
-                        "tau = f(q, q', v): every joint actuated and tracked"))
-register_law(ControlLaw("pfl", True, _check_pfl, TrackingController._pfl,
-                        "collocated partial feedback linearisation: the acrobot's elbow"))
+register_law(
+    ControlLaw(
+        "computed_torque",
+        True,
+        _check_computed_torque,
+        TrackingController._computed_torque,
+        "tau = f(q, q', v): every joint actuated and tracked",
+    )
+)
+register_law(
+    ControlLaw(
+        "pfl",
+        True,
+        _check_pfl,
+        TrackingController._pfl,
+        "collocated partial feedback linearisation: the acrobot's elbow",
+    )
+)
 register_law(ControlLaw("pd", False, _check_pd, lambda c, q, qd, v: None, "PD on the tracked joints, no model"))

@@ -28,7 +28,7 @@ class ReferenceSpec:
         if not (0 < self.min_frequency <= self.max_frequency):
             raise ValueError(f"need 0 < min_frequency <= max_frequency, got {self}")
 
-    def sample(self, rng: np.random.Generator, n_joints: int) -> "SinusoidReference":
+    def sample(self, rng: np.random.Generator, n_joints: int) -> SinusoidReference:
         k = (n_joints, self.n_components)
         weights = rng.dirichlet(np.ones(self.n_components), size=n_joints)
         return SinusoidReference(

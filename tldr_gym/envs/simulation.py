@@ -88,7 +88,8 @@ def chain_xml(
     <quality shadowsize="0"/>
   </visual>
   <asset>
-    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.95 0.95 0.97" rgb2="0.75 0.8 0.85" width="64" height="64"/>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.95 0.95 0.97" rgb2="0.75 0.8 0.85"
+             width="64" height="64"/>
   </asset>
   <worldbody>
     <light pos="0 -4 4" dir="0 1 -1" castshadow="false"/>

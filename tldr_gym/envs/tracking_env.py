@@ -394,4 +394,4 @@ def state_from_observation(obs: np.ndarray, n_dof: int) -> tuple[np.ndarray, np.
     return np.arctan2(sin, cos), qd.copy()
 
 
-__all__: Sequence[str] = ["TrackingEnv", "wrap_angle", "state_from_observation", "parameter_docs"]
+__all__: Sequence[str] = ["TrackingEnv", "parameter_docs", "state_from_observation", "wrap_angle"]

@@ -58,7 +58,8 @@ def _two_link_links(params: TwoLinkParams) -> list[Link]:
 
 @parameter_docs
 class TwoLinkArmEnv(TrackingEnv):
-    __doc__ = """
+    __doc__ = (
+        """
     ## Description
     A planar two-link arm, both joints actuated, simulated with MuJoCo (hinges about +y,
     ``q = 0`` hanging down, ``q2`` relative to link 1) with physical parameters drawn anew every
@@ -83,7 +84,9 @@ class TwoLinkArmEnv(TrackingEnv):
     ## Starting State
     The reference's start angles plus uniform offsets in [-0.05, 0.05] rad, at the reference's
     start velocities.
-    """ + _COMMON_DOC
+    """
+        + _COMMON_DOC
+    )
 
     joint_names = ("shoulder", "elbow")
     tracked_joints = (0, 1)
@@ -99,7 +102,8 @@ class TwoLinkArmEnv(TrackingEnv):
 
 @parameter_docs
 class AcrobotEnv(TrackingEnv):
-    __doc__ = """
+    __doc__ = (
+        """
     ## Description
     The acrobot: a planar two-link chain with only the elbow actuated, continuous torque,
     simulated with MuJoCo (hinges about +y, ``q = 0`` hanging down, ``q2`` relative to link 1),
@@ -127,7 +131,9 @@ class AcrobotEnv(TrackingEnv):
     ## Starting State
     The shoulder at a uniform angle in [-0.05, 0.05] rad at rest; the elbow at the reference's
     start angle plus a uniform offset in [-0.05, 0.05] rad, at the reference's start velocity.
-    """ + _COMMON_DOC
+    """
+        + _COMMON_DOC
+    )
 
     joint_names = ("shoulder", "elbow")
     tracked_joints = (1,)

@@ -93,8 +93,14 @@ def env_tasks(
             open_loop = PerturbedPolicy(None, torque, limits, env.dt, continuous_clock=True)
             xs, ys, restarts, options, params = [], [], 0, None, None
             while len(xs) < steps_per_task:
-                ep = rollout(env, open_loop, seed=episode_seed, options=options, max_steps=steps_per_task - len(xs),
-                             record=("model_input", "joint_torque"))
+                ep = rollout(
+                    env,
+                    open_loop,
+                    seed=episode_seed,
+                    options=options,
+                    max_steps=steps_per_task - len(xs),
+                    record=("model_input", "joint_torque"),
+                )
                 params = ep.params
                 keep = ep.steps - int(ep.diverged)  # the diverged step's transition is not data
                 xs.extend(ep["model_input"][:keep])
@@ -174,11 +180,19 @@ def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
         return {"env_id": spec["env_id"], "method": "data", "wall_time": 0.0}
     t0 = time.perf_counter()
     if spec["source"] == "closed_loop":
-        tasks = closed_loop_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"],
-                                  spec["perturbation"], spec.get("off_manifold", 0.0), spec["bandwidth"])
+        tasks = closed_loop_tasks(
+            spec["env_id"],
+            spec["n_tasks"],
+            spec["steps_per_task"],
+            spec["seed"],
+            spec["perturbation"],
+            spec.get("off_manifold", 0.0),
+            spec["bandwidth"],
+        )
     else:
-        tasks = env_tasks(spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"], split="train",
-                          rows=spec["rows"])
+        tasks = env_tasks(
+            spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"], split="train", rows=spec["rows"]
+        )
     k = spec["subsample"]
     arrays = {}
     for i, t in enumerate(tasks):
@@ -195,11 +209,19 @@ def load_training_data(path: str | Path) -> list:
         return [TaskData(f[f"x{i}"], f[f"y{i}"], f[f"w{i}"]) for i in range(n)]
 
 
-def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
-                      perturbation: float = 0.05, off_manifold: float = 0.0, bandwidth: float = 10.0) -> list:
+def closed_loop_tasks(
+    env_id: str,
+    n_tasks: int,
+    steps_per_task: int,
+    seed: int,
+    perturbation: float = 0.05,
+    off_manifold: float = 0.0,
+    bandwidth: float = 10.0,
+) -> list:
     """Training tasks from the control regime: the nominal computed-torque controller tracks each
     train-split episode's seeded reference while a multisine torque of ``perturbation`` x the
-    limits excites the dynamics (the controller at ``bandwidth`` rad/s). ``x`` = ``info["model_input"]``, ``y`` = ``info["joint_torque"]``
+    limits excites the dynamics (the controller at ``bandwidth`` rad/s). ``x`` = ``info["model_input"]``,
+    ``y`` = ``info["joint_torque"]``
     (both rows; the acrobot's passive row is 0), ``true_weights`` the env's.
 
     ``off_manifold > 0`` appends, per task, the same states at accelerations perturbed by
@@ -218,8 +240,13 @@ def closed_loop_tasks(env_id: str, n_tasks: int, steps_per_task: int, seed: int,
     for _ in range(n_tasks):
         episode_seed = int(rng.integers(2**31))
         torque = Multisine(amplitude=perturbation).sample(rng, limits)
-        ep = rollout(env, PerturbedPolicy(nominal, torque, limits, base.dt), seed=episode_seed,
-                     max_steps=steps_per_task, record=("model_input", "joint_torque"))
+        ep = rollout(
+            env,
+            PerturbedPolicy(nominal, torque, limits, base.dt),
+            seed=episode_seed,
+            max_steps=steps_per_task,
+            record=("model_input", "joint_torque"),
+        )
         keep = ep.steps - int(ep.diverged)  # the diverged step's transition is not data
         x, y = ep["model_input"][:keep], ep["joint_torque"][:keep]
         if off_manifold > 0:
@@ -236,6 +263,7 @@ def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any) -> tuple[Any, 
     per-joint standard deviation, and the generalised forces MuJoCo's ``mj_inverse`` gives there
     (every joint, the passive ones too) at the env's current parameters."""
     import mujoco
+
     from tldr_gym.envs.simulation import inverse_dynamics
 
     n = env.n_dof

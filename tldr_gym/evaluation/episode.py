@@ -85,8 +85,15 @@ def run_job(job: EpisodeJob) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     env = _env(job.env_id, job.split)
-    policy = make_policy(job.method, env, job.shots, bandwidth=job.bandwidth, forgetting=job.forgetting,
-                         checkpoint=job.checkpoint, seed=job.seed)
+    policy = make_policy(
+        job.method,
+        env,
+        job.shots,
+        bandwidth=job.bandwidth,
+        forgetting=job.forgetting,
+        checkpoint=job.checkpoint,
+        seed=job.seed,
+    )
     n_steps = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 1000
     change_at = n_steps // 2 if job.scenario == "payload" else None
     events = [payload_event(change_at)] if change_at is not None else []

@@ -153,8 +153,22 @@ def make_jobs(cfg: EvaluateConfig) -> list[EpisodeJob]:
         ks = [shots] + ([k for k in cfg.sweep if k != shots] if m in adaptive else [])
         for k in ks:
             for i in range(cfg.episodes):
-                jobs.append(EpisodeJob(cfg.env_id, cfg.split, m, i, base_seed + i, k, cfg.scenario,
-                                       cfg.bandwidth, cfg.forgetting, ckpt, digest, trace=(i == 0 and k == shots)))
+                jobs.append(
+                    EpisodeJob(
+                        cfg.env_id,
+                        cfg.split,
+                        m,
+                        i,
+                        base_seed + i,
+                        k,
+                        cfg.scenario,
+                        cfg.bandwidth,
+                        cfg.forgetting,
+                        ckpt,
+                        digest,
+                        trace=(i == 0 and k == shots),
+                    )
+                )
     return jobs
 
 
@@ -173,8 +187,9 @@ def _set_aside(path: Path, why: str) -> None:
     while (target := path.with_name(f"{path.name}.corrupt{n}")).exists():
         n += 1
     os.replace(path, target)
-    warnings.warn(f"episode file {path} {why}: moved to {target.name}, the episode reruns", RuntimeWarning,
-                  stacklevel=3)
+    warnings.warn(
+        f"episode file {path} {why}: moved to {target.name}, the episode reruns", RuntimeWarning, stacklevel=3
+    )
 
 
 def _load_done(path: Path, job: EpisodeJob) -> dict[str, Any] | None:
@@ -245,15 +260,22 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
             todo.append(j)
     by_key = {json.dumps(j.key(), sort_keys=True): j for j in todo}
     t0 = time.perf_counter()
-    with tqdm(total=len(jobs), initial=len(results), desc=f"evaluate {cfg.env_id} {cfg.split}",
-              disable=not cfg.progress, leave=False) as bar:
+    with tqdm(
+        total=len(jobs),
+        initial=len(results),
+        desc=f"evaluate {cfg.env_id} {cfg.split}",
+        disable=not cfg.progress,
+        leave=False,
+    ) as bar:
         for r in _run_parallel(todo, cfg):
             job = by_key[json.dumps(r["job"], sort_keys=True)]
             _write_json(ep_dir / job.filename(), r)
             results.append(r)
             bar.update(1)
     shots = main_shots(cfg)
-    main = sorted((r for r in results if r["shots"] == shots), key=lambda r: (cfg.methods.index(r["method"]), r["episode"]))
+    main = sorted(
+        (r for r in results if r["shots"] == shots), key=lambda r: (cfg.methods.index(r["method"]), r["episode"])
+    )
     summary = report.summarise(main, cfg.methods)
     doc = {
         "env": cfg.env_id,
@@ -267,7 +289,9 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         "skipped": len(jobs) - len(todo),
         "wall_time": time.perf_counter() - t0,
     }
-    title = f"{cfg.env_id}, {cfg.split} split, K = {shots}" + (", payload at half time" if cfg.scenario == "payload" else "")
+    title = f"{cfg.env_id}, {cfg.split} split, K = {shots}" + (
+        ", payload at half time" if cfg.scenario == "payload" else ""
+    )
     if cfg.sweep:
         adaptive = adaptive_methods()
         sweep_rows = [r for r in results if r["method"] in adaptive]

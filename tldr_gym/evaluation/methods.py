@@ -37,8 +37,17 @@ from tldr_gym.defaults import DEFAULTS
 from tldr_gym.envs import TrackingEnvSpec, env_spec_of
 from tldr_gym.evaluation.policy import BasePolicy, ControllerPolicy, Policy, RandomPolicy, RLPolicy
 
-__all__ = ["BasePolicy", "MethodContext", "MethodSpec", "check_methods", "get_method", "make_policy", "method_names",
-           "register_method", "unregister_method"]
+__all__ = [
+    "BasePolicy",
+    "MethodContext",
+    "MethodSpec",
+    "check_methods",
+    "get_method",
+    "make_policy",
+    "method_names",
+    "register_method",
+    "unregister_method",
+]
 
 NEEDS = ("nothing", "ground_truth", "checkpoint")
 #: the order methods are listed and tabulated in
@@ -160,16 +169,19 @@ def check_methods(methods: list[str] | tuple[str, ...]) -> list[str]:
 PRETRAINED = "pretrained"
 
 
-def checkpoint_dir(method: str, env_id: str, checkpoints: str | Path | None = None,
-                   checkpoint: str | Path | None = None) -> Path:
+def checkpoint_dir(
+    method: str, env_id: str, checkpoints: str | Path | None = None, checkpoint: str | Path | None = None
+) -> Path:
     """The checkpoint directory of ``method``: ``checkpoint`` if given, else ``<checkpoints>/<method>``;
     either may be ``"pretrained"``, the package's own model of ``method`` for ``env_id``."""
     from tldr_gym import pretrained
 
     if checkpoint is None:
         if checkpoints is None:
-            raise ValueError(f"method {method!r} needs --checkpoints DIR holding {method}/ (or --checkpoints "
-                             f"{PRETRAINED}: the models shipped with tldr-gym)")
+            raise ValueError(
+                f"method {method!r} needs --checkpoints DIR holding {method}/ (or --checkpoints "
+                f"{PRETRAINED}: the models shipped with tldr-gym)"
+            )
         if str(checkpoints) == PRETRAINED:
             return pretrained.path(env_id, method)
         checkpoint = Path(checkpoints) / method
@@ -178,8 +190,9 @@ def checkpoint_dir(method: str, env_id: str, checkpoints: str | Path | None = No
     return Path(checkpoint)
 
 
-def check_checkpoint(method: str, env_id: str, checkpoints: str | Path | None = None,
-                     checkpoint: str | Path | None = None) -> Path | None:
+def check_checkpoint(
+    method: str, env_id: str, checkpoints: str | Path | None = None, checkpoint: str | Path | None = None
+) -> Path | None:
     """Where ``method``'s checkpoint for ``env_id`` is, validated before any work (None when
     the method needs none). A missing checkpoint, another method's or another env's raises."""
     from tldr_gym.envs import env_spec
@@ -190,7 +203,9 @@ def check_checkpoint(method: str, env_id: str, checkpoints: str | Path | None = 
     path = checkpoint_dir(method, env_id, checkpoints, checkpoint)
     missing = [f for f in spec.checkpoint_files if not (path / f).is_file()]
     if not path.is_dir() or missing:
-        raise ValueError(f"method {method!r}: no checkpoint at {path}" + (f" (missing {', '.join(missing)})" if missing else ""))
+        raise ValueError(
+            f"method {method!r}: no checkpoint at {path}" + (f" (missing {', '.join(missing)})" if missing else "")
+        )
     if spec.check_checkpoint is not None:
         spec.check_checkpoint(path, env_spec(env_id))
     return path
@@ -213,19 +228,40 @@ def _classical(method: str) -> Callable[[MethodContext], Policy]:
     def build(ctx: MethodContext) -> Policy:
         from tldr_gym.controllers.baselines import classical_controller
 
-        return ControllerPolicy(classical_controller(method, ctx.env, shots=ctx.shots, forgetting=ctx.forgetting,
-                                                     bandwidth=ctx.bandwidth))
+        return ControllerPolicy(
+            classical_controller(method, ctx.env, shots=ctx.shots, forgetting=ctx.forgetting, bandwidth=ctx.bandwidth)
+        )
 
     return build
 
 
-register_method(MethodSpec("oracle", _classical("oracle"), needs="ground_truth", group="classical",
-                           description="computed torque / PFL with the true model"))
-register_method(MethodSpec("nominal", _classical("nominal"), group="classical",
-                           description="the true features at the training-mean parameters, never adapted"))
+register_method(
+    MethodSpec(
+        "oracle",
+        _classical("oracle"),
+        needs="ground_truth",
+        group="classical",
+        description="computed torque / PFL with the true model",
+    )
+)
+register_method(
+    MethodSpec(
+        "nominal",
+        _classical("nominal"),
+        group="classical",
+        description="the true features at the training-mean parameters, never adapted",
+    )
+)
 register_method(MethodSpec("pd", _classical("pd"), group="classical", description="PD alone"))
-register_method(MethodSpec("regressor", _classical("regressor"), adaptive=True, group="classical",
-                           description="true regressor V*, least squares after K shots, then RLS"))
+register_method(
+    MethodSpec(
+        "regressor",
+        _classical("regressor"),
+        adaptive=True,
+        group="classical",
+        description="true regressor V*, least squares after K shots, then RLS",
+    )
+)
 
 
 def _load_learner(path: Path, method: str, env_id: str) -> Any:
@@ -243,14 +279,17 @@ def _check_learner_checkpoint(method: str) -> Callable[[Path, TrackingEnvSpec], 
             raise ValueError(f"checkpoint {path} holds method {info.get('method')!r}, asked for {method!r}")
         env_id = (info.get("metadata") or {}).get("env_id")
         if env_id is None:
-            raise ValueError(f"checkpoint {path} records no env (metadata env_id); it cannot be checked against "
-                             f"{spec.id}: train it with tldr-gym train --env")
+            raise ValueError(
+                f"checkpoint {path} records no env (metadata env_id); it cannot be checked against "
+                f"{spec.id}: train it with tldr-gym train --env"
+            )
         if env_id != spec.id:
             raise ValueError(f"checkpoint {path} was trained for env {env_id!r}, asked for {spec.id!r}")
         dims = (info.get("input_dim"), info.get("n_outputs"))
         if dims != (spec.input_dim, spec.n_outputs):
-            raise ValueError(f"checkpoint {path} models inputs/outputs {dims}, {spec.id} needs "
-                             f"{(spec.input_dim, spec.n_outputs)}")
+            raise ValueError(
+                f"checkpoint {path} models inputs/outputs {dims}, {spec.id} needs {(spec.input_dim, spec.n_outputs)}"
+            )
 
     return check
 
@@ -264,13 +303,20 @@ def learned_method(name: str) -> MethodSpec:
 
         assert ctx.checkpoint is not None
         learner = _load_learner(ctx.checkpoint, name, ctx.spec.id)
-        return ControllerPolicy(make_controller(ctx.env, online_model(learner, ctx.shots, ctx.forgetting),
-                                                ctx.bandwidth))
+        return ControllerPolicy(
+            make_controller(ctx.env, online_model(learner, ctx.shots, ctx.forgetting), ctx.bandwidth)
+        )
 
-    return MethodSpec(name, build, needs="checkpoint", adaptive=True, group="learned",
-                      description=f"the meta-learner {name!r}, adapted online after K shots",
-                      check_checkpoint=_check_learner_checkpoint(name),
-                      checkpoint_files=("config.json", "model.safetensors"))
+    return MethodSpec(
+        name,
+        build,
+        needs="checkpoint",
+        adaptive=True,
+        group="learned",
+        description=f"the meta-learner {name!r}, adapted online after K shots",
+        check_checkpoint=_check_learner_checkpoint(name),
+        checkpoint_files=("config.json", "model.safetensors"),
+    )
 
 
 def _rl(algo: str) -> MethodSpec:
@@ -285,16 +331,26 @@ def _rl(algo: str) -> MethodSpec:
 
         check_rl_checkpoint(path, algo, spec.id)
 
-    return MethodSpec(algo, build, needs="checkpoint", group="rl",
-                      description=f"a stable-baselines3 {algo.upper()} policy (tldr-gym train-rl)",
-                      check_checkpoint=check, checkpoint_files=("config.json", "policy.safetensors"))
+    return MethodSpec(
+        algo,
+        build,
+        needs="checkpoint",
+        group="rl",
+        description=f"a stable-baselines3 {algo.upper()} policy (tldr-gym train-rl)",
+        check_checkpoint=check,
+        checkpoint_files=("config.json", "policy.safetensors"),
+    )
 
 
 register_method(_rl("sac"))
 register_method(_rl("ppo"))
-register_method(MethodSpec(
-    "random", lambda ctx: RandomPolicy(np.asarray(ctx.spec.torque_limits), ctx.seed),
-    description="uniform random torques within the limits"))
+register_method(
+    MethodSpec(
+        "random",
+        lambda ctx: RandomPolicy(np.asarray(ctx.spec.torque_limits), ctx.seed),
+        description="uniform random torques within the limits",
+    )
+)
 
 
 def make_policy(

@@ -92,8 +92,14 @@ class PerturbedPolicy(BasePolicy):
     The clock restarts at each reset unless ``continuous_clock`` (then a restarted episode
     continues the same torque signal)."""
 
-    def __init__(self, base: Policy | None, perturbation: Callable[[float], np.ndarray], limits: np.ndarray,
-                 dt: float, continuous_clock: bool = False):
+    def __init__(
+        self,
+        base: Policy | None,
+        perturbation: Callable[[float], np.ndarray],
+        limits: np.ndarray,
+        dt: float,
+        continuous_clock: bool = False,
+    ):
         self.base = base
         self.perturbation = perturbation
         self.limits = np.asarray(limits, dtype=np.float64)

@@ -79,8 +79,10 @@ def markdown_table(summary: Sequence[dict[str, Any]], title: str | None = None) 
     sep += "---:|---:|---:|"
     lines = ([f"**{title}**", ""] if title else []) + [head, sep]
     for s in summary:
-        line = (f"| {s['method']} | {s['episodes']} | {s['median_rmse']:.2e} | {s['p90_rmse']:.2e} | "
-                f"{s['median_rmse_after_adaptation']:.2e} |")
+        line = (
+            f"| {s['method']} | {s['episodes']} | {s['median_rmse']:.2e} | {s['p90_rmse']:.2e} | "
+            f"{s['median_rmse_after_adaptation']:.2e} |"
+        )
         if change:
             line += f" {s.get('median_rmse_after_change', float('nan')):.2e} |"
         line += f" {s['median_effort']:.2f} | {s['fallbacks']} | {s['diverged']} |"
@@ -173,8 +175,13 @@ def distribution_figure(results: Sequence[dict[str, Any]], methods: Sequence[str
     fig = _new_figure((max(5, 0.9 * len(labels) + 2), 4.5))
     ax = fig.subplots()
     if data:
-        boxes = ax.boxplot(data, whis=(10, 90), patch_artist=True, medianprops={"color": "black", "lw": 1.6},
-                           flierprops={"marker": "o", "markersize": 3, "markerfacecolor": "none"})
+        boxes = ax.boxplot(
+            data,
+            whis=(10, 90),
+            patch_artist=True,
+            medianprops={"color": "black", "lw": 1.6},
+            flierprops={"marker": "o", "markersize": 3, "markerfacecolor": "none"},
+        )
         for i, m in enumerate(labels):
             colour = method_colour(m)
             boxes["boxes"][i].set(facecolor=colour, alpha=0.45, edgecolor=colour)
@@ -191,10 +198,22 @@ def distribution_figure(results: Sequence[dict[str, Any]], methods: Sequence[str
             Patch(facecolor=grey, alpha=0.45, edgecolor=grey, label="box: 25th to 75th percentile"),
             Line2D([], [], color="black", lw=1.6, label="line: median"),
             Line2D([], [], color=grey, lw=_LINE_WIDTH, label="whiskers: 10th to 90th percentile"),
-            Line2D([], [], color=grey, marker="o", markersize=3, markerfacecolor="none", ls="none",
-                   label="points: episodes beyond the whiskers"),
+            Line2D(
+                [],
+                [],
+                color=grey,
+                marker="o",
+                markersize=3,
+                markerfacecolor="none",
+                ls="none",
+                label="points: episodes beyond the whiskers",
+            ),
         ],
-        loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, title="per method", title_fontsize=8,
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize=8,
+        title="per method",
+        title_fontsize=8,
     )
     ax.set_ylabel("episode RMSE (rad)")
     ax.set_title(title)

@@ -89,17 +89,24 @@ def train_rl(cfg: RLConfig, progress: bool = True) -> dict[str, Any]:
     venv = DummyVecEnv([_make_env(cfg.env_id, cfg.episode_steps) for _ in range(n_envs)])
     venv.seed(cfg.seed)
     if cfg.algo == "sac":
-        model = sb3.SAC("MlpPolicy", venv, seed=cfg.seed, device="cpu", verbose=0,
-                        learning_starts=min(cfg.learning_starts, max(cfg.steps // 2, 1)))
+        model = sb3.SAC(
+            "MlpPolicy",
+            venv,
+            seed=cfg.seed,
+            device="cpu",
+            verbose=0,
+            learning_starts=min(cfg.learning_starts, max(cfg.steps // 2, 1)),
+        )
     else:
         n_steps = max(16, min(512, cfg.steps // n_envs) // 16 * 16)  # n_steps * n_envs divisible by 64
-        model = sb3.PPO("MlpPolicy", venv, seed=cfg.seed, device="cpu", verbose=0, n_steps=n_steps,
-                        batch_size=64)
+        model = sb3.PPO("MlpPolicy", venv, seed=cfg.seed, device="cpu", verbose=0, n_steps=n_steps, batch_size=64)
 
     class Bar(BaseCallback):
         def __init__(self):
             super().__init__()
-            self.bar = tqdm(total=cfg.steps, desc=f"train-rl {cfg.algo} {cfg.env_id}", disable=not progress, leave=False)
+            self.bar = tqdm(
+                total=cfg.steps, desc=f"train-rl {cfg.algo} {cfg.env_id}", disable=not progress, leave=False
+            )
 
         def _on_step(self) -> bool:
             self.bar.update(self.training_env.num_envs)
@@ -147,7 +154,9 @@ def _header(path: Path) -> dict[str, Any]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"malformed RL checkpoint config {cfg}: {exc}") from None
     if not isinstance(header, dict) or header.get("format") != RL_FORMAT:
-        raise ValueError(f"{cfg} is not a tldr-gym RL checkpoint (format {RL_FORMAT!r}); retrain with tldr-gym train-rl")
+        raise ValueError(
+            f"{cfg} is not a tldr-gym RL checkpoint (format {RL_FORMAT!r}); retrain with tldr-gym train-rl"
+        )
     return header
 
 

@@ -26,8 +26,10 @@ SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "maml", "coda",
 #: SAC training steps per env (quick: QUICK_RL_STEPS)
 RL_STEPS = 4000
 QUICK_RL_STEPS = 64
-QUICK_NOTE = ("--quick trains tiny models on tiny data: a smoke test of the pipeline. Its tables and "
-              "target checks are not results.")
+QUICK_NOTE = (
+    "--quick trains tiny models on tiny data: a smoke test of the pipeline. Its tables and "
+    "target checks are not results."
+)
 
 
 @dataclass
@@ -67,7 +69,7 @@ class SuiteConfig:
     extra: dict[str, Any] = field(default_factory=dict)
     """free-form notes saved with the config"""
 
-    def budgets(self) -> "SuiteConfig":
+    def budgets(self) -> SuiteConfig:
         for f in (self.shots_per_rank, *self.sweep):
             if not (isinstance(f, (int, float)) and f > 0):
                 raise ValueError(f"shots factor {f!r} is invalid; valid range is (0, inf) (K = f x r)")
@@ -97,8 +99,12 @@ def _sac_done(directory: Path, env_id: str, steps: int, seed: int) -> bool:
     except (OSError, ValueError):
         return False
     training = cfg.get("training", {}) if isinstance(cfg, dict) else {}
-    return (directory / "policy.safetensors").is_file() and cfg.get("env_id") == env_id and \
-        training.get("steps") == steps and training.get("seed") == seed
+    return (
+        (directory / "policy.safetensors").is_file()
+        and cfg.get("env_id") == env_id
+        and training.get("steps") == steps
+        and training.get("seed") == seed
+    )
 
 
 def check_targets(summary: list[dict[str, Any]], shots: int) -> list[str]:
@@ -114,18 +120,27 @@ def check_targets(summary: list[dict[str, Any]], shots: int) -> list[str]:
     t = s["tldr"]
     if "oracle" in s:
         bound = 1.5 * s["oracle"]["median_rmse_after_adaptation"] + 1e-3
-        line(t["median_rmse_after_adaptation"] <= bound,
-             f"tldr median rmse_after_adaptation {t['median_rmse_after_adaptation']:.2e} <= 1.5 x oracle + 1e-3 = {bound:.2e} (K = {shots})")
+        line(
+            t["median_rmse_after_adaptation"] <= bound,
+            f"tldr median rmse_after_adaptation {t['median_rmse_after_adaptation']:.2e} <= 1.5 x oracle + 1e-3 "
+            f"= {bound:.2e} (K = {shots})",
+        )
     if "nominal" in s:
-        line(5 * t["median_rmse"] <= s["nominal"]["median_rmse"],
-             f"tldr median rmse {t['median_rmse']:.2e} at least 5x below nominal {s['nominal']['median_rmse']:.2e}")
+        line(
+            5 * t["median_rmse"] <= s["nominal"]["median_rmse"],
+            f"tldr median rmse {t['median_rmse']:.2e} at least 5x below nominal {s['nominal']['median_rmse']:.2e}",
+        )
     for m in ("maml", "coda", "pd", "sac"):
         if m in s:
-            line(t["median_rmse"] < s[m]["median_rmse"],
-                 f"tldr median rmse {t['median_rmse']:.2e} below {m} {s[m]['median_rmse']:.2e}")
+            line(
+                t["median_rmse"] < s[m]["median_rmse"],
+                f"tldr median rmse {t['median_rmse']:.2e} below {m} {s[m]['median_rmse']:.2e}",
+            )
     if "regressor" in s:
-        line(t["median_rmse"] <= 2 * s["regressor"]["median_rmse"],
-             f"tldr median rmse {t['median_rmse']:.2e} within 2x of regressor {s['regressor']['median_rmse']:.2e}")
+        line(
+            t["median_rmse"] <= 2 * s["regressor"]["median_rmse"],
+            f"tldr median rmse {t['median_rmse']:.2e} within 2x of regressor {s['regressor']['median_rmse']:.2e}",
+        )
     return lines
 
 
@@ -192,11 +207,21 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         rank = env_spec(env_id).rank
         shots = default_shots(rank, cfg.shots_per_rank)
         sweep = sorted({default_shots(rank, f) for f in cfg.sweep}) if (split, scenario) == ("test", "none") else []
-        doc = evaluate(EvaluateConfig(
-            env_id=env_id, methods=methods, out=str(sub), shots=shots, sweep=sweep,
-            episodes=cfg.episodes if scenario == "none" else cfg.payload_episodes,
-            split=split, scenario=scenario, checkpoints=str(ck), bandwidth=cfg.bandwidth, n_jobs=cfg.n_jobs,
-        ))
+        doc = evaluate(
+            EvaluateConfig(
+                env_id=env_id,
+                methods=methods,
+                out=str(sub),
+                shots=shots,
+                sweep=sweep,
+                episodes=cfg.episodes if scenario == "none" else cfg.payload_episodes,
+                split=split,
+                scenario=scenario,
+                checkpoints=str(ck),
+                bandwidth=cfg.bandwidth,
+                n_jobs=cfg.n_jobs,
+            )
+        )
         docs[f"{env_name(env_id)}/{sub.name}"] = doc["summary"]
         if "shots_sweep" in doc:
             sweeps[f"{env_name(env_id)}/{sub.name}"] = doc["shots_sweep"]
@@ -206,11 +231,20 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
             checks.append(f"**{env_id}, {split}**\n\n" + "\n".join(f"    {ln}" for ln in target_lines))
         print("\n" + doc["table"] + ("\n\n" + "\n".join(target_lines) if target_lines else ""), flush=True)
     wall = time.perf_counter() - t0
-    text = ("> " + QUICK_NOTE + "\n\n" if cfg.quick else "") + "\n\n".join(tables) + "\n\n## Targets\n\n" + \
-        "\n\n".join(checks) + f"\n\nTraining {t_train:.0f} s, total {wall:.0f} s.\n"
+    text = (
+        ("> " + QUICK_NOTE + "\n\n" if cfg.quick else "")
+        + "\n\n".join(tables)
+        + "\n\n## Targets\n\n"
+        + "\n\n".join(checks)
+        + f"\n\nTraining {t_train:.0f} s, total {wall:.0f} s.\n"
+    )
     (out / "summary.md").write_text(text)
-    (out / "summary.json").write_text(json.dumps({"summaries": docs, "shots_sweeps": sweeps, "training": timings,
-                                                  "wall_time": wall, "quick": cfg.quick}, indent=1))
+    (out / "summary.json").write_text(
+        json.dumps(
+            {"summaries": docs, "shots_sweeps": sweeps, "training": timings, "wall_time": wall, "quick": cfg.quick},
+            indent=1,
+        )
+    )
     print(f"\nbenchmark: done in {wall:.0f} s (training {t_train:.0f} s); wrote {out}/summary.md")
     if cfg.quick:
         print(f"benchmark: {QUICK_NOTE}")

@@ -58,8 +58,9 @@ def trained_spec(directory: str | Path) -> dict[str, Any] | None:
         return None
 
 
-def train_for_env(spec: dict[str, Any], directory: str | Path, data_path: str | Path,
-                  progress: bool = False) -> dict[str, Any]:
+def train_for_env(
+    spec: dict[str, Any], directory: str | Path, data_path: str | Path, progress: bool = False
+) -> dict[str, Any]:
     """Collect (or reuse) the env's data, meta-train the learner of ``spec`` and save it in
     ``directory`` with the env, rows and spec in its metadata. Returns timings."""
     import torch
@@ -73,7 +74,6 @@ def train_for_env(spec: dict[str, Any], directory: str | Path, data_path: str | 
     tasks = load_training_data(data_path)
     learner = make_learner(spec["method"], tasks[0].x.shape[1], tasks[0].y.shape[1], spec["rank"], **spec["config"])
     learner.meta_train(tasks, progress=progress)
-    learner.save(Path(directory), metadata={"env_id": spec["env_id"], "rows": spec["data"]["rows"],
-                                            "training": spec})
+    learner.save(Path(directory), metadata={"env_id": spec["env_id"], "rows": spec["data"]["rows"], "training": spec})
     wall = time.perf_counter() - t0
     return {"env_id": spec["env_id"], "method": spec["method"], "wall_time": wall, "data_time": t_data}

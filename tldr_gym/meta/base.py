@@ -132,8 +132,9 @@ class MetaLearner(ABC):
         return self
 
     @abstractmethod
-    def _meta_train(self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor,
-                    progress: bool) -> None:
+    def _meta_train(
+        self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor, progress: bool
+    ) -> None:
         """Train on checked ``tasks``, padded as float64 ``X`` (T, N, d), ``Y`` (T, N, m) (not
         scaled) and mask ``M`` (T, N); ``input_mean``, ``input_std`` and ``output_scale`` are set."""
 

@@ -27,8 +27,19 @@ OLD_FORMATS = ("tldr-gym-meta/1",)
 TENSORS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 #: fields every header holds (a learner may add its own)
-HEADER_FIELDS = ("format", "method", "input_dim", "n_outputs", "rank", "config", "output_scale", "history",
-                 "metadata", "tensors", "tensors_sha256")
+HEADER_FIELDS = (
+    "format",
+    "method",
+    "input_dim",
+    "n_outputs",
+    "rank",
+    "config",
+    "output_scale",
+    "history",
+    "metadata",
+    "tensors",
+    "tensors_sha256",
+)
 
 
 def checkpoint_files(directory: str | Path) -> tuple[Path, Path, Path]:
@@ -72,15 +83,18 @@ def write_checkpoint(directory: str | Path, header: Mapping[str, Any], tensors: 
 
 
 # -- header validation ------------------------------------------------------------------------
-def header_count(header: Mapping[str, Any], key: str, where: Any, minimum: int = 1, allow_none: bool = False) -> int | None:
+def header_count(
+    header: Mapping[str, Any], key: str, where: Any, minimum: int = 1, allow_none: bool = False
+) -> int | None:
     """``header[key]`` as a JSON integer >= ``minimum`` (``"3"``, ``3.0`` and ``true`` refused)."""
     value = header.get(key)
     if value is None and allow_none and key in header:
         return None
     if not is_int(value) or value < minimum:
         extra = " or null" if allow_none else ""
-        raise ValueError(f"checkpoint {where}: field {key!r} = {value!r} is invalid; valid range is integers "
-                         f">= {minimum}{extra}")
+        raise ValueError(
+            f"checkpoint {where}: field {key!r} = {value!r} is invalid; valid range is integers >= {minimum}{extra}"
+        )
     return int(value)
 
 
@@ -100,16 +114,21 @@ def header_numbers(header: Mapping[str, Any], key: str, where: Any, minimum: flo
         ok = all(v >= minimum for v in value)
     if not ok:
         bound = "" if minimum is None else f" >= {minimum:g}"
-        raise ValueError(f"checkpoint {where}: field {key!r} = {value!r} is invalid; expected a list of finite numbers{bound}")
+        raise ValueError(
+            f"checkpoint {where}: field {key!r} = {value!r} is invalid; expected a list of finite numbers{bound}"
+        )
     return [float(v) for v in value]
 
 
 def _check_history(history: Any, where: Any) -> list[dict[str, float]]:
     ok = isinstance(history, list) and all(
         isinstance(h, dict) and all(isinstance(k, str) and is_number(v) and math.isfinite(v) for k, v in h.items())
-        for h in history)
+        for h in history
+    )
     if not ok:
-        raise ValueError(f"checkpoint {where}: field 'history' is invalid; expected a list of objects of finite numbers")
+        raise ValueError(
+            f"checkpoint {where}: field 'history' is invalid; expected a list of objects of finite numbers"
+        )
     return [dict(h) for h in history]
 
 
@@ -127,8 +146,10 @@ def validate_header(meta: Any, where: Any) -> dict[str, Any]:
         raise ValueError(f"checkpoint {where}: the header must be a JSON object, got {type(meta).__name__}")
     fmt = meta.get("format")
     if fmt in OLD_FORMATS:
-        raise ValueError(f"checkpoint {where} has the old format {fmt!r}, without a tensor checksum: retrain it "
-                         f"(this version reads {CHECKPOINT_FORMAT!r})")
+        raise ValueError(
+            f"checkpoint {where} has the old format {fmt!r}, without a tensor checksum: retrain it "
+            f"(this version reads {CHECKPOINT_FORMAT!r})"
+        )
     if fmt != CHECKPOINT_FORMAT:
         raise ValueError(f"checkpoint {where}: unknown checkpoint format {fmt!r}; expected {CHECKPOINT_FORMAT!r}")
     missing = [k for k in HEADER_FIELDS if k not in meta]
@@ -146,24 +167,33 @@ def validate_header(meta: Any, where: Any) -> dict[str, Any]:
     header_count(meta, "n_outputs", where)
     rank = header_count(meta, "rank", where, allow_none=spec.rank_field is None)
     if spec.rank_field is None and rank is not None:
-        raise ValueError(f"checkpoint {where}: field 'rank' = {rank!r} is invalid; method {method!r} has no rank (null)")
+        raise ValueError(
+            f"checkpoint {where}: field 'rank' = {rank!r} is invalid; method {method!r} has no rank (null)"
+        )
     header_positive(meta, "output_scale", where)
     _check_history(meta["history"], where)
     if not isinstance(meta["metadata"], dict):
         raise ValueError(f"checkpoint {where}: field 'metadata' = {meta['metadata']!r} is invalid; expected an object")
     try:
-        config = config_from_dict(spec.config_cls, {**meta["config"]} if isinstance(meta["config"], dict) else meta["config"])
+        config = config_from_dict(
+            spec.config_cls, {**meta["config"]} if isinstance(meta["config"], dict) else meta["config"]
+        )
     except (ValueError, TypeError) as exc:
         raise ValueError(f"checkpoint {where}: field 'config' is invalid: {exc}") from None
     if spec.rank_field is not None:
         configured = getattr(config, spec.rank_field)
         if is_int(configured) and configured != rank:
-            raise ValueError(f"checkpoint {where}: field 'rank' = {rank} disagrees with config {spec.rank_field} = "
-                             f"{configured}")
+            raise ValueError(
+                f"checkpoint {where}: field 'rank' = {rank} disagrees with config {spec.rank_field} = {configured}"
+            )
     table = meta["tensors"]
-    if not (isinstance(table, dict) and all(
-            isinstance(s, list) and all(is_int(n) and n >= 0 for n in s) for s in table.values())):
-        raise ValueError(f"checkpoint {where}: field 'tensors' is invalid; expected an object of shapes (lists of integers)")
+    if not (
+        isinstance(table, dict)
+        and all(isinstance(s, list) and all(is_int(n) and n >= 0 for n in s) for s in table.values())
+    ):
+        raise ValueError(
+            f"checkpoint {where}: field 'tensors' is invalid; expected an object of shapes (lists of integers)"
+        )
     sha = meta["tensors_sha256"]
     if not (isinstance(sha, str) and len(sha) == 64 and all(c in "0123456789abcdef" for c in sha)):
         raise ValueError(f"checkpoint {where}: field 'tensors_sha256' = {sha!r} is invalid; expected 64 hex digits")
@@ -192,20 +222,25 @@ def read_tensors(directory: str | Path, header: Mapping[str, Any]) -> dict[str, 
     directory, _, ten_path = checkpoint_files(directory)
     data = ten_path.read_bytes()
     if hashlib.sha256(data).hexdigest() != header["tensors_sha256"]:
-        raise ValueError(f"{ten_path} does not match the tensors_sha256 of its {CONFIG_FILE}: the tensor file is "
-                         "corrupted, truncated or was modified")
+        raise ValueError(
+            f"{ten_path} does not match the tensors_sha256 of its {CONFIG_FILE}: the tensor file is "
+            "corrupted, truncated or was modified"
+        )
     try:
         tensors = load_bytes(data)
     except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
         raise ValueError(f"malformed or truncated tensor file {ten_path}: {exc}") from None
     expected = header["tensors"]
     if set(expected) != set(tensors):
-        raise ValueError(f"checkpoint mismatch in {directory}: config lists tensors {sorted(expected)}, "
-                         f"file holds {sorted(tensors)}")
+        raise ValueError(
+            f"checkpoint mismatch in {directory}: config lists tensors {sorted(expected)}, file holds {sorted(tensors)}"
+        )
     for k, shape in expected.items():
         if list(tensors[k].shape) != list(shape):
-            raise ValueError(f"checkpoint mismatch in {directory}: tensor {k!r} has shape {list(tensors[k].shape)}, "
-                             f"config says {shape}")
+            raise ValueError(
+                f"checkpoint mismatch in {directory}: tensor {k!r} has shape {list(tensors[k].shape)}, "
+                f"config says {shape}"
+            )
         if not torch.all(torch.isfinite(tensors[k])):
             raise ValueError(f"checkpoint {directory}: tensor {k!r} holds NaN or inf")
     return tensors
@@ -218,5 +253,7 @@ def expect_shapes(tensors: Mapping[str, torch.Tensor], expected: Mapping[str, tu
         raise ValueError(f"checkpoint {where} lacks tensor(s) {missing}")
     for k, shape in expected.items():
         if tuple(tensors[k].shape) != tuple(shape):
-            raise ValueError(f"checkpoint {where}: tensor {k!r} has shape {tuple(tensors[k].shape)}, the config "
-                             f"implies {tuple(shape)}")
+            raise ValueError(
+                f"checkpoint {where}: tensor {k!r} has shape {tuple(tensors[k].shape)}, the config "
+                f"implies {tuple(shape)}"
+            )

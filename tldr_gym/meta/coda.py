@@ -108,14 +108,16 @@ class CoDA(MetaLearner):
         self.theta = torch.cat([v.reshape(-1) for k in sorted(params, key=_layer_key) for v in [params[k]]])
         r = self.config.context_dim
         bound = 1.0 / np.sqrt(r)
-        self.hyper = ((torch.rand(self.n_params, r, generator=gen, dtype=torch.float64) * 2 - 1) * 0.1 * bound).to(self._dtype)
+        self.hyper = ((torch.rand(self.n_params, r, generator=gen, dtype=torch.float64) * 2 - 1) * 0.1 * bound).to(
+            self._dtype
+        )
         self._gen = gen
 
     def _layers(self, flat: torch.Tensor):
         """Split flat parameters (T, P) into [(W (T, out, in), b (T, out))]."""
         out, i = [], 0
         T = flat.shape[0]
-        for (ws, bs) in self._shapes:
+        for ws, bs in self._shapes:
             nw, nb = ws[0] * ws[1], bs[0]
             out.append((flat[:, i : i + nw].reshape(T, *ws), flat[:, i + nw : i + nw + nb]))
             i += nw + nb
@@ -132,8 +134,9 @@ class CoDA(MetaLearner):
         return self.theta + xi @ self.hyper.T
 
     def _predict_norm(self, xi: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
-        return _batched_forward(self._layers(self._task_params(xi)), X, self.config.activation,
-                                self.input_mean, self.input_std)
+        return _batched_forward(
+            self._layers(self._task_params(xi)), X, self.config.activation, self.input_mean, self.input_std
+        )
 
     def _penalty(self, xi: torch.Tensor) -> torch.Tensor:
         cfg = self.config
@@ -143,8 +146,9 @@ class CoDA(MetaLearner):
         return pen
 
     # -- meta-training ----------------------------------------------------------------------------
-    def _meta_train(self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor,
-                    progress: bool) -> None:
+    def _meta_train(
+        self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor, progress: bool
+    ) -> None:
         cfg = self.config
         X, Y, M = X.to(self._dtype), (Y / self.output_scale).to(self._dtype), M.to(self._dtype)
         self._init(torch.Generator().manual_seed(cfg.seed))
@@ -176,8 +180,15 @@ class CoDA(MetaLearner):
 
     def _predictor(self, xi: torch.Tensor, support_loss=None) -> NetworkPredictor:
         params = self._params_dict(self._task_params(xi[None].detach())[0])
-        return NetworkPredictor(params, self.config.activation, self.input_mean.numpy(), self.input_std.numpy(),
-                                self.output_scale, self.input_dim, support_loss)
+        return NetworkPredictor(
+            params,
+            self.config.activation,
+            self.input_mean.numpy(),
+            self.input_std.numpy(),
+            self.output_scale,
+            self.input_dim,
+            support_loss,
+        )
 
     def prior(self) -> NetworkPredictor:
         """The network at the mean training context."""
@@ -235,19 +246,25 @@ def _paper(system: str, config: dict[str, Any]) -> dict[str, Any]:
 
 _BENCH_CHAIN = {"rank": 7, "config": {"hidden": (64, 64), "seed": 0, "steps": 1500}}
 
-register_learner(LearnerSpec(
-    name="coda", config_cls=CoDAConfig, learner_cls=CoDA, rank_field="context_dim",
-    description="context-informed dynamics adaptation: parameters theta + Theta xi, the context fitted at adaptation",
-    presets={
-        # the paper's systems, context dimension = the paper's rank; 15000 Adam steps where TLDR
-        # refines with L-BFGS: about TLDR's training time
-        "dipole": _paper("dipole", {"steps": 15000}),
-        "pendulum": _paper("pendulum", {"hidden": (16, 16)}),
-        "acrobot": _paper("acrobot", {"steps": 15000, "hidden": (32, 32)}),
-        "arm": _paper("arm", {"hidden": (32, 32)}),
-        # the control benchmark's envs (tldr-gym benchmark): the env's true rank
-        "tldr_gym/Pendulum-v0": {"rank": 3, "config": {"hidden": (32, 32), "seed": 0, "steps": 1000}},
-        "tldr_gym/TwoLinkArm-v0": _BENCH_CHAIN,
-        "tldr_gym/Acrobot-v0": _BENCH_CHAIN,
-    },
-))
+register_learner(
+    LearnerSpec(
+        name="coda",
+        config_cls=CoDAConfig,
+        learner_cls=CoDA,
+        rank_field="context_dim",
+        description="context-informed dynamics adaptation: parameters theta + Theta xi, "
+        "the context fitted at adaptation",
+        presets={
+            # the paper's systems, context dimension = the paper's rank; 15000 Adam steps where TLDR
+            # refines with L-BFGS: about TLDR's training time
+            "dipole": _paper("dipole", {"steps": 15000}),
+            "pendulum": _paper("pendulum", {"hidden": (16, 16)}),
+            "acrobot": _paper("acrobot", {"steps": 15000, "hidden": (32, 32)}),
+            "arm": _paper("arm", {"hidden": (32, 32)}),
+            # the control benchmark's envs (tldr-gym benchmark): the env's true rank
+            "tldr_gym/Pendulum-v0": {"rank": 3, "config": {"hidden": (32, 32), "seed": 0, "steps": 1000}},
+            "tldr_gym/TwoLinkArm-v0": _BENCH_CHAIN,
+            "tldr_gym/Acrobot-v0": _BENCH_CHAIN,
+        },
+    )
+)

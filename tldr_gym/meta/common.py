@@ -26,9 +26,7 @@ def check_xy(x: Any, y: Any, input_dim: int, n_outputs: int, what: str = "data")
     if y.ndim != 2 or y.shape[1] != n_outputs:
         raise ValueError(f"{what}: targets y must have shape (N, {n_outputs}), got {y.shape}")
     if y.shape[0] != x.shape[0]:
-        raise ValueError(
-            f"{what}: x and y must hold the same number of points, got x {x.shape} and y {y.shape}"
-        )
+        raise ValueError(f"{what}: x and y must hold the same number of points, got x {x.shape} and y {y.shape}")
     if not np.all(np.isfinite(y)):
         raise ValueError(f"{what}: targets y contain NaN or inf")
     return x, y

@@ -95,7 +95,7 @@ def grid_tasks(
         raise ValueError(f"n_points = {n_points!r} is invalid; valid range is integers >= 1")
     rng = np.random.default_rng(seed)
     if system_name == "dipole":
-        n = int(round(np.sqrt(n_points)))
+        n = round(float(np.sqrt(n_points)))
         if n * n != n_points:
             raise ValueError(f"the dipole grid needs a square n_points, got {n_points}")
         if split == "train":
@@ -110,7 +110,11 @@ def grid_tasks(
                 raise ValueError(f"the dipole has {len(params)} {split} tasks, asked for {n_tasks}")
             params = params[:n_tasks]
         return [TaskData(x, system.targets(p, x), system.weights(p), p) for p in params]
-    k = n_tasks if n_tasks is not None else (DEFAULT_TRAIN_TASKS if split == "train" else DEFAULT_TEST_TASKS)[system_name]
+    k = (
+        n_tasks
+        if n_tasks is not None
+        else (DEFAULT_TRAIN_TASKS if split == "train" else DEFAULT_TEST_TASKS)[system_name]
+    )
     if k < 1:
         raise ValueError(f"n_tasks = {k!r} is invalid; valid range is integers >= 1")
     box = states or StateBox()

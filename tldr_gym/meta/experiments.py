@@ -62,8 +62,9 @@ class FewShotConfig:
     """per-method config overrides on top of the presets"""
 
 
-def learner_config(system: str, method: str, overrides: dict[str, Any] | None = None,
-                   steps: int | None = None) -> dict[str, Any]:
+def learner_config(
+    system: str, method: str, overrides: dict[str, Any] | None = None, steps: int | None = None
+) -> dict[str, Any]:
     """The config fields ``method`` trains with on ``system``: its preset, then ``steps`` and ``overrides``."""
     _, cfg = learner_preset(check_method(method), check_system_name(system))
     if steps is not None:
@@ -72,14 +73,21 @@ def learner_config(system: str, method: str, overrides: dict[str, Any] | None = 
     return cfg
 
 
-def train_learner(system: str, method: str, seed: int = 0, progress: bool = False,
-                  overrides: dict[str, Any] | None = None, steps: int | None = None):
+def train_learner(
+    system: str,
+    method: str,
+    seed: int = 0,
+    progress: bool = False,
+    overrides: dict[str, Any] | None = None,
+    steps: int | None = None,
+):
     """A learner of ``method`` meta-trained on ``system``'s training tasks; returns it and the tasks."""
     sys_ = experiment_system(system)
     tasks = grid_tasks(system, "train", seed=seed)
     rank, _ = learner_preset(method, system)
-    learner = make_learner(method, sys_.input_dim, sys_.n_outputs, rank,
-                           **learner_config(system, method, overrides, steps))
+    learner = make_learner(
+        method, sys_.input_dim, sys_.n_outputs, rank, **learner_config(system, method, overrides, steps)
+    )
     learner.meta_train(tasks, progress=progress)
     return learner, tasks
 
@@ -114,13 +122,17 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
         raise ValueError(f"shots {bad} are invalid; valid range is integers in [1, {n_min}]")
     sys_ = experiment_system(system)
     for method in config.methods:  # every config is validated before any training starts
-        make_learner(method, sys_.input_dim, sys_.n_outputs, learner_preset(method, system)[0],
-                     **learner_config(system, method, config.overrides.get(method), config.steps))
+        make_learner(
+            method,
+            sys_.input_dim,
+            sys_.n_outputs,
+            learner_preset(method, system)[0],
+            **learner_config(system, method, config.overrides.get(method), config.steps),
+        )
     results, learners, timings, configs = [], {}, {}, {}
     for method in config.methods:
         t0 = time.perf_counter()
-        learner, _ = train_learner(system, method, config.seed, progress,
-                                   config.overrides.get(method), config.steps)
+        learner, _ = train_learner(system, method, config.seed, progress, config.overrides.get(method), config.steps)
         timings[method] = time.perf_counter() - t0
         learners[method] = learner
         configs[method] = config_to_dict(learner.config)
@@ -137,14 +149,20 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
                         pred = learner.adapt(task.x[idx], task.y[idx]).predict(task.x)
                     errs.append(relative_mse(pred, task.y))
                 per_task.append(float(np.median(errs)))
-            results.append({
-                "method": method, "shots": int(shots), "min": float(np.min(per_task)),
-                "median": float(np.median(per_task)), "max": float(np.max(per_task)),
-            })
+            results.append(
+                {
+                    "method": method,
+                    "shots": int(shots),
+                    "min": float(np.min(per_task)),
+                    "median": float(np.median(per_task)),
+                    "max": float(np.max(per_task)),
+                }
+            )
         if progress:
             print(f"{method}: trained in {timings[method]:.1f} s", flush=True)
-    prior = {m: float(np.median([relative_mse(learners[m].prior().predict(t.x), t.y) for t in test]))
-             for m in config.methods}
+    prior = {
+        m: float(np.median([relative_mse(learners[m].prior().predict(t.x), t.y) for t in test])) for m in config.methods
+    }
     payload = {
         "system": system,
         "results": results,
@@ -155,7 +173,7 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
         "fewshot_config": config_to_dict(config),
         "learner_configs": configs,
         "metric": "relative test MSE: MSE over the test grid / mean squared target; min, median, max "
-                  "over test tasks of each task's median over draws",
+        "over test tasks of each task's median over draws",
     }
     (out / "fewshot.json").write_text(json.dumps(payload, indent=2) + "\n")
     _write_csv(out / "fewshot.csv", results)
@@ -199,13 +217,20 @@ def fewshot_figure(payload: dict[str, Any]):
         ax.fill_between(s, [r["min"] for r in rows], [r["max"] for r in rows], color=color, alpha=0.2, lw=0)
     r = payload["rank"]
     ax.axvline(r, color="gray", ls=":", lw=1)
-    ax.set(xscale="log", yscale="log", xlabel="shots", ylabel="relative test MSE",
-           title=f"{payload['system']}: few-shot adaptation (r = {r})")
+    ax.set(
+        xscale="log",
+        yscale="log",
+        xlabel="shots",
+        ylabel="relative test MSE",
+        title=f"{payload['system']}: few-shot adaptation (r = {r})",
+    )
     ax.xaxis.set_major_locator(FixedLocator(shots))
     ax.xaxis.set_major_formatter(ScalarFormatter())
     ax.xaxis.set_minor_locator(NullLocator())
-    handles += [Patch(color="gray", alpha=0.3, label="min-max over test tasks"),
-                Line2D([], [], color="gray", ls=":", lw=1, label=f"r = {r}")]
+    handles += [
+        Patch(color="gray", alpha=0.3, label="min-max over test tasks"),
+        Line2D([], [], color="gray", ls=":", lw=1, label=f"r = {r}"),
+    ]
     ax.legend(handles=handles, fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
@@ -301,11 +326,13 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
 
     def callback(step, learner):
         ident = identify(learner, system, train, x_eval)
-        curve.append({"step": int(step), "feature_error": ident.feature_error,
-                      "parameter_error": ident.parameter_error})
+        curve.append(
+            {"step": int(step), "feature_error": ident.feature_error, "parameter_error": ident.parameter_error}
+        )
 
-    cfg = learner_config(system_name, "tldr", {**IDENTIFY_PRESETS.get(system_name, {}), **config.overrides},
-                         config.steps)
+    cfg = learner_config(
+        system_name, "tldr", {**IDENTIFY_PRESETS.get(system_name, {}), **config.overrides}, config.steps
+    )
     learner = make_learner("tldr", system.input_dim, system.n_outputs, learner_preset("tldr", system_name)[0], **cfg)
     t0 = time.perf_counter()
     learner.meta_train(train, progress=progress, callback=callback, callback_every=config.every)
@@ -317,11 +344,13 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
     for task in test:
         idx = draw_shots(rng, task.x.shape[0], config.shots)
         w_hat = identify_task(learner, ident.P, task.x[idx], task.y[idx])
-        test_rows.append({
-            "true": physical_parameters(system, task.true_weights),
-            "identified": physical_parameters(system, w_hat),
-            "relative_error": relative_error(w_hat, task.true_weights),
-        })
+        test_rows.append(
+            {
+                "true": physical_parameters(system, task.true_weights),
+                "identified": physical_parameters(system, w_hat),
+                "relative_error": relative_error(w_hat, task.true_weights),
+            }
+        )
     # diagnostics: the error of each estimated feature, and how strongly the training tasks
     # excite each direction of the weights (the feature error along a direction with a small
     # singular value of W* is the fit error amplified by about s_max / s)
@@ -353,7 +382,8 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
             "feature_error": "|V(x) P^-1 - V*(x)|_F / |V*(x)|_F over the training grid",
             "feature_error_test_inputs": "the same over the test tasks' inputs (extrapolation for the dipole)",
             "parameter_error": "|W P^T - W*|_F / |W*|_F over the training tasks",
-            "test_parameter_error_median": f"median over test tasks of |P w - w*| / |w*|, w adapted from {config.shots} shots",
+            "test_parameter_error_median": "median over test tasks of |P w - w*| / |w*|, "
+            f"w adapted from {config.shots} shots",
         },
     }
     (out / "identification.json").write_text(json.dumps(payload, indent=2) + "\n")
@@ -371,8 +401,12 @@ def plot_identification(payload: dict[str, Any], path: Path) -> None:
     adam = payload["learner_config"]["steps"]
     if payload["learner_config"].get("lbfgs_steps", 0):
         ax.axvline(adam, color="gray", ls=":", lw=1, label="Adam -> L-BFGS")
-    ax.set(yscale="log", xlabel="training step", ylabel="relative error",
-           title=f"{payload['system']}: identification (r = {payload['rank']})")
+    ax.set(
+        yscale="log",
+        xlabel="training step",
+        ylabel="relative error",
+        title=f"{payload['system']}: identification (r = {payload['rank']})",
+    )
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
@@ -397,8 +431,12 @@ def summary_lines(fewshot: dict[str, Any] | None = None, ident: dict[str, Any] |
     return lines
 
 
-def reproduce_paper(out: str | Path = "docs/results", systems: Sequence[str] = ("dipole", "acrobot"),
-                    seed: int = 0, progress: bool = False) -> dict[str, Any]:
+def reproduce_paper(
+    out: str | Path = "docs/results",
+    systems: Sequence[str] = ("dipole", "acrobot"),
+    seed: int = 0,
+    progress: bool = False,
+) -> dict[str, Any]:
     """Figures 1-3 for ``systems``: ``out/<system>/fewshot.*`` (and ``figure1.png`` for the
     dipole) and ``out/<system>/identification.*``, plus ``out/summary.json`` and ``summary.md``."""
     out = Path(out)

@@ -22,8 +22,16 @@ DIVERGENCE_FACTOR = 1e3
 class NetworkPredictor(Predictor):
     """One task as a plain network ``y = s * f(x; theta_task)``, evaluated in NumPy."""
 
-    def __init__(self, params: Mapping[str, torch.Tensor], activation: str, input_mean, input_std,
-                 output_scale: float, input_dim: int, support_loss: float | None = None):
+    def __init__(
+        self,
+        params: Mapping[str, torch.Tensor],
+        activation: str,
+        input_mean,
+        input_std,
+        output_scale: float,
+        input_dim: int,
+        support_loss: float | None = None,
+    ):
         self.net = NumpyMLP(params, activation, input_mean, input_std)
         self.output_scale = float(output_scale)
         self.input_dim = input_dim
@@ -81,8 +89,10 @@ class AdaptationGuard:
             self._fall_back(f"the support loss is {loss} at step {step} of {self.steps}")
             return False
         if loss > DIVERGENCE_FACTOR * self.prior_loss:
-            self._fall_back(f"the support loss diverged to {loss:.3g} at step {step} of {self.steps} "
-                            f"(the prior's: {self.prior_loss:.3g}; the step size is too large for this support set)")
+            self._fall_back(
+                f"the support loss diverged to {loss:.3g} at step {step} of {self.steps} "
+                f"(the prior's: {self.prior_loss:.3g}; the step size is too large for this support set)"
+            )
             return False
         return True
 

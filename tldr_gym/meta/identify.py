@@ -52,8 +52,9 @@ def relative_error(estimate: np.ndarray, truth: np.ndarray) -> float:
     return float(np.linalg.norm(np.asarray(estimate) - truth) / max(np.linalg.norm(truth), 1e-300))
 
 
-def identify(learner, system: TaskLinearSystem, tasks: Sequence[TaskData], x_eval: np.ndarray,
-             n_known: int | None = None) -> Identification:
+def identify(
+    learner, system: TaskLinearSystem, tasks: Sequence[TaskData], x_eval: np.ndarray, n_known: int | None = None
+) -> Identification:
     """Identify ``P`` from the first ``n_known`` (default all) training tasks' true weights.
 
     ``learner`` is a trained TLDR model whose ``train_weights`` row t belongs to ``tasks[t]``.

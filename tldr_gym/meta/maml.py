@@ -125,8 +125,9 @@ class MAML(MetaLearner):
         return adapted
 
     # -- meta-training ----------------------------------------------------------------------------
-    def _meta_train(self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor,
-                    progress: bool) -> None:
+    def _meta_train(
+        self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor, progress: bool
+    ) -> None:
         cfg = self.config
         X, Y = X.to(self._dtype), (Y / self.output_scale).to(self._dtype)
         self._gen = torch.Generator().manual_seed(self.config.seed)
@@ -163,8 +164,15 @@ class MAML(MetaLearner):
 
     # -- adaptation -------------------------------------------------------------------------------
     def _predictor(self, params, support_loss=None) -> NetworkPredictor:
-        return NetworkPredictor(params, self.config.activation, self.input_mean.numpy(), self.input_std.numpy(),
-                                self.output_scale, self.input_dim, support_loss)
+        return NetworkPredictor(
+            params,
+            self.config.activation,
+            self.input_mean.numpy(),
+            self.input_std.numpy(),
+            self.output_scale,
+            self.input_dim,
+            support_loss,
+        )
 
     def prior(self) -> NetworkPredictor:
         """The meta-initialisation."""
@@ -233,14 +241,27 @@ _PAPER = {
     "tldr_gym/Acrobot-v0": {"hidden": (64, 64), "seed": 0, "steps": 300},
 }
 
-register_learner(LearnerSpec(
-    name="maml", config_cls=MAMLConfig, learner_cls=MAML, rank_field=None,
-    description="model-agnostic meta-learning (second order), SGD steps at adaptation",
-    presets={k: {"rank": None, "config": dict(v)} for k, v in _PAPER.items()},
-))
-register_learner(LearnerSpec(
-    name="anil", config_cls=MAMLConfig, learner_cls=ANIL, rank_field=None, config_defaults={"head_only": True},
-    description="almost no inner loop: MAML adapting the last layer only",
-    presets={k: {"rank": None, "config": {**v, **({"head_only": True} if k.startswith("tldr_gym/") else {})}}
-             for k, v in _PAPER.items()},
-))
+register_learner(
+    LearnerSpec(
+        name="maml",
+        config_cls=MAMLConfig,
+        learner_cls=MAML,
+        rank_field=None,
+        description="model-agnostic meta-learning (second order), SGD steps at adaptation",
+        presets={k: {"rank": None, "config": dict(v)} for k, v in _PAPER.items()},
+    )
+)
+register_learner(
+    LearnerSpec(
+        name="anil",
+        config_cls=MAMLConfig,
+        learner_cls=ANIL,
+        rank_field=None,
+        config_defaults={"head_only": True},
+        description="almost no inner loop: MAML adapting the last layer only",
+        presets={
+            k: {"rank": None, "config": {**v, **({"head_only": True} if k.startswith("tldr_gym/") else {})}}
+            for k, v in _PAPER.items()
+        },
+    )
+)

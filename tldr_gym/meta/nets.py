@@ -41,7 +41,9 @@ def torch_dtype(name: str) -> torch.dtype:
     return DTYPES[name]
 
 
-def init_mlp(sizes: Sequence[int], generator: torch.Generator, dtype: torch.dtype = torch.float64) -> dict[str, torch.Tensor]:
+def init_mlp(
+    sizes: Sequence[int], generator: torch.Generator, dtype: torch.dtype = torch.float64
+) -> dict[str, torch.Tensor]:
     """Glorot-uniform weights and zero biases, every draw from ``generator``."""
     params: dict[str, torch.Tensor] = {}
     for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -95,10 +97,17 @@ def mlp_hidden(params: Mapping[str, torch.Tensor], h: torch.Tensor, activation: 
 class NumpyMLP:
     """A frozen NumPy copy of an MLP: the same maths as :func:`mlp_forward`, no torch."""
 
-    def __init__(self, params: Mapping[str, torch.Tensor | np.ndarray], activation: str,
-                 input_mean: np.ndarray, input_std: np.ndarray):
+    def __init__(
+        self,
+        params: Mapping[str, torch.Tensor | np.ndarray],
+        activation: str,
+        input_mean: np.ndarray,
+        input_std: np.ndarray,
+    ):
         k = n_layers(params)
-        as_np = lambda t: t.detach().cpu().numpy().astype(np.float64) if isinstance(t, torch.Tensor) else np.asarray(t, np.float64)
+        as_np = lambda t: (
+            t.detach().cpu().numpy().astype(np.float64) if isinstance(t, torch.Tensor) else np.asarray(t, np.float64)
+        )
         self.weights = [np.ascontiguousarray(as_np(params[f"layer{i}.weight"]).T) for i in range(k)]
         self.biases = [as_np(params[f"layer{i}.bias"]).copy() for i in range(k)]
         self.activation = check_activation(activation)
@@ -134,4 +143,3 @@ def input_statistics(x: np.ndarray, min_std: float = 1e-3) -> tuple[np.ndarray, 
     std = x.std(axis=0)
     scale = max(float(np.max(std)), 1.0)
     return mean, np.maximum(std, min_std * scale)
-

@@ -34,8 +34,15 @@ class LinearPredictor(Predictor):
         ``d``: inputs are then checked for shape and finiteness; None passes them through as given.
     """
 
-    def __init__(self, features: FeatureMap, weights: np.ndarray, bias: Callable[[np.ndarray], np.ndarray] | None = None,
-                 covariance: np.ndarray | None = None, noise_var: float | None = None, input_dim: int | None = None):
+    def __init__(
+        self,
+        features: FeatureMap,
+        weights: np.ndarray,
+        bias: Callable[[np.ndarray], np.ndarray] | None = None,
+        covariance: np.ndarray | None = None,
+        noise_var: float | None = None,
+        input_dim: int | None = None,
+    ):
         self._features = features
         self.bias = bias
         self.weights = weights

@@ -73,15 +73,21 @@ def register_learner(spec: LearnerSpec) -> LearnerSpec:
     if not (isinstance(spec.learner_cls, type) and issubclass(spec.learner_cls, MetaLearner)):
         raise ValueError(f"learner {spec.name!r}: learner_cls must subclass MetaLearner, got {spec.learner_cls!r}")
     if getattr(spec.learner_cls, "name", None) != spec.name:
-        raise ValueError(f"learner {spec.name!r}: {spec.learner_cls.__name__}.name is "
-                         f"{getattr(spec.learner_cls, 'name', None)!r}, not {spec.name!r}")
+        raise ValueError(
+            f"learner {spec.name!r}: {spec.learner_cls.__name__}.name is "
+            f"{getattr(spec.learner_cls, 'name', None)!r}, not {spec.name!r}"
+        )
     fields = [f.name for f in dataclasses.fields(spec.config_cls)]
     if spec.rank_field is not None and spec.rank_field not in fields:
-        raise ValueError(f"learner {spec.name!r}: rank_field {spec.rank_field!r} is not a field of "
-                         f"{spec.config_cls.__name__}; valid fields are {fields}")
+        raise ValueError(
+            f"learner {spec.name!r}: rank_field {spec.rank_field!r} is not a field of "
+            f"{spec.config_cls.__name__}; valid fields are {fields}"
+        )
     bad = sorted(set(spec.config_defaults) - set(fields))
     if bad:
-        raise ValueError(f"learner {spec.name!r}: config_defaults names unknown field(s) {bad}; valid fields are {fields}")
+        raise ValueError(
+            f"learner {spec.name!r}: config_defaults names unknown field(s) {bad}; valid fields are {fields}"
+        )
     for target, preset in spec.presets.items():
         where = f"learner {spec.name!r} preset {target!r}"
         if not (isinstance(preset, Mapping) and set(preset) == {"rank", "config"}):
@@ -95,8 +101,11 @@ def register_learner(spec: LearnerSpec) -> LearnerSpec:
             config_from_dict(spec.config_cls, _config_values(spec, rank, preset["config"]))
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where} is invalid: {exc}") from None
-    frozen = dataclasses.replace(spec, config_defaults=dict(spec.config_defaults),
-                                 presets={k: copy.deepcopy(dict(v)) for k, v in spec.presets.items()})
+    frozen = dataclasses.replace(
+        spec,
+        config_defaults=dict(spec.config_defaults),
+        presets={k: copy.deepcopy(dict(v)) for k, v in spec.presets.items()},
+    )
     _REGISTRY[spec.name] = frozen
     return frozen
 
@@ -162,8 +171,9 @@ def checkpoint_info(path: str | Path) -> dict[str, Any]:
     return read_header(path)
 
 
-def load(path: str | Path, method: str | None = None, env_id: str | None = None,
-         system: str | None = None) -> MetaLearner:
+def load(
+    path: str | Path, method: str | None = None, env_id: str | None = None, system: str | None = None
+) -> MetaLearner:
     """Load a checkpoint directory written by any registered learner's ``save``.
 
     ``method``, ``env_id`` and ``system``, when given, must match what the checkpoint holds
@@ -183,8 +193,10 @@ def load(path: str | Path, method: str | None = None, env_id: str | None = None,
             continue
         held = header["metadata"].get(key)
         if held is None:
-            raise ValueError(f"checkpoint {where} records no {key} in its metadata, asked for {asked!r}: "
-                             "retrain it with the metadata, or load it without the check")
+            raise ValueError(
+                f"checkpoint {where} records no {key} in its metadata, asked for {asked!r}: "
+                "retrain it with the metadata, or load it without the check"
+            )
         if held != asked:
             raise ValueError(f"checkpoint {where} was trained for {key} {held!r}, asked for {asked!r}")
     return get_learner(header["method"]).learner_cls.load(path)

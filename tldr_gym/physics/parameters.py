@@ -130,7 +130,7 @@ class PhysicalParams:
         return np.array([getattr(self, n) for n in self.names()], dtype=np.float64)
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any], base: "PhysicalParams | None" = None):
+    def from_mapping(cls, values: Mapping[str, Any], base: PhysicalParams | None = None):
         """Build from a mapping of field name -> real number; fields missing from it come from
         ``base``."""
         if not isinstance(values, Mapping):
@@ -141,8 +141,7 @@ class PhysicalParams:
         unknown = sorted(set(values) - set(cls.names()), key=repr)
         if unknown:
             raise ValueError(
-                f"unknown parameter name(s) {unknown} for {cls.__name__}; valid names are "
-                f"{list(cls.names())}"
+                f"unknown parameter name(s) {unknown} for {cls.__name__}; valid names are {list(cls.names())}"
             )
         if base is None:
             missing = sorted(set(cls.names()) - set(values))
@@ -180,7 +179,5 @@ class ParamDistribution(Generic[P]):
             "|---|---|---|---|---|",
         ]
         for name, r in self.ranges.items():
-            rows.append(
-                f"| `{name}` | {r.unit} | {r.description} | {r.describe('train')} | {r.describe('ood')} |"
-            )
+            rows.append(f"| `{name}` | {r.unit} | {r.description} | {r.describe('train')} | {r.describe('ood')} |")
         return "\n".join(rows)

@@ -41,9 +41,7 @@ class TaskLinearSystem(Generic[P]):
     def _check_inputs(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         if x.ndim == 0 or x.shape[-1] != self.input_dim:
-            raise ValueError(
-                f"{self.name} inputs must have shape (..., {self.input_dim}), got {x.shape}"
-            )
+            raise ValueError(f"{self.name} inputs must have shape (..., {self.input_dim}), got {x.shape}")
         return x
 
 

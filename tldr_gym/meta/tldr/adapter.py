@@ -26,7 +26,9 @@ def prior_moments(train_weights: np.ndarray, rank: int, prior_scale: float) -> t
     return mu, prior_scale * cov
 
 
-def posterior(mu: np.ndarray, cov: np.ndarray, V: np.ndarray, t: np.ndarray, noise_var: float) -> tuple[np.ndarray, np.ndarray]:
+def posterior(
+    mu: np.ndarray, cov: np.ndarray, V: np.ndarray, t: np.ndarray, noise_var: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Posterior mean (r,) and covariance (r, r) of ``w`` given ``t = V w + noise``.
 
     ``V`` (n, r) and ``t`` (n,) stack every support equation; ``noise_var`` is the noise variance.

@@ -38,8 +38,10 @@ class TLDR(TaskLinearLearner):
         super().__init__(input_dim, n_outputs, config if config is not None else TLDRConfig())
         layer_sizes(self.input_dim, self.config.hidden, self.n_outputs)
         if self.config.acceleration_inputs >= self.input_dim:
-            raise ValueError(f"acceleration_inputs = {self.config.acceleration_inputs} is invalid for {self.input_dim} "
-                             f"inputs; valid range is [0, {self.input_dim - 1}]")
+            raise ValueError(
+                f"acceleration_inputs = {self.config.acceleration_inputs} is invalid for {self.input_dim} "
+                f"inputs; valid range is [0, {self.input_dim - 1}]"
+            )
         self.net = FeatureNetwork(self.input_dim, self.n_outputs, self.config, self._dtype)
         self.net.set_normalisation(self.input_mean, self.input_std, self.output_scale)
         self.net.reset(self.net.rank)
@@ -91,8 +93,17 @@ class TLDR(TaskLinearLearner):
         return self.net.torch_columns(x)[..., : self.rank]
 
     # -- meta-training ---------------------------------------------------------------------------
-    def _meta_train(self, tasks: list[TaskData], X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor, progress: bool,
-                    *, callback: Callable[[int, TLDR], None] | None = None, callback_every: int = 100) -> None:
+    def _meta_train(
+        self,
+        tasks: list[TaskData],
+        X: torch.Tensor,
+        Y: torch.Tensor,
+        M: torch.Tensor,
+        progress: bool,
+        *,
+        callback: Callable[[int, TLDR], None] | None = None,
+        callback_every: int = 100,
+    ) -> None:
         """Algorithm 1 (or DAIML), then the optional L-BFGS refinement. ``callback(step, self)``
         runs every ``callback_every`` steps and at the end (the identification curves use it);
         it does not change the trained model."""
@@ -142,8 +153,9 @@ class TLDR(TaskLinearLearner):
     # -- adaptation ------------------------------------------------------------------------------
     def _predictor(self, w: np.ndarray, cov: np.ndarray) -> LinearPredictor:
         bias = self._bias_np if self.config.affine else None
-        return LinearPredictor(self._features_np, w, bias=bias, covariance=cov, noise_var=self.noise_var,
-                               input_dim=self.input_dim)
+        return LinearPredictor(
+            self._features_np, w, bias=bias, covariance=cov, noise_var=self.noise_var, input_dim=self.input_dim
+        )
 
     def prior(self) -> LinearPredictor:
         """The Gaussian fitted to the training weights."""
@@ -159,7 +171,9 @@ class TLDR(TaskLinearLearner):
         if x.shape[0] * self.n_outputs < r:
             warnings.warn(
                 f"support set gives {x.shape[0] * self.n_outputs} equations for r = {r} weights: "
-                "the solution is regularised by the prior", RuntimeWarning, stacklevel=3,
+                "the solution is regularised by the prior",
+                RuntimeWarning,
+                stacklevel=3,
             )
         mu, cov = prior_moments(self.train_weights, r, self.config.prior_scale)
         cols = self.net.numpy_columns(x)
@@ -172,8 +186,10 @@ class TLDR(TaskLinearLearner):
             ok = bool(np.all(np.isfinite(w)) and np.all(np.isfinite(post_cov)))
             loss = float(np.mean((V @ w - t) ** 2)) / self.output_scale**2 if ok else math.inf
         if not ok:
-            raise ValueError(f"support targets up to {float(np.max(np.abs(y))):.3g} are out of range for this "
-                             f"model (output scale {self.output_scale:.3g}): the posterior is not finite")
+            raise ValueError(
+                f"support targets up to {float(np.max(np.abs(y))):.3g} are out of range for this "
+                f"model (output scale {self.output_scale:.3g}): the posterior is not finite"
+            )
         pred = self._predictor(w, post_cov)
         pred.support_loss = loss
         return pred
@@ -193,7 +209,9 @@ class TLDR(TaskLinearLearner):
         header_numbers(header, "singular_values", where, minimum=0.0)
         max_rank = header["config"].get("max_rank", TLDRConfig.max_rank)
         if header["config"].get("rank") == "auto" and header["rank"] > max_rank:
-            raise ValueError(f"checkpoint {where}: field 'rank' = {header['rank']} exceeds config max_rank = {max_rank}")
+            raise ValueError(
+                f"checkpoint {where}: field 'rank' = {header['rank']} exceeds config max_rank = {max_rank}"
+            )
 
     def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:
         rank = int(header["rank"])
@@ -229,30 +247,50 @@ def _paper(system: str, config: dict[str, Any]) -> dict[str, Any]:
 #: On the two-link chains (true rank r = 7) TLDR learns 2r = 14 features: more features than r
 #: absorb what the learned ones miss of the true span (measured on the arm's ood split at K = 14:
 #: 7 features 1.1e-2 rad after adaptation, 14 features 7.5e-3, the true regressor 6.6e-3).
-_CHAIN = {"rank": 14, "config": {"hidden": (64, 64), "seed": 0, "steps": 3000, "lbfgs_steps": 300,
-                                 "refine": "projected", "lbfgs_normalize": True}}
-
-register_learner(LearnerSpec(
-    name="tldr",
-    config_cls=TLDRConfig,
-    learner_cls=TLDR,
-    rank_field="rank",
-    description="task-linear deep representation y = V(x) w, Bayesian linear regression at adaptation",
-    presets={
-        # the paper's systems at their paper ranks. Projected L-BFGS in float64 fits the dipole's and
-        # the acrobot's training tasks to a relative MSE of about 1e-6, which the identification needs
-        # (the acrobot's training weights span a weakly excited direction, see docs/results); 2 x 8
-        # cannot fit the acrobot's products such as cos q2 q1'', hence 2 x 32
-        "dipole": _paper("dipole", {"lbfgs_steps": 3000, "refine": "projected", "dtype": "float64"}),
-        "pendulum": _paper("pendulum", {"lbfgs_steps": 1000, "hidden": (16, 16)}),
-        "acrobot": _paper("acrobot", {"lbfgs_steps": 6000, "refine": "projected", "dtype": "float64",
-                                      "hidden": (32, 32)}),
-        "arm": _paper("arm", {"lbfgs_steps": 1000, "hidden": (32, 32)}),
-        # the control benchmark's envs (tldr-gym benchmark)
-        "tldr_gym/Pendulum-v0": {"rank": 3, "config": {"hidden": (32, 32), "seed": 0, "steps": 1500,
-                                                       "lbfgs_steps": 300, "refine": "projected",
-                                                       "lbfgs_normalize": True}},
-        "tldr_gym/TwoLinkArm-v0": _CHAIN,
-        "tldr_gym/Acrobot-v0": _CHAIN,
+_CHAIN = {
+    "rank": 14,
+    "config": {
+        "hidden": (64, 64),
+        "seed": 0,
+        "steps": 3000,
+        "lbfgs_steps": 300,
+        "refine": "projected",
+        "lbfgs_normalize": True,
     },
-))
+}
+
+register_learner(
+    LearnerSpec(
+        name="tldr",
+        config_cls=TLDRConfig,
+        learner_cls=TLDR,
+        rank_field="rank",
+        description="task-linear deep representation y = V(x) w, Bayesian linear regression at adaptation",
+        presets={
+            # the paper's systems at their paper ranks. Projected L-BFGS in float64 fits the dipole's and
+            # the acrobot's training tasks to a relative MSE of about 1e-6, which the identification needs
+            # (the acrobot's training weights span a weakly excited direction, see docs/results); 2 x 8
+            # cannot fit the acrobot's products such as cos q2 q1'', hence 2 x 32
+            "dipole": _paper("dipole", {"lbfgs_steps": 3000, "refine": "projected", "dtype": "float64"}),
+            "pendulum": _paper("pendulum", {"lbfgs_steps": 1000, "hidden": (16, 16)}),
+            "acrobot": _paper(
+                "acrobot", {"lbfgs_steps": 6000, "refine": "projected", "dtype": "float64", "hidden": (32, 32)}
+            ),
+            "arm": _paper("arm", {"lbfgs_steps": 1000, "hidden": (32, 32)}),
+            # the control benchmark's envs (tldr-gym benchmark)
+            "tldr_gym/Pendulum-v0": {
+                "rank": 3,
+                "config": {
+                    "hidden": (32, 32),
+                    "seed": 0,
+                    "steps": 1500,
+                    "lbfgs_steps": 300,
+                    "refine": "projected",
+                    "lbfgs_normalize": True,
+                },
+            },
+            "tldr_gym/TwoLinkArm-v0": _CHAIN,
+            "tldr_gym/Acrobot-v0": _CHAIN,
+        },
+    )
+)

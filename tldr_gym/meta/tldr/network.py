@@ -121,7 +121,9 @@ class FeatureNetwork:
         return (A[:, : self.rank] ** 2).sum()
 
     # -- rank truncation ---------------------------------------------------------------------------
-    def truncate_rank(self, W: torch.Tensor, X: torch.Tensor, M: torch.Tensor, rank_tol: float) -> tuple[torch.Tensor, np.ndarray]:
+    def truncate_rank(
+        self, W: torch.Tensor, X: torch.Tensor, M: torch.Tensor, rank_tol: float
+    ) -> tuple[torch.Tensor, np.ndarray]:
         """Keep the singular directions of W above ``rank_tol``: fold them into the last layer.
 
         The singular values are those of ``W L`` with ``L L^T`` the Gram matrix of the learned

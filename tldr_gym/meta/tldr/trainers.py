@@ -33,8 +33,15 @@ class Trainer:
     ``history`` (relative MSE: the MSE over ``output_scale**2``).
     """
 
-    def __init__(self, net: FeatureNetwork, config: TLDRConfig, X: torch.Tensor, Y: torch.Tensor, M: torch.Tensor,
-                 history: list[dict[str, float]]):
+    def __init__(
+        self,
+        net: FeatureNetwork,
+        config: TLDRConfig,
+        X: torch.Tensor,
+        Y: torch.Tensor,
+        M: torch.Tensor,
+        history: list[dict[str, float]],
+    ):
         self.net, self.config = net, config
         self.X, self.Y, self.M = X, Y, M
         self.history = history
@@ -60,7 +67,9 @@ class Trainer:
                 ms = ((self.Ynt**2) * M[None]).sum((1, 2)) / M.sum()
                 self.row_weights = (ms.mean() / ms.clamp_min(1e-12 * ms.mean()))[:, None, None]
 
-    def task_weights(self, V: torch.Tensor, bias: torch.Tensor | None, Y: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+    def task_weights(
+        self, V: torch.Tensor, bias: torch.Tensor | None, Y: torch.Tensor, M: torch.Tensor
+    ) -> torch.Tensor:
         """Per-task ridge least squares on features V (T, N, m, r): the DAIML inner solve."""
         T, N, m, r = V.shape
         Phi = (V * M[..., None, None]).reshape(T, N * m, r)
@@ -71,7 +80,9 @@ class Trainer:
         G = G + (lam[:, None, None] + 1e-12) * torch.eye(r, dtype=G.dtype)
         return torch.linalg.solve(G, Phi.transpose(1, 2) @ t)[..., 0]
 
-    def loss(self, W: torch.Tensor, wd: float, project: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def loss(
+        self, W: torch.Tensor, wd: float, project: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The training objective, the plain MSE (units of y squared) and the task weights used
         (W itself, or the least-squares weights with ``project`` or the DAIML variant)."""
         net, cfg = self.net, self.config
@@ -83,7 +94,9 @@ class Trainer:
         bias = cols[:, r] if cfg.affine else None  # (m, T, N)
         if project or cfg.inner == "least_squares":
             # scale-free: the same w_t as for V itself
-            W = self.task_weights(V.permute(2, 3, 0, 1), None if bias is None else bias.permute(1, 2, 0), self.Yn, self.M)
+            W = self.task_weights(
+                V.permute(2, 3, 0, 1), None if bias is None else bias.permute(1, 2, 0), self.Yn, self.M
+            )
         pred = (V * W.T[None, :, :, None]).sum(1)  # (m, T, N)
         if bias is not None:
             pred = pred + bias
@@ -108,8 +121,16 @@ class Trainer:
         self.history.append({"step": step, "relative_mse": mse})
         return mse
 
-    def adam(self, W: torch.Tensor, steps: int, wd: float, progress: bool, report: Report | None,
-             callback_every: int, offset: int) -> torch.Tensor:
+    def adam(
+        self,
+        W: torch.Tensor,
+        steps: int,
+        wd: float,
+        progress: bool,
+        report: Report | None,
+        callback_every: int,
+        offset: int,
+    ) -> torch.Tensor:
         """``steps`` Adam steps with an exponentially decaying learning rate; returns W."""
         cfg, params = self.config, self.net.params
         W = W.clone().requires_grad_(cfg.inner == "adam")
@@ -150,9 +171,13 @@ class Trainer:
         for p in params.values():
             p.requires_grad_(True)
         opt = torch.optim.LBFGS(
-            list(params.values()) + ([W] if W.requires_grad else []), lr=1.0,
-            max_iter=LBFGS_CHUNK, history_size=cfg.lbfgs_history, line_search_fn="strong_wolfe",
-            tolerance_grad=1e-12, tolerance_change=1e-16,
+            list(params.values()) + ([W] if W.requires_grad else []),
+            lr=1.0,
+            max_iter=LBFGS_CHUNK,
+            history_size=cfg.lbfgs_history,
+            line_search_fn="strong_wolfe",
+            tolerance_grad=1e-12,
+            tolerance_change=1e-16,
         )
         scale = 1.0
         if cfg.lbfgs_normalize:
