@@ -162,3 +162,22 @@ def test_out_under_a_file_is_a_clear_error(tmp_path, capsys):
 def test_rollout_checks_its_numbers(argv, message, capsys):
     assert main(["rollout", "--env", ENV, *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["identify", "--system", "dipole", "--shots", "0"], "--shots = 0 is invalid"),
+        (["fewshot", "--system", "dipole", "--shots", "0"], "shots [0] are invalid"),
+        (["fewshot", "--system", "dipole", "--draws", "0"], "--draws = 0 is invalid"),
+        (["train", "--system", "dipole", "--method", "tldr", "--seed", "-1"], "--seed = -1 is invalid"),
+        (["train", "--system", "dipole", "--method", "tldr", "--set", "hidden=16"], "hidden"),
+        (["train", "--env", ENV, "--system", "dipole", "--method", "tldr"], "exactly one of --env"),
+        (["train", "--env", ENV, "--method", "tldr", "--set", "steps=3"], "--set applies to --system"),
+    ],
+)
+def test_meta_commands_refuse_before_leaving_anything_behind(tmp_path, argv, message, capsys):
+    out = tmp_path / "never"
+    assert main([*argv, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()

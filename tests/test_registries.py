@@ -115,6 +115,19 @@ def test_toys_train_and_evaluate_like_the_built_in_methods(toys, tmp_path, capsy
     assert set(rows) == {"oracle", "toy-mean", "toy-zero"}
     assert rows["toy-mean"]["adapted"] and rows["toy-zero"]["effort"] == 0.0
     assert rows["oracle"]["rmse"] < rows["toy-mean"]["rmse"]
+    # worker processes know the toys too (they travel with the jobs)
+    again = evaluate(
+        EvaluateConfig(
+            ENV,
+            ["toy-mean", "toy-zero"],
+            str(tmp_path / "ev2"),
+            episodes=2,
+            checkpoints=str(ck),
+            n_jobs=2,
+            progress=False,
+        )
+    )
+    assert {r["method"] for r in again["results"]} == {"toy-mean", "toy-zero"}
 
 
 def test_unregistered_toys_are_gone(capsys):

@@ -92,10 +92,20 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def _setup(args) -> None:
+    """Checks every command shares (before any work), then torch's thread count."""
     import torch
+
+    from tldr_gym.evaluation.harness import check_output_dir
 
     if args.threads < 1:
         raise ValueError(f"--threads = {args.threads} is invalid; valid range is integers >= 1")
+    if args.seed < 0:
+        raise ValueError(f"--seed = {args.seed} is invalid; valid range is integers >= 0")
+    for name in ("steps", "shots", "every", "draws"):
+        value = getattr(args, name, None)
+        if isinstance(value, int) and value < 1:
+            raise ValueError(f"--{name} = {value} is invalid; valid range is integers >= 1")
+    check_output_dir(args.out)
     torch.set_num_threads(args.threads)
 
 

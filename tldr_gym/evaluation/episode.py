@@ -76,13 +76,17 @@ def _env(env_id: str, split: str) -> Any:
     return gym.make(env_id, split=split)
 
 
-def run_job(job: EpisodeJob) -> dict[str, Any]:
-    """Run one episode; the result row of ``tracking.json`` (plus diagnostics)."""
+def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
+    """Run one episode; the result row of ``tracking.json`` (plus diagnostics). ``plugins``
+    (:class:`~tldr_gym.evaluation.methods.Plugins`) registers a user's own methods and learners in
+    a worker process first."""
     import torch
 
     from tldr_gym.evaluation.methods import episode_metrics, make_policy
     from tldr_gym.evaluation.rollout import rollout
 
+    if plugins is not None:
+        plugins.install()
     torch.set_num_threads(1)
     env = _env(job.env_id, job.split)
     policy = make_policy(

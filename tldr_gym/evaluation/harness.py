@@ -24,6 +24,7 @@ from tldr_gym.evaluation.methods import (
     check_checkpoint,
     check_methods,
     checkpoint_digest,
+    plugins,
 )
 
 BACKENDS = ("joblib", "dask", "serial")
@@ -226,14 +227,17 @@ def _run_parallel(jobs: Sequence[EpisodeJob], cfg: EvaluateConfig) -> Iterator[d
         from joblib import Parallel, delayed
 
         try:
-            yield from Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(delayed(run_job)(j) for j in jobs)
+            extra = plugins()  # a user's own methods and learners, for the worker processes
+            yield from Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(
+                delayed(run_job)(j, extra) for j in jobs
+            )
         finally:
             shutdown_workers()
     else:
         from distributed import Client, as_completed
 
         with Client(cfg.scheduler) as client:
-            futures = client.map(run_job, list(jobs), pure=False)
+            futures = client.map(run_job, list(jobs), plugins=plugins(), pure=False)
             for fut in as_completed(futures):
                 yield fut.result()
 
@@ -277,7 +281,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         (r for r in results if r["shots"] == shots), key=lambda r: (cfg.methods.index(r["method"]), r["episode"])
     )
     summary = report.summarise(main, cfg.methods)
-    doc = {
+    doc: dict[str, Any] = {
         "env": cfg.env_id,
         "split": cfg.split,
         "scenario": cfg.scenario,

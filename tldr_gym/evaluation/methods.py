@@ -353,6 +353,37 @@ register_method(
 )
 
 
+@dataclass(frozen=True)
+class Plugins:
+    """The methods and learners registered outside the package (a user's own), shipped with each
+    job so that worker processes, which import only the package, know them too."""
+
+    methods: tuple[MethodSpec, ...] = ()
+    learners: tuple[Any, ...] = ()
+
+    def install(self) -> None:
+        """Register what this process does not know yet."""
+        from tldr_gym.meta.registry import learner_names, register_learner
+
+        known = learner_names()
+        for spec in self.learners:
+            if spec.name not in known:
+                register_learner(spec)
+        for method in self.methods:
+            if method.name not in _METHODS:
+                register_method(method)
+
+
+def plugins() -> Plugins:
+    """A snapshot of the user-registered methods and learners (see :class:`Plugins`)."""
+    from tldr_gym.meta.registry import get_learner, learner_names
+
+    method_names()
+    own = [m for m in _METHODS.values() if m.group != "learned" and not m.build.__module__.startswith("tldr_gym.")]
+    learners = [get_learner(n) for n in learner_names()]
+    return Plugins(tuple(own), tuple(s for s in learners if not s.learner_cls.__module__.startswith("tldr_gym.")))
+
+
 def make_policy(
     method: str,
     env: Any,

@@ -13,10 +13,11 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
+from tldr_gym.meta.base import TaskLinearLearner
 from tldr_gym.meta.common import config_to_dict
 from tldr_gym.meta.data import (
     check_system_name,
@@ -113,13 +114,13 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
     system = check_system_name(config.system)
     for m in config.methods:
         check_method(m)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     test = grid_tasks(system, "test", seed=config.seed + 1)
     n_min = min(t.x.shape[0] for t in test)
-    bad = [s for s in config.shots if not (isinstance(s, int) and 1 <= s <= n_min)]
-    if bad:
-        raise ValueError(f"shots {bad} are invalid; valid range is integers in [1, {n_min}]")
+    bad = [s for s in config.shots if not (isinstance(s, int) and not isinstance(s, bool) and 1 <= s <= n_min)]
+    if bad or not config.shots:
+        raise ValueError(f"shots {bad or []} are invalid; valid range is integers in [1, {n_min}]")
+    if not (isinstance(config.draws, int) and config.draws >= 1):
+        raise ValueError(f"draws = {config.draws!r} is invalid; valid range is integers >= 1")
     sys_ = experiment_system(system)
     for method in config.methods:  # every config is validated before any training starts
         make_learner(
@@ -129,6 +130,8 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
             learner_preset(method, system)[0],
             **learner_config(system, method, config.overrides.get(method), config.steps),
         )
+    out = Path(out)  # created only once everything is valid: a refused run leaves nothing behind
+    out.mkdir(parents=True, exist_ok=True)
     results, learners, timings, configs = [], {}, {}, {}
     for method in config.methods:
         t0 = time.perf_counter()
@@ -316,6 +319,10 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
 
     system_name = check_system_name(config.system)
     system = experiment_system(system_name)
+    for name in ("shots", "every"):
+        value = getattr(config, name)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= 1")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     train = grid_tasks(system_name, "train", seed=config.seed)
@@ -334,6 +341,7 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
         system_name, "tldr", {**IDENTIFY_PRESETS.get(system_name, {}), **config.overrides}, config.steps
     )
     learner = make_learner("tldr", system.input_dim, system.n_outputs, learner_preset("tldr", system_name)[0], **cfg)
+    assert isinstance(learner, TaskLinearLearner)  # a TLDR
     t0 = time.perf_counter()
     learner.meta_train(train, progress=progress, callback=callback, callback_every=config.every)
     seconds = time.perf_counter() - t0
@@ -344,6 +352,7 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
     for task in test:
         idx = draw_shots(rng, task.x.shape[0], config.shots)
         w_hat = identify_task(learner, ident.P, task.x[idx], task.y[idx])
+        assert task.true_weights is not None  # grid tasks know their true weights
         test_rows.append(
             {
                 "true": physical_parameters(system, task.true_weights),
@@ -357,7 +366,7 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
     V_true = system.features(x_eval)
     V_est = learner.features(x_eval) @ np.linalg.pinv(ident.P)
     per_feature = {name: relative_error(V_est[..., j], V_true[..., j]) for j, name in enumerate(system.weight_names)}
-    W_star = np.stack([t.true_weights for t in train])
+    W_star = np.stack([cast(np.ndarray, t.true_weights) for t in train])  # grid tasks know them
     _, sv, weak = np.linalg.svd(W_star)
     payload = {
         "system": system_name,

@@ -1,0 +1,81 @@
+"""The pretrained checkpoints shipped in the package: what the current code trains, and as good
+as documented."""
+
+import gymnasium as gym
+import pytest
+
+from tldr_gym import pretrained
+from tldr_gym.evaluation import EvaluateConfig, evaluate
+from tldr_gym.evaluation.methods import make_policy
+from tldr_gym.evaluation.training import trained_spec, training_spec
+from tldr_gym.meta import checkpoint_info, load
+
+ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
+METHODS = ("tldr", "maml", "anil", "coda")
+SHIPPED = [(e, m) for e in ENVS for m in METHODS]
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")
+
+
+def test_every_env_and_learned_method_is_shipped():
+    assert sorted(pretrained.available()) == sorted(SHIPPED)
+    assert set(pretrained.index()) == {f"{e.split('/')[-1]}/{m}" for e, m in SHIPPED}
+
+
+@pytest.mark.parametrize("env_id, method", SHIPPED)
+def test_shipped_checkpoint_is_what_the_current_code_trains(env_id, method):
+    path = pretrained.path(env_id, method)
+    assert trained_spec(path) == training_spec(env_id, method)
+    info = checkpoint_info(path)
+    assert info["method"] == method and info["metadata"]["env_id"] == env_id
+    learner = pretrained.load(env_id.split("/")[-1], method)
+    assert learner.name == method
+    assert path.stat().st_size < 2_000_000 and (path / "model.safetensors").stat().st_size < 2_000_000
+
+
+def test_a_checkpoint_for_another_method_or_env_is_refused():
+    with pytest.raises(ValueError, match="holds method 'maml', asked for 'tldr'"):
+        load(pretrained.path("TwoLinkArm-v0", "maml"), method="tldr")
+    acrobot = gym.make("tldr_gym/Acrobot-v0")
+    with pytest.raises(ValueError, match="TwoLinkArm-v0.*Acrobot-v0"):
+        make_policy("tldr", acrobot, checkpoint=pretrained.path("TwoLinkArm-v0", "tldr"))
+    with pytest.raises(ValueError, match="shipped are"):
+        pretrained.path("TwoLinkArm-v0", "sac")
+
+
+def test_evaluate_takes_the_pretrained_models(tmp_path):
+    doc = evaluate(
+        EvaluateConfig(
+            "tldr_gym/Acrobot-v0",
+            ["oracle", "tldr"],
+            str(tmp_path / "ev"),
+            episodes=1,
+            checkpoints="pretrained",
+            n_jobs=1,
+            progress=False,
+        )
+    )
+    rows = {r["method"]: r for r in doc["results"]}
+    assert rows["tldr"]["adapted"] and rows["tldr"]["fallbacks"] == 0
+    assert rows["tldr"]["rmse"] < 3 * rows["oracle"]["rmse"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id, method", SHIPPED)
+def test_shipped_checkpoint_reaches_its_documented_tracking_error(env_id, method, tmp_path):
+    documented = pretrained.index()[f"{env_id.split('/')[-1]}/{method}"]
+    doc = evaluate(
+        EvaluateConfig(
+            env_id,
+            [method],
+            str(tmp_path / "ev"),
+            episodes=documented["episodes"],
+            split=documented["split"],
+            shots=documented["shots"],
+            checkpoints="pretrained",
+            n_jobs=1,
+            progress=False,
+        )
+    )
+    # the same seeded episodes: equal on this machine; another CPU's round-off stays far inside 10 %
+    assert doc["summary"][0]["median_rmse"] <= 1.1 * documented["median_rmse"]
