@@ -7,7 +7,7 @@ from tldr_gym.physics.pendulum import Pendulum, PendulumParams
 
 
 @parameter_docs
-class PendulumEnv(TrackingEnv):
+class PendulumEnv(TrackingEnv[PendulumParams]):
     """
     ## Description
     An actuated pendulum simulated with MuJoCo (hinge about +y, ``q = 0`` hanging down) whose

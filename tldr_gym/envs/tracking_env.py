@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import textwrap
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import gymnasium as gym
 import mujoco
@@ -15,6 +15,8 @@ from tldr_gym.envs.reference import ReferenceSpec, SinusoidReference
 from tldr_gym.envs.simulation import Link, apply_links, chain_xml
 from tldr_gym.physics.parameters import PhysicalParams, check_split
 from tldr_gym.physics.system import DynamicalSystem
+
+P = TypeVar("P", bound=PhysicalParams)
 
 TIMESTEP = 0.01
 VELOCITY_WEIGHT = 0.1
@@ -54,7 +56,7 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
+class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
     """Track a smooth reference with a MuJoCo chain whose physics are redrawn every episode.
 
     Subclasses set the closed-form system, the joints' names (``joint_names``), the joints that
@@ -66,7 +68,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
     :data:`INSTABILITY_WARNINGS` during it (its counters ``data.warning[...].number`` grew).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": int(1 / TIMESTEP)}
+    # gymnasium declares Env.metadata as an instance variable; it is a class attribute here and there
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": int(1 / TIMESTEP)}  # type: ignore[misc]
 
     joint_names: ClassVar[tuple[str, ...]]
     """what a person calls each joint, base first (plots and tables)"""
@@ -129,7 +132,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         low = np.concatenate([-np.ones(2 * n), np.full(n + 3 * k, -np.inf)])
         self.observation_space = gym.spaces.Box(low, -low, dtype=np.float64)
 
-        self.params: PhysicalParams | None = None
+        self.params: P | None = None
         self.true_weights: np.ndarray | None = None
         self.reference: SinusoidReference | None = None
         self._step_count = 0
@@ -138,15 +141,15 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # -- what subclasses define -------------------------------------------------------------
     @classmethod
-    def make_system(cls, gravity: float) -> DynamicalSystem:
+    def make_system(cls, gravity: float) -> DynamicalSystem[P]:
         raise NotImplementedError
 
     @staticmethod
-    def links(params: PhysicalParams) -> list[Link]:
+    def links(params: P) -> list[Link]:
         raise NotImplementedError
 
     # -- model ------------------------------------------------------------------------------
-    def xml(self, params: PhysicalParams, view_reach: float | None = None) -> str:
+    def xml(self, params: P, view_reach: float | None = None) -> str:
         """The MJCF of this env's chain at ``params`` (what a fresh compile would see)."""
         return chain_xml(
             self.links(params),
@@ -162,7 +165,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         """The closed-form features ``V*(x)``, shape ``(..., n_dof, r)``."""
         return self.system.features(x)
 
-    def set_params(self, params: PhysicalParams | Mapping[str, float]) -> PhysicalParams:
+    def set_params(self, params: P | Mapping[str, float]) -> P:
         """Change the physical parameters mid-episode (a payload, wear), keeping the state.
 
         ``params`` is a parameter dataclass or a mapping of the fields to change; the model is
@@ -189,7 +192,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         return dict(values)
 
-    def _true_weights(self, params: PhysicalParams) -> np.ndarray:
+    def _true_weights(self, params: P) -> np.ndarray:
         """The true weights of ``params``; a ValueError if they overflow at this gravity."""
         weights = self.system.weights(params)
         if not np.all(np.isfinite(weights)):
@@ -200,7 +203,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         return weights
 
-    def _apply_params(self, params: PhysicalParams) -> None:
+    def _apply_params(self, params: P) -> None:
         weights = self._true_weights(params)
         self.params = params
         self.true_weights = weights
@@ -344,6 +347,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray]):
         return np.array(self._cos + self._sin + qd + ref.ravel().tolist())
 
     def _info(self, ref: np.ndarray, diverged: bool) -> dict[str, Any]:
+        assert self.true_weights is not None  # set with the params, at every reset
         return {
             "params": self.params,
             "true_weights": self.true_weights.copy(),

@@ -57,7 +57,7 @@ def _two_link_links(params: TwoLinkParams) -> list[Link]:
 
 
 @parameter_docs
-class TwoLinkArmEnv(TrackingEnv):
+class TwoLinkArmEnv(TrackingEnv[TwoLinkParams]):
     __doc__ = (
         """
     ## Description
@@ -101,7 +101,7 @@ class TwoLinkArmEnv(TrackingEnv):
 
 
 @parameter_docs
-class AcrobotEnv(TrackingEnv):
+class AcrobotEnv(TrackingEnv[TwoLinkParams]):
     __doc__ = (
         """
     ## Description

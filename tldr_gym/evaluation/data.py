@@ -91,7 +91,10 @@ def env_tasks(
             torque = multisine.sample(rng, limits)
             # the torque signal runs on across restarts after a divergence
             open_loop = PerturbedPolicy(None, torque, limits, env.dt, continuous_clock=True)
-            xs, ys, restarts, options, params = [], [], 0, None, None
+            xs: list[np.ndarray] = []
+            ys: list[np.ndarray] = []
+            restarts, options = 0, None
+            params: Any = None  # the task's parameters, set by its first rollout
             while len(xs) < steps_per_task:
                 ep = rollout(
                     env,
@@ -230,9 +233,11 @@ def closed_loop_tasks(
 
     import tldr_gym  # noqa: F401
     from tldr_gym.controllers.baselines import classical_controller
+    from tldr_gym.envs import TrackingEnv
 
     env = gym.make(env_id, split="train")
     base = env.unwrapped
+    assert isinstance(base, TrackingEnv)  # a tldr-gym env
     nominal = ControllerPolicy(classical_controller("nominal", env, bandwidth=bandwidth))
     limits = np.asarray(base.torque_limits, dtype=np.float64)
     rng = np.random.default_rng(seed)

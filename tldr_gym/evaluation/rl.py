@@ -20,9 +20,14 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from tldr_gym.defaults import DEFAULTS
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.sac.policies import SACPolicy
 
 RL_ALGOS = ("sac", "ppo")
 RL_FORMAT = "tldr-gym-rl/1"
@@ -88,6 +93,7 @@ def train_rl(cfg: RLConfig, progress: bool = True) -> dict[str, Any]:
     n_envs = cfg.n_envs if cfg.algo == "ppo" else 1
     venv = DummyVecEnv([_make_env(cfg.env_id, cfg.episode_steps) for _ in range(n_envs)])
     venv.seed(cfg.seed)
+    model: BaseAlgorithm
     if cfg.algo == "sac":
         model = sb3.SAC(
             "MlpPolicy",
@@ -186,7 +192,9 @@ def load_policy(path: str | Path, env: Any) -> Any:
     algo = header.get("method")
     if algo not in RL_ALGOS:
         raise ValueError(f"RL checkpoint {path} holds unknown algorithm {algo!r}; valid algorithms are {RL_ALGOS}")
-    cls = {"sac": sb3.SAC, "ppo": sb3.PPO}[algo].policy_aliases["MlpPolicy"]
+    algos: dict[str, type[BaseAlgorithm]] = {"sac": sb3.SAC, "ppo": sb3.PPO}
+    # policy_aliases is typed type[BasePolicy]; MlpPolicy is SAC's or PPO's policy, built with an lr_schedule
+    cls = cast("type[SACPolicy] | type[ActorCriticPolicy]", algos[algo].policy_aliases["MlpPolicy"])
     policy = cls(env.observation_space, env.action_space, lambda _: 0.0, **header.get("policy_kwargs", {}))
     try:
         policy.load_state_dict(load_file(str(path / WEIGHTS_FILE)))

@@ -108,9 +108,10 @@ def _sac_done(directory: Path, env_id: str, steps: int, seed: int) -> bool:
 
 
 def check_targets(summary: list[dict[str, Any]], shots: int) -> list[str]:
-    """The issue's targets, each line PASS or FAIL with the numbers."""
+    """The suite's targets for TLDR (against the oracle, nominal, the other learners, PD, SAC and the
+    true regressor), each line PASS or FAIL with the numbers."""
     s = {row["method"]: row for row in summary}
-    lines = []
+    lines: list[str] = []
     if "tldr" not in s:
         return lines
 
@@ -173,6 +174,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         ):
             print(f"  data for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
     jobs = []
+    assert cfg.rl_steps is not None  # set by the config's __post_init__
     for env_id in cfg.envs:
         ck = out / "checkpoints" / env_name(env_id)
         for m in learned:

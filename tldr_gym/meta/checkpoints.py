@@ -87,7 +87,7 @@ def header_count(
     header: Mapping[str, Any], key: str, where: Any, minimum: int = 1, allow_none: bool = False
 ) -> int | None:
     """``header[key]`` as a JSON integer >= ``minimum`` (``"3"``, ``3.0`` and ``true`` refused)."""
-    value = header.get(key)
+    value: Any = header.get(key)
     if value is None and allow_none and key in header:
         return None
     if not is_int(value) or value < minimum:
@@ -100,7 +100,7 @@ def header_count(
 
 def header_positive(header: Mapping[str, Any], key: str, where: Any) -> float:
     """``header[key]`` as a finite number > 0."""
-    value = header.get(key)
+    value: Any = header.get(key)
     if not (is_number(value) and math.isfinite(value) and value > 0):
         raise ValueError(f"checkpoint {where}: field {key!r} = {value!r} is invalid; valid range is finite numbers > 0")
     return float(value)
@@ -108,7 +108,7 @@ def header_positive(header: Mapping[str, Any], key: str, where: Any) -> float:
 
 def header_numbers(header: Mapping[str, Any], key: str, where: Any, minimum: float | None = None) -> list[float]:
     """``header[key]`` as a list of finite numbers (each >= ``minimum`` when given)."""
-    value = header.get(key)
+    value: Any = header.get(key)
     ok = isinstance(value, list) and all(is_number(v) and math.isfinite(v) for v in value)
     if ok and minimum is not None:
         ok = all(v >= minimum for v in value)

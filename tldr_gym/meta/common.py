@@ -126,8 +126,9 @@ def check_field_types(config: Any) -> None:
     ``None``); numeric fields are left to the config's own range checks, which refuse a wrong
     type with the valid range (``steps = 3.5 is invalid; valid range is integers >= 0``).
     """
+    config_cls: type = type(config)  # typed: mypy does not see type[Any] as Hashable (the cache's key)
     for f in dataclasses.fields(config):
-        members = _members(_field_types(type(config)).get(f.name))
+        members = _members(_field_types(config_cls).get(f.name))
         value = getattr(config, f.name)
         if value is None and type(None) in members:
             continue

@@ -17,6 +17,7 @@ from tldr_gym.meta.base import TaskData
 from tldr_gym.physics import (
     SYSTEM_NAMES,
     Dipole,
+    DynamicalSystem,
     Pendulum,
     TaskLinearSystem,
     acrobot,
@@ -117,6 +118,7 @@ def grid_tasks(
     )
     if k < 1:
         raise ValueError(f"n_tasks = {k!r} is invalid; valid range is integers >= 1")
+    assert isinstance(system, DynamicalSystem)  # every system but the dipole
     box = states or StateBox()
     tasks = []
     for _ in range(k):

@@ -88,6 +88,7 @@ class AdaptationGuard:
         if not math.isfinite(loss):
             self._fall_back(f"the support loss is {loss} at step {step} of {self.steps}")
             return False
+        assert self.prior_loss is not None  # set by _prior at step 0
         if loss > DIVERGENCE_FACTOR * self.prior_loss:
             self._fall_back(
                 f"the support loss diverged to {loss:.3g} at step {step} of {self.steps} "

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -49,7 +50,7 @@ def fit_linear_map(learned: np.ndarray, true: np.ndarray) -> np.ndarray:
 
 
 def relative_error(estimate: np.ndarray, truth: np.ndarray) -> float:
-    return float(np.linalg.norm(np.asarray(estimate) - truth) / max(np.linalg.norm(truth), 1e-300))
+    return float(np.linalg.norm(np.asarray(estimate) - truth) / cast(float, max(np.linalg.norm(truth), 1e-300)))
 
 
 def identify(
@@ -64,7 +65,7 @@ def identify(
         raise ValueError(f"the learner holds {W.shape[0]} training weights, got {len(tasks)} tasks")
     if any(t.true_weights is None for t in tasks):
         raise ValueError("identification needs the true weights of the known tasks")
-    W_star = np.stack([t.true_weights for t in tasks])
+    W_star = np.stack([cast(np.ndarray, t.true_weights) for t in tasks])  # none is None (checked above)
     s = len(tasks) if n_known is None else int(n_known)
     if not (1 <= s <= len(tasks)):
         raise ValueError(f"n_known = {n_known!r} is invalid; valid range is [1, {len(tasks)}]")

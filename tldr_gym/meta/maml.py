@@ -230,7 +230,7 @@ class ANIL(MAML):
 
 #: Second order and some 20x slower per step than TLDR, MAML and ANIL train for 2000 outer steps
 #: on the paper's systems; a learner of every method gets the same network as TLDR there.
-_PAPER = {
+_PAPER: dict[str, dict[str, Any]] = {
     "dipole": {"steps": 2000},
     "pendulum": {"steps": 2000, "hidden": (16, 16)},
     "acrobot": {"steps": 2000, "hidden": (32, 32)},

@@ -30,7 +30,7 @@ class LearnerSpec:
     """the method name (lower case), also the learner class's ``name``"""
     config_cls: type
     """the config dataclass"""
-    learner_cls: type
+    learner_cls: type[MetaLearner]
     """the :class:`~tldr_gym.meta.base.MetaLearner` subclass, built as ``learner_cls(input_dim, n_outputs, config)``"""
     rank_field: str | None = None
     """the config field that :func:`make_learner`'s ``rank`` sets (None: the method has no rank)"""

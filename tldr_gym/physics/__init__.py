@@ -3,6 +3,8 @@
 NumPy only: nothing here imports MuJoCo, Gymnasium or torch.
 """
 
+from collections.abc import Callable
+
 from tldr_gym.physics.dipole import Dipole, DipoleParams
 from tldr_gym.physics.parameters import SPLITS, ParamDistribution, ParamRange, PhysicalParams
 from tldr_gym.physics.pendulum import Pendulum, PendulumParams
@@ -14,7 +16,12 @@ SYSTEM_NAMES = ("dipole", "pendulum", "acrobot", "arm")
 
 def make_system(name: str, **kwargs) -> TaskLinearSystem:
     """The closed-form system called ``name`` (one of :data:`SYSTEM_NAMES`)."""
-    factories = {"dipole": Dipole, "pendulum": Pendulum, "acrobot": acrobot, "arm": arm}
+    factories: dict[str, Callable[..., TaskLinearSystem]] = {
+        "dipole": Dipole,
+        "pendulum": Pendulum,
+        "acrobot": acrobot,
+        "arm": arm,
+    }
     if name not in factories:
         raise ValueError(f"unknown system {name!r}; valid systems are {', '.join(SYSTEM_NAMES)}")
     return factories[name](**kwargs)

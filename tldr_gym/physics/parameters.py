@@ -17,7 +17,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Self, TypeVar
 
 import numpy as np
 
@@ -130,7 +130,7 @@ class PhysicalParams:
         return np.array([getattr(self, n) for n in self.names()], dtype=np.float64)
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any], base: PhysicalParams | None = None):
+    def from_mapping(cls, values: Mapping[str, Any], base: Self | None = None) -> Self:
         """Build from a mapping of field name -> real number; fields missing from it come from
         ``base``."""
         if not isinstance(values, Mapping):

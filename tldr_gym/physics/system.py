@@ -19,8 +19,8 @@ class TaskLinearSystem(Generic[P]):
     """
 
     name: str
-    params_cls: ClassVar[type]
-    distribution: ClassVar[ParamDistribution]
+    params_cls: ClassVar[type[P]]
+    distribution: ClassVar[ParamDistribution[P]]
     input_dim: int
     n_outputs: int
     rank: int

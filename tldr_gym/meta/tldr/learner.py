@@ -48,7 +48,7 @@ class TLDR(TaskLinearLearner):
         self.train_weights = np.zeros((0, self.rank))
         """the training tasks' weights (T, r), one row per task in training order"""
         self._noise_var = 1.0
-        self.singular_values = np.zeros(0)
+        self.singular_values: np.ndarray = np.zeros(0)
         """singular values of the training weights (with rank="auto": of the whitened ones it truncated)"""
 
     @property
@@ -118,6 +118,7 @@ class TLDR(TaskLinearLearner):
 
         def report(step: int, W: torch.Tensor, project: bool) -> None:
             self._finish(trainer, W, project)
+            assert callback is not None  # report is used only with a callback
             callback(step, self)
 
         rep = report if callback is not None else None
@@ -218,7 +219,7 @@ class TLDR(TaskLinearLearner):
         self._noise_var = float(header["noise_var"])
         singular_values = header["singular_values"]
         sizes = self.net.layer_sizes(rank)
-        expected = {}
+        expected: dict[str, tuple[int, ...]] = {}
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
             expected[f"net.layer{i}.weight"] = (b, a)
             expected[f"net.layer{i}.bias"] = (b,)

@@ -111,6 +111,7 @@ class FeatureNetwork:
         d = self.net_inputs
         out = self._numpy_net()(x[:, :d])
         if self.config.acceleration_inputs:
+            assert self._np_accel is not None  # set beside _np
             mean, inv_std = self._np_accel
             out = self.combine(out, (x[:, d:] - mean) * inv_std)
         return (out * self.output_scale).reshape(x.shape[0], self.n_outputs, self.n_columns())
