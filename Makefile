@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: install test test-fast benchmark clean
+.PHONY: install lint test test-fast benchmark clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,10 +15,18 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
-test: $(STAMP)
+CODE := tldr_gym tests benchmarks scripts
+
+# ruff (lint and format) and mypy, then the tests: `make test` is what CI runs
+lint: $(STAMP)
+	$(BIN)/ruff check $(CODE)
+	$(BIN)/ruff format --check $(CODE)
+	$(BIN)/mypy
+
+test: lint
 	$(BIN)/python -m pytest -n 2 tests
 
-test-fast: $(STAMP)
+test-fast: lint
 	$(BIN)/python -m pytest -n 2 -m "not slow" tests
 
 # The main job: env speed, meta-learner speed, then the control suite (meta-trains or reuses
