@@ -181,3 +181,57 @@ def test_meta_commands_refuse_before_leaving_anything_behind(tmp_path, argv, mes
     assert main([*argv, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def _children(pid):
+    import subprocess
+
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def test_workers_end_with_an_interrupted_evaluate(tmp_path):
+    """SIGTERM to `tldr-gym evaluate` ends its joblib workers too (they used to idle on, 370 MB each)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pathlib import Path
+
+    cmd = [
+        str(Path(sys.executable).parent / "tldr-gym"),
+        "evaluate",
+        "--env",
+        ENV,
+        "--methods",
+        "oracle",
+        "regressor",
+        "--episodes",
+        "40",
+        "--jobs",
+        "2",
+        "--no-progress",
+        "--out",
+        str(tmp_path / "ev"),
+    ]
+    proc = subprocess.Popen(cmd, env={**os.environ, "MUJOCO_GL": "egl"})
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not list((tmp_path / "ev" / "episodes").glob("*.json")):
+            time.sleep(0.2)
+        workers = [w for c in _children(proc.pid) for w in [c, *_children(c)]]
+        assert workers, "evaluate started no worker processes"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        time.sleep(3)
+        alive = [
+            w
+            for w in workers
+            if os.path.exists(f"/proc/{w}") and "zombie" not in open(f"/proc/{w}/status").read().lower()
+        ]
+        assert not alive, f"worker processes {alive} outlived evaluate"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
