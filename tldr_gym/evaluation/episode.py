@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,8 +103,15 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     change_at = n_steps // 2 if job.scenario == "payload" else None
     events = [payload_event(change_at)] if change_at is not None else []
     t0 = time.perf_counter()
-    ep = rollout(env, policy, seed=job.seed, max_steps=n_steps, events=events)
+    with warnings.catch_warnings(record=True) as caught:
+        # an adaptation that falls back warns: counted per episode here, not printed per step
+        warnings.simplefilter("always", RuntimeWarning)
+        ep = rollout(env, policy, seed=job.seed, max_steps=n_steps, events=events)
     wall = time.perf_counter() - t0
+    runtime_warnings = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    for w in caught:
+        if not issubclass(w.category, RuntimeWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     errors = ep["tracking_error"]
     m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps)
     diagnostics = policy.diagnostics()
@@ -116,6 +124,8 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
         "shots": job.shots,
         "scenario": job.scenario,
         "fallbacks": int(diagnostics["fallbacks"]),
+        "warnings": len(runtime_warnings),
+        "first_warning": runtime_warnings[0] if runtime_warnings else None,
         "adapted": bool(diagnostics["adapted"]),
         "diverged": ep.diverged,
         "steps": ep.steps,

@@ -276,6 +276,17 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
             _write_json(ep_dir / job.filename(), r)
             results.append(r)
             bar.update(1)
+    warned: dict[str, tuple[int, str | None]] = {}
+    for r in results:
+        if r.get("warnings"):
+            n, first = warned.get(r["method"], (0, r.get("first_warning")))
+            warned[r["method"]] = (n + r["warnings"], first)
+    for method, (n, first) in warned.items():
+        print(
+            f"evaluate {cfg.env_id} {cfg.split}: {method} raised {n} RuntimeWarning(s) over its episodes "
+            f"(counted per episode in tracking.json), e.g.: {first}",
+            flush=True,
+        )
     shots = main_shots(cfg)
     main = sorted(
         (r for r in results if r["shots"] == shots), key=lambda r: (cfg.methods.index(r["method"]), r["episode"])

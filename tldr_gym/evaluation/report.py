@@ -60,6 +60,7 @@ def summarise(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> list
             "median_effort": float(np.median([r["effort"] for r in rs])),
             "episodes": len(rs),
             "fallbacks": int(sum(r.get("fallbacks", 0) for r in rs)),
+            "warnings": int(sum(r.get("warnings", 0) for r in rs)),
             "diverged": int(sum(bool(r.get("diverged")) for r in rs)),
         }
         if any("rmse_after_change" in r for r in rs):
