@@ -235,3 +235,18 @@ def test_workers_end_with_an_interrupted_evaluate(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--jobs", "0"], "n_jobs = 0 is invalid"),
+        (["--episodes", "0"], "episodes = 0 is invalid"),
+        (["--rl-steps", "0"], "rl_steps = 0 is invalid"),
+    ],
+)
+def test_benchmark_checks_its_numbers_before_any_work(tmp_path, argv, message, capsys):
+    out = tmp_path / "never"
+    assert main(["benchmark", "--out", str(out), *argv]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()

@@ -70,6 +70,12 @@ class SuiteConfig:
     """free-form notes saved with the config"""
 
     def budgets(self) -> SuiteConfig:
+        for name, low in (("episodes", 1), ("payload_episodes", 0), ("n_jobs", 1), ("seed", 0)):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+                raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= {low}")
+        if self.rl_steps is not None and not (isinstance(self.rl_steps, int) and self.rl_steps >= 1):
+            raise ValueError(f"rl_steps = {self.rl_steps!r} is invalid; valid range is integers >= 1")
         for f in (self.shots_per_rank, *self.sweep):
             if not (isinstance(f, (int, float)) and f > 0):
                 raise ValueError(f"shots factor {f!r} is invalid; valid range is (0, inf) (K = f x r)")
