@@ -8,8 +8,10 @@ registration. :func:`register_envs` hands the same ids to Gymnasium's registry.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import gymnasium as gym
 
@@ -22,6 +24,7 @@ from tldr_gym.envs.wrappers import ObserveParams
 from tldr_gym.physics.system import DynamicalSystem
 
 MAX_EPISODE_STEPS = 1000
+_VECTOR = "tldr_gym.envs.vector"
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,10 @@ class TrackingEnvSpec:
     """the closed-form system: ``pendulum``, ``arm`` or ``acrobot``"""
     max_episode_steps: int = MAX_EPISODE_STEPS
     """episode length of the registration (steps of dt = 0.01 s)"""
+    vector_entry_point: str | None = None
+    """``module:Class`` of the env's :class:`~tldr_gym.envs.vector.TrackingVectorEnv` (what
+    ``gym.make_vec(id, n, vectorization_mode="vector_entry_point")`` builds); None: the generic one
+    told ``env_cls``"""
 
     @property
     def name(self) -> str:
@@ -45,6 +52,15 @@ class TrackingEnvSpec:
     @property
     def entry_point(self) -> str:
         return f"{self.env_cls.__module__}:{self.env_cls.__name__}"
+
+    @property
+    def vector_creator(self) -> str | Callable[..., Any]:
+        """What Gymnasium's registry gets as ``vector_entry_point``."""
+        if self.vector_entry_point is not None:
+            return self.vector_entry_point
+        from tldr_gym.envs.vector import vector_creator
+
+        return vector_creator(self.env_cls)
 
     @cached_property
     def system(self) -> DynamicalSystem:
@@ -109,7 +125,12 @@ def register_env(spec: TrackingEnvSpec) -> TrackingEnvSpec:
         raise ValueError(f"env {spec.id!r}: {spec.env_cls!r} is not a TrackingEnv")
     ENVS[spec.id] = spec
     if spec.id not in gym.registry:
-        gym.register(id=spec.id, entry_point=spec.entry_point, max_episode_steps=spec.max_episode_steps)
+        gym.register(
+            id=spec.id,
+            entry_point=spec.entry_point,
+            max_episode_steps=spec.max_episode_steps,
+            vector_entry_point=spec.vector_creator,
+        )
     return spec
 
 
@@ -143,9 +164,13 @@ def env_spec_of(env: gym.Env) -> TrackingEnvSpec:
 
 def register_envs() -> None:
     for spec in (
-        TrackingEnvSpec("tldr_gym/Pendulum-v0", PendulumEnv, "pendulum"),
-        TrackingEnvSpec("tldr_gym/Acrobot-v0", AcrobotEnv, "acrobot"),
-        TrackingEnvSpec("tldr_gym/TwoLinkArm-v0", TwoLinkArmEnv, "arm"),
+        TrackingEnvSpec(
+            "tldr_gym/Pendulum-v0", PendulumEnv, "pendulum", vector_entry_point=f"{_VECTOR}:PendulumVectorEnv"
+        ),
+        TrackingEnvSpec("tldr_gym/Acrobot-v0", AcrobotEnv, "acrobot", vector_entry_point=f"{_VECTOR}:AcrobotVectorEnv"),
+        TrackingEnvSpec(
+            "tldr_gym/TwoLinkArm-v0", TwoLinkArmEnv, "arm", vector_entry_point=f"{_VECTOR}:TwoLinkArmVectorEnv"
+        ),
     ):
         register_env(spec)
 

@@ -21,7 +21,8 @@ P = TypeVar("P", bound=PhysicalParams)
 TIMESTEP = 0.01
 VELOCITY_WEIGHT = 0.1
 EFFORT_WEIGHT = 1e-3
-_REFERENCE_BLOCK = 1024
+#: steps of the reference tabulated at once (the tables :meth:`TrackingEnv.reference_table` gives)
+REFERENCE_BLOCK = 1024
 
 #: MuJoCo's warnings that say a step is not the physics: a singular inertia matrix, or a bad
 #: position, velocity or acceleration (the ones on which MuJoCo resets the state when its
@@ -333,12 +334,18 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         model.site_pos[site] = frame.T @ (tip - data.xpos[body])
         mujoco.mj_kinematics(model, data)
 
+    def reference_table(self, block: int) -> np.ndarray:
+        """The episode's reference at steps ``block * REFERENCE_BLOCK`` to ``(block + 1) * REFERENCE_BLOCK - 1``:
+        position, velocity and acceleration, shape ``(REFERENCE_BLOCK, 3, len(tracked_joints))``."""
+        if self.reference is None:
+            raise RuntimeError("call reset() before reference_table()")
+        t = (block * REFERENCE_BLOCK + np.arange(REFERENCE_BLOCK)) * self.dt
+        return self.reference(t)
+
     def _reference_at(self, step: int) -> np.ndarray:
-        block, i = divmod(step, _REFERENCE_BLOCK)
+        block, i = divmod(step, REFERENCE_BLOCK)
         if block != self._ref_block:
-            assert self.reference is not None
-            t = (block * _REFERENCE_BLOCK + np.arange(_REFERENCE_BLOCK)) * self.dt
-            self._ref_table = self.reference(t)
+            self._ref_table = self.reference_table(block)
             self._ref_block = block
         return self._ref_table[i]
 
