@@ -414,3 +414,16 @@ def test_mujocos_instability_warnings_end_the_sub_env_alone_as_in_sync_vector_en
             assert truncated.tolist() == info["diverged"].tolist() == [False, True, False]
             diverged.append(t)
     assert diverged and diverged[0] >= 5
+
+
+def test_bad_reset_options_raise_and_leave_the_batch_usable():
+    env_id, n = "tldr_gym/Pendulum-v0", 2
+    ours = make_vec(env_id, n)
+    with pytest.raises(ValueError, match="unknown reset option"):
+        ours.reset(seed=0, options={"parms": {}})
+    with pytest.raises(ValueError, match="volume"):
+        ours.reset(seed=0, options={"params": {"volume": 1.0}})
+    theirs = make_sync(env_id, n)  # (Gymnasium's env checker wrapper breaks after a refused reset)
+    assert_same(ours.reset(seed=[3, np.int64(4)]), theirs.reset(seed=[3, 4]))
+    for a in action_batches(env_id, n, 10):
+        assert_same(ours.step(a), theirs.step(a))

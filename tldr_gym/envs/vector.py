@@ -3,10 +3,14 @@
 ``gym.make_vec(id, n, vectorization_mode="vector_entry_point")`` builds one (the registry gives each id
 its ``vector_entry_point``). The sub-envs are ordinary :class:`~tldr_gym.envs.tracking_env.TrackingEnv`
 instances, each with its own MuJoCo model, generator and parameters, which draw every reset exactly as
-a single env does. The stepping is batched: MuJoCo's :class:`mujoco.batch.Batch` steps every
-sub-env's model from one ``(n, nstate)`` array of states (bit-identical to ``mj_step`` on each model,
-its documented guarantee, checked here by the tests), and the clipping, divergence checks, rewards,
-observations and ``info`` are one NumPy pass over the batch.
+a single env does. The stepping is batched: MuJoCo's :class:`mujoco.batch.Batch` (mujoco >= 4.0)
+steps every sub-env's own model from one ``(n, nstate)`` array of states, bit-identical to
+``mj_step`` on each model (its documented guarantee, checked here by the tests), and keeps each
+simulation's warning counters, which the divergence test reads. ``mujoco.rollout`` runs many models
+too, but on one scratch ``MjData`` per thread, so it cannot tell which model warned. The clipping,
+divergence tests, rewards, observations and ``info`` are one NumPy pass over the batch; the
+references are tabulated per sub-env in blocks of :data:`~tldr_gym.envs.tracking_env.REFERENCE_BLOCK`
+steps, as the single env does.
 
 The arithmetic repeats :meth:`TrackingEnv.step`'s operation by operation, so the two agree to the
 last bit: NumPy's ``sin``, ``cos``, ``remainder`` and ``float_power(x, 2.0)`` give what Python's
@@ -41,8 +45,6 @@ from tldr_gym.envs.two_link import AcrobotEnv, TwoLinkArmEnv
 from tldr_gym.physics.parameters import PhysicalParams
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # what a step depends on: time, qpos, qvel, ctrl, warm start, ...
-_COMMON_KEYS = ("params", "true_weights", "reference", "time", "diverged")  # a reset's info, and a step's
-_STEP_KEYS = ("qacc", "applied_torque", "joint_torque", "model_input", "tracking_error")  # a step's only
 _VECTOR_ONLY = ("step", "reset", "render", "close")
 
 
@@ -275,7 +277,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
             seeds = [int(seed) + i for i in range(n)]
         elif isinstance(seed, Sequence) and not isinstance(seed, str) and len(seed) == n:
-            seeds = list(seed)
+            seeds = [int(s) if isinstance(s, np.integer) else s for s in seed]
         else:
             raise ValueError(
                 f"seed = {seed!r} is invalid; it must be None, an integer or a sequence of {n} integers or None"
@@ -291,11 +293,13 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             )
         elif not self._started and not mask.all():
             raise ValueError('options["reset_mask"] must select every sub-env at the first reset')
-        for i in np.flatnonzero(mask):
-            self._reset_env(int(i), seeds[i], options or None)
-        self._batch.set_models([env.model for env in self.envs])
-        self._started = True
-        self._recount()
+        try:
+            for i in np.flatnonzero(mask):
+                self._reset_env(int(i), seeds[i], options or None)
+            self._started = True
+        finally:  # a sub-env that refused its options leaves the batch as consistent as the others
+            self._batch.set_models([env.model for env in self.envs])
+            self._recount()
         info = self._info(
             {
                 "params": self._params.copy(),
