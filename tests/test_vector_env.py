@@ -85,6 +85,7 @@ def test_make_vec_builds_one_vector_env_with_gymnasiums_attributes(env_id):
     single = gym.make(env_id)
     assert isinstance(envs, TrackingVectorEnv) and envs.env_cls is ENVS[env_id].env_cls
     assert envs.num_envs == 4 and envs.spec.id == env_id and envs.max_episode_steps == 1000
+    assert isinstance(gym.make_vec(env_id, 2), TrackingVectorEnv)  # Gymnasium's default with a vector_entry_point
     assert envs.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
     assert envs.single_observation_space == single.observation_space
     assert envs.single_action_space == single.action_space
