@@ -197,7 +197,6 @@ def test_workers_end_with_an_interrupted_evaluate(tmp_path):
     import subprocess
     import sys
     import time
-
     from pathlib import Path
 
     cmd = [

@@ -40,6 +40,9 @@ class EpisodeJob:
     """the method's checkpoint directory (methods that need one)"""
     checkpoint_sha256: str | None = None
     """checksum of the checkpoint's files: new weights in the same folder are a new job"""
+    metrics: int = 2
+    """version of the per-episode metrics (2: steady, transient and torque errors): an episode
+    file of another version is not reused"""
     trace: bool = False
     """keep the per-step tracking error (for the time plot)"""
 
@@ -98,6 +101,7 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
         forgetting=job.forgetting,
         checkpoint=job.checkpoint,
         seed=job.seed,
+        score_model=True,
     )
     n_steps = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 1000
     change_at = n_steps // 2 if job.scenario == "payload" else None
@@ -113,7 +117,7 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
         if not issubclass(w.category, RuntimeWarning):
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     errors = ep["tracking_error"]
-    m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps)
+    m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps, env.unwrapped.dt)
     diagnostics = policy.diagnostics()
     result: dict[str, Any] = {
         "method": job.method,
@@ -123,6 +127,7 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
         "params": ep.params.as_dict(),
         "shots": job.shots,
         "scenario": job.scenario,
+        "torque_error": diagnostics.get("torque_error"),
         "fallbacks": int(diagnostics["fallbacks"]),
         "warnings": len(runtime_warnings),
         "first_warning": runtime_warnings[0] if runtime_warnings else None,

@@ -314,6 +314,9 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         report.plot_sweep(out / "shots_sweep.png", doc["shots_sweep"], f"{cfg.env_id} ({cfg.split})")
     _write_json(out / "tracking.json", doc)
     table = report.markdown_table(summary, title)
+    doc["below_the_oracle"] = report.below_the_oracle(summary)
+    if doc["below_the_oracle"]:
+        table += "\n\n" + "\n".join(f"> **check**: {line}" for line in doc["below_the_oracle"])
     if cfg.sweep:
         table += "\n\n| method | K | median RMSE after adaptation (rad) |\n|---|---:|---:|\n" + "\n".join(
             f"| {s['method']} | {s['shots']} | {s['median_rmse_after_adaptation']:.2e} |" for s in doc["shots_sweep"]

@@ -72,6 +72,13 @@ class MethodContext:
     """the method's checkpoint directory (methods that need one)"""
     seed: int = 0
     """seed of a stochastic policy"""
+    score_model: bool = False
+    """a model-based policy also scores its model's torque predictions after the K shots
+    (``diagnostics()["torque_error"]``)"""
+
+    @property
+    def score_from(self) -> int | None:
+        return self.shots if self.score_model else None
 
 
 @dataclass(frozen=True)
@@ -229,7 +236,8 @@ def _classical(method: str) -> Callable[[MethodContext], Policy]:
         from tldr_gym.controllers.baselines import classical_controller
 
         return ControllerPolicy(
-            classical_controller(method, ctx.env, shots=ctx.shots, forgetting=ctx.forgetting, bandwidth=ctx.bandwidth)
+            classical_controller(method, ctx.env, shots=ctx.shots, forgetting=ctx.forgetting, bandwidth=ctx.bandwidth),
+            score_from=ctx.score_from,
         )
 
     return build
@@ -304,7 +312,8 @@ def learned_method(name: str) -> MethodSpec:
         assert ctx.checkpoint is not None
         learner = _load_learner(ctx.checkpoint, name, ctx.spec.id)
         return ControllerPolicy(
-            make_controller(ctx.env, online_model(learner, ctx.shots, ctx.forgetting), ctx.bandwidth)
+            make_controller(ctx.env, online_model(learner, ctx.shots, ctx.forgetting), ctx.bandwidth),
+            score_from=ctx.score_from,
         )
 
     return MethodSpec(
@@ -393,6 +402,7 @@ def make_policy(
     forgetting: float = DEFAULTS.forgetting,
     checkpoint: str | Path | None = None,
     seed: int = 0,
+    score_model: bool = False,
 ) -> Policy:
     """The policy of ``method`` for ``env`` (a registered tldr-gym env, wrapped or not).
 
@@ -406,22 +416,38 @@ def make_policy(
     env_spec = env_spec_of(env)
     path = check_checkpoint(method, env_spec.id, checkpoints, checkpoint)
     k = shots if shots is not None else default_shots(env_spec.rank)
-    ctx = MethodContext(env, env_spec, k, bandwidth, forgetting, path, seed)
+    ctx = MethodContext(env, env_spec, k, bandwidth, forgetting, path, seed, score_model)
     return spec.build(ctx)
 
 
-def episode_metrics(errors: np.ndarray, torques: np.ndarray, shots: int, n_steps: int) -> dict[str, float]:
-    """RMSE over the episode (steps missing after a divergence count as an error of pi),
-    RMSE after the first ``shots`` steps, and the RMS applied torque."""
+#: the start-up transient: every episode starts 0.05 rad off the reference (s)
+TRANSIENT_SECONDS = 2.0
+
+
+def episode_metrics(
+    errors: np.ndarray, torques: np.ndarray, shots: int, n_steps: int, dt: float = 0.01
+) -> dict[str, float]:
+    """Per-episode tracking metrics (rad; steps missing after a divergence count as an error of pi).
+
+    ``rmse`` over the episode; ``rmse_after_adaptation`` after the first ``shots`` steps;
+    ``transient_rmse`` over the first :data:`TRANSIENT_SECONDS`; ``steady_rmse`` over the second
+    half of the episode (where the model's own error shows, not the shared start-up transient);
+    ``max_error``, the largest absolute error of any tracked joint after the transient; ``effort``,
+    the RMS applied torque (N m).
+    """
     e = np.asarray(errors, dtype=np.float64).reshape(len(errors), -1)
     if len(e) < n_steps:
         pad = np.full((n_steps - len(e), e.shape[1] if e.size else 1), math.pi)
         e = np.concatenate([e, pad]) if e.size else pad
     sq = np.sum(e**2, axis=1) / e.shape[1]  # mean over tracked joints
     after = sq[shots:] if shots < len(sq) else sq[-1:]
+    transient = max(1, min(len(sq) - 1, round(TRANSIENT_SECONDS / dt)))
     t = np.asarray(torques, dtype=np.float64)
     return {
         "rmse": float(np.sqrt(np.mean(sq))),
         "rmse_after_adaptation": float(np.sqrt(np.mean(after))),
+        "transient_rmse": float(np.sqrt(np.mean(sq[:transient]))),
+        "steady_rmse": float(np.sqrt(np.mean(sq[len(sq) // 2 :]))),
+        "max_error": float(np.max(np.abs(e[transient:]))),
         "effort": float(np.sqrt(np.mean(t**2))) if t.size else 0.0,
     }

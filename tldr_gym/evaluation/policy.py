@@ -52,23 +52,57 @@ class BasePolicy:
 
 
 class ControllerPolicy(BasePolicy):
-    """A :class:`TrackingController` (computed torque, PFL or PD with an online model) as a policy."""
+    """A :class:`TrackingController` (computed torque, PFL or PD with an online model) as a policy.
 
-    def __init__(self, controller: TrackingController):
+    With ``score_from`` set, it also scores its model in closed loop: from that step on, the
+    model's prediction of each visited transition's joint torques, made before the model learns
+    from it, against the torques the simulator applied (``diagnostics()["torque_error"]``: the
+    RMS of the difference over the RMS torque).
+    """
+
+    def __init__(self, controller: TrackingController, score_from: int | None = None):
         self.controller = controller
+        self.score_from = score_from
+        self._reset_score()
+
+    def _reset_score(self) -> None:
+        self._step = 0
+        self._sq_error = 0.0
+        self._sq_torque = 0.0
 
     def reset(self, info: Mapping[str, Any]) -> None:
         self.controller.reset(info)
+        self._reset_score()
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self.controller.act_observation(obs)
 
     def observe(self, info: Mapping[str, Any]) -> None:
+        model = self.controller.model
+        if (
+            self.score_from is not None
+            and model is not None
+            and self._step >= self.score_from
+            and not info.get("diverged", False)
+        ):
+            y = np.asarray(info["joint_torque"], dtype=np.float64)
+            with np.errstate(all="ignore"):
+                pred = np.asarray(model.predictor.predict(np.asarray(info["model_input"])[None]), dtype=np.float64)
+            self._sq_error += float(np.sum((pred.reshape(-1) - y) ** 2))
+            self._sq_torque += float(np.sum(y**2))
+        self._step += 1
         self.controller.observe(info)
 
     def diagnostics(self) -> dict[str, Any]:
         model = self.controller.model
-        return {"fallbacks": int(self.controller.fallbacks), "adapted": bool(model is not None and model.adapted)}
+        out: dict[str, Any] = {
+            "fallbacks": int(self.controller.fallbacks),
+            "adapted": bool(model is not None and model.adapted),
+        }
+        if self.score_from is not None and model is not None:
+            ratio = self._sq_error / self._sq_torque if self._sq_torque > 0 else float("nan")
+            out["torque_error"] = float(np.sqrt(ratio)) if np.isfinite(ratio) else None
+        return out
 
 
 class RandomPolicy(BasePolicy):

@@ -40,8 +40,31 @@ SALIENT_METHOD = "tldr"
 _LINE_WIDTH, _SALIENT_LINE_WIDTH = 1.1, 2.2
 
 
+#: resamples of the bootstrap intervals (seeded: the same results give the same intervals)
+BOOTSTRAP_RESAMPLES = 2000
+
+
+def bootstrap_ci(
+    values: Sequence[float] | np.ndarray, level: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0
+) -> list[float]:
+    """The percentile bootstrap interval of the median of ``values`` (``[lo, hi]``)."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0:
+        return [float("nan"), float("nan")]
+    rng = np.random.default_rng(seed)
+    medians = np.median(v[rng.integers(0, v.size, size=(resamples, v.size))], axis=1)
+    tail = 100 * (1 - level) / 2
+    return [float(np.percentile(medians, tail)), float(np.percentile(medians, 100 - tail))]
+
+
+def _median(rs: Sequence[dict[str, Any]], key: str) -> float | None:
+    v = [r[key] for r in rs if r.get(key) is not None]
+    return float(np.median(v)) if v else None
+
+
 def summarise(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> list[dict[str, Any]]:
-    """Per method: median and 90th-percentile RMSE, median RMSE after adaptation, and more."""
+    """Per method: medians of the episode metrics, the 95% bootstrap intervals of the median
+    steady and whole-episode RMSE, the 90th-percentile RMSE, and the counters."""
     by_method: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for r in results:
         by_method[r["method"]].append(r)
@@ -51,28 +74,63 @@ def summarise(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> list
         if not rs:
             continue
         rmse = np.array([r["rmse"] for r in rs])
-        after = np.array([r["rmse_after_adaptation"] for r in rs])
-        row = {
+        steady = [r["steady_rmse"] for r in rs if "steady_rmse" in r]
+        row: dict[str, Any] = {
             "method": m,
+            "median_steady_rmse": float(np.median(steady)) if steady else None,
+            "steady_rmse_ci95": bootstrap_ci(steady) if steady else None,
             "median_rmse": float(np.median(rmse)),
+            "rmse_ci95": bootstrap_ci(rmse),
             "p90_rmse": float(np.percentile(rmse, 90)),
-            "median_rmse_after_adaptation": float(np.median(after)),
-            "median_effort": float(np.median([r["effort"] for r in rs])),
+            "median_rmse_after_adaptation": _median(rs, "rmse_after_adaptation"),
+            "median_transient_rmse": _median(rs, "transient_rmse"),
+            "median_max_error": _median(rs, "max_error"),
+            "median_torque_error": _median(rs, "torque_error"),
+            "median_effort": _median(rs, "effort"),
             "episodes": len(rs),
             "fallbacks": int(sum(r.get("fallbacks", 0) for r in rs)),
             "warnings": int(sum(r.get("warnings", 0) for r in rs)),
             "diverged": int(sum(bool(r.get("diverged")) for r in rs)),
         }
         if any("rmse_after_change" in r for r in rs):
-            row["median_rmse_after_change"] = float(np.median([r["rmse_after_change"] for r in rs]))
+            row["median_rmse_after_change"] = _median(rs, "rmse_after_change")
         rows.append(row)
     return rows
 
 
+def below_the_oracle(summary: Sequence[dict[str, Any]]) -> list[str]:
+    """Methods whose steady error lies below the oracle's beyond both intervals: with ideal
+    sensing the true model is the floor, so each such line points at a bug."""
+    rows = {s["method"]: s for s in summary}
+    oracle = rows.get("oracle")
+    if oracle is None or not oracle.get("steady_rmse_ci95"):
+        return []
+    lo = oracle["steady_rmse_ci95"][0]
+    return [
+        f"{m} steady RMSE {s['median_steady_rmse']:.2e} (95% CI up to {s['steady_rmse_ci95'][1]:.2e}) lies below "
+        f"the oracle's {oracle['median_steady_rmse']:.2e} (95% CI from {lo:.2e}): the true model should be the floor"
+        for m, s in rows.items()
+        if m != "oracle" and s.get("steady_rmse_ci95") and s["steady_rmse_ci95"][1] < lo
+    ]
+
+
+def _e(value: float | None) -> str:
+    return "" if value is None or not np.isfinite(value) else f"{value:.2e}"
+
+
 def markdown_table(summary: Sequence[dict[str, Any]], title: str | None = None) -> str:
+    """One row per method: the steady RMSE (the headline, with its 95% interval; the best in bold)
+    first, then the whole-episode, transient and worst errors, the closed-loop torque error of
+    the model, effort and counters."""
     change = any("median_rmse_after_change" in s for s in summary)
-    head = "| method | episodes | median RMSE (rad) | p90 RMSE (rad) | median RMSE after adaptation (rad) |"
-    sep = "|---|---:|---:|---:|---:|"
+    steady = [s["median_steady_rmse"] for s in summary if s.get("median_steady_rmse") is not None]
+    best = min(steady) if steady else None
+    head = (
+        "| method | episodes | median steady RMSE (rad) [95% CI] | median RMSE (rad) | p90 RMSE (rad) |"
+        " median RMSE after adaptation (rad) | median transient RMSE (rad) | median max error (rad) |"
+        " median torque error |"
+    )
+    sep = "|---|---:|---:|---:|---:|---:|---:|---:|---:|"
     if change:
         head += " median RMSE after payload (rad) |"
         sep += "---:|"
@@ -80,13 +138,22 @@ def markdown_table(summary: Sequence[dict[str, Any]], title: str | None = None) 
     sep += "---:|---:|---:|"
     lines = ([f"**{title}**", ""] if title else []) + [head, sep]
     for s in summary:
+        med = s.get("median_steady_rmse")
+        cell = ""
+        if med is not None:
+            lo, hi = s["steady_rmse_ci95"]
+            cell = f"{med:.2e} [{lo:.2e}, {hi:.2e}]"
+            if med == best:
+                cell = f"**{cell}**"
         line = (
-            f"| {s['method']} | {s['episodes']} | {s['median_rmse']:.2e} | {s['p90_rmse']:.2e} | "
-            f"{s['median_rmse_after_adaptation']:.2e} |"
+            f"| {s['method']} | {s['episodes']} | {cell} | {_e(s['median_rmse'])} | {_e(s['p90_rmse'])} | "
+            f"{_e(s.get('median_rmse_after_adaptation'))} | {_e(s.get('median_transient_rmse'))} | "
+            f"{_e(s.get('median_max_error'))} | {_e(s.get('median_torque_error'))} |"
         )
         if change:
-            line += f" {s.get('median_rmse_after_change', float('nan')):.2e} |"
-        line += f" {s['median_effort']:.2f} | {s['fallbacks']} | {s['diverged']} |"
+            line += f" {_e(s.get('median_rmse_after_change'))} |"
+        effort = s.get("median_effort")
+        line += f" {effort:.2f} | {s['fallbacks']} | {s['diverged']} |" if effort is not None else " | | |"
         lines.append(line)
     return "\n".join(lines)
 

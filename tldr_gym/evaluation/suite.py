@@ -151,6 +151,37 @@ def check_targets(summary: list[dict[str, Any]], shots: int) -> list[str]:
     return lines
 
 
+ROW_KEYS = (
+    "median_rmse",
+    "median_steady_rmse",
+    "steady_rmse_ci95",
+    "median_transient_rmse",
+    "median_max_error",
+    "median_torque_error",
+    "fallbacks",
+    "diverged",
+    "episodes",
+)
+
+
+def result_rows(env_id: str, split: str, scenario: str, summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``summary.json``'s rows: one per case and method (today's references are the sinusoid
+    family, the sensing ideal, one training seed)."""
+    return [
+        {
+            "env": env_id,
+            "split": split,
+            "reference": "sinusoids",
+            "sensing": "ideal",
+            "scenario": scenario,
+            "method": s["method"],
+            "seeds": 1,
+            **{k: s.get(k) for k in ROW_KEYS},
+        }
+        for s in summary
+    ]
+
+
 def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     from joblib import Parallel, delayed
 
@@ -203,6 +234,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
 
     # 2. evaluation
     tables, checks, docs, sweeps = [], [], {}, {}
+    rows: list[dict[str, Any]] = []
     runs = [(e, s, "none") for e in cfg.envs for s in cfg.splits]
     if "tldr_gym/TwoLinkArm-v0" in cfg.envs and cfg.payload_episodes > 0:
         runs.append(("tldr_gym/TwoLinkArm-v0", "test", "payload"))
@@ -231,10 +263,12 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
             )
         )
         docs[f"{env_name(env_id)}/{sub.name}"] = doc["summary"]
+        rows.extend(result_rows(env_id, split, scenario, doc["summary"]))
         if "shots_sweep" in doc:
             sweeps[f"{env_name(env_id)}/{sub.name}"] = doc["shots_sweep"]
         tables.append(doc["table"])
         target_lines = check_targets(doc["summary"], doc["shots"]) if scenario == "none" else []
+        target_lines += [f"CHECK  {line}" for line in doc.get("below_the_oracle", [])]
         if target_lines:
             checks.append(f"**{env_id}, {split}**\n\n" + "\n".join(f"    {ln}" for ln in target_lines))
         print("\n" + doc["table"] + ("\n\n" + "\n".join(target_lines) if target_lines else ""), flush=True)
@@ -249,11 +283,18 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     (out / "summary.md").write_text(text)
     (out / "summary.json").write_text(
         json.dumps(
-            {"summaries": docs, "shots_sweeps": sweeps, "training": timings, "wall_time": wall, "quick": cfg.quick},
+            {
+                "rows": rows,
+                "summaries": docs,
+                "shots_sweeps": sweeps,
+                "training": timings,
+                "wall_time": wall,
+                "quick": cfg.quick,
+            },
             indent=1,
         )
     )
     print(f"\nbenchmark: done in {wall:.0f} s (training {t_train:.0f} s); wrote {out}/summary.md")
     if cfg.quick:
         print(f"benchmark: {QUICK_NOTE}")
-    return {"summaries": docs, "wall_time": wall}
+    return {"rows": rows, "summaries": docs, "wall_time": wall}
