@@ -249,3 +249,30 @@ def test_benchmark_checks_its_numbers_before_any_work(tmp_path, argv, message, c
     assert main(["benchmark", "--out", str(out), *argv]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_checkpoint_of_another_env_is_refused_before_any_episode(tmp_path, capsys):
+    from tldr_gym import pretrained
+
+    out = tmp_path / "never"
+    assert (
+        main(
+            [
+                "evaluate",
+                "--env",
+                "tldr_gym/Acrobot-v0",
+                "--methods",
+                "oracle",
+                "pd",
+                "tldr",
+                "--checkpoints",
+                str(pretrained.ROOT / "TwoLinkArm-v0"),
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert "tldr_gym/TwoLinkArm-v0" in err and "tldr_gym/Acrobot-v0" in err
+    assert not out.exists()
