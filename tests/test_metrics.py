@@ -71,3 +71,34 @@ def test_evaluate_reports_steady_errors_intervals_and_the_models_torque_error(tm
     assert s["oracle"]["median_steady_rmse"] < s["nominal"]["median_steady_rmse"]
     assert doc["below_the_oracle"] == []
     assert "median steady RMSE (rad) [95% CI]" in (tmp_path / "ev" / "tracking.md").read_text()
+
+
+def test_episodes_can_start_on_the_reference(tmp_path):
+    import gymnasium as gym
+
+    on = gym.make("tldr_gym/TwoLinkArm-v0", split="test", start_noise=0.0)
+    off = gym.make("tldr_gym/TwoLinkArm-v0", split="test")
+    _, info_on = on.reset(seed=3)
+    _, info_off = off.reset(seed=3)
+    assert info_on["params"] == info_off["params"]  # the same draws: only the start offset differs
+    np.testing.assert_array_equal(on.unwrapped.state[0], info_on["reference"][0])
+    with pytest.raises(ValueError, match="start_noise"):
+        gym.make("tldr_gym/TwoLinkArm-v0", start_noise=-1.0)
+    doc = evaluate(
+        EvaluateConfig(
+            "tldr_gym/TwoLinkArm-v0",
+            ["oracle"],
+            str(tmp_path / "ev"),
+            episodes=2,
+            n_jobs=1,
+            progress=False,
+            start_on_reference=True,
+        )
+    )
+    ref = evaluate(
+        EvaluateConfig(
+            "tldr_gym/TwoLinkArm-v0", ["oracle"], str(tmp_path / "ev0"), episodes=2, n_jobs=1, progress=False
+        )
+    )
+    # without the start-up transient the true model tracks to the sampling floor from the start
+    assert doc["summary"][0]["median_transient_rmse"] < 0.05 * ref["summary"][0]["median_transient_rmse"]

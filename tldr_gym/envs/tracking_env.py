@@ -11,6 +11,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from tldr_gym.defaults import DEFAULTS
 from tldr_gym.envs.reference import ReferenceSpec, SinusoidReference
 from tldr_gym.envs.simulation import Link, apply_links, chain_xml
 from tldr_gym.physics.parameters import PhysicalParams, check_split
@@ -77,20 +78,26 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
     tracked_joints: ClassVar[tuple[int, ...]]
     torque_limits: ClassVar[tuple[float, ...]]
     default_reference: ClassVar[ReferenceSpec]
-    start_noise: ClassVar[float] = 0.05
+    start_noise: float = 0.05
+    """half-width of the uniform start offsets (rad); the ``start_noise`` argument overrides it"""
 
     def __init__(
         self,
         split: str = "train",
         params: Mapping[str, float] | None = None,
         reference: ReferenceSpec | None = None,
-        gravity: float = 9.81,
+        gravity: float = DEFAULTS.gravity,
         max_velocity: float = 50.0,
         render_mode: str | None = None,
         width: int = 480,
         height: int = 480,
+        start_noise: float | None = None,
     ):
         self.split = check_split(split)
+        if start_noise is not None:
+            # an instance attribute shadows the class default; 0 starts every episode on the
+            # reference (the draws still happen, so parameters and references stay the same)
+            self.start_noise = _real_number("start_noise", start_noise, "[0, inf) (rad)")
         self.gravity = _real_number("gravity", gravity, "[0, inf) (m/s^2)")
         self.max_velocity = _real_number("max_velocity", max_velocity, "(0, inf) (rad/s)", positive=True)
         self.system = self.make_system(self.gravity)

@@ -40,7 +40,8 @@ _COMMON_DOC = """
     ``split`` (``"train" | "test" | "ood"``), ``params`` (a mapping of parameter name -> real
     number: fixed overrides for every episode), ``reference`` (a :class:`ReferenceSpec` or None),
     ``gravity`` (a real number >= 0, m/s^2), ``max_velocity`` (a real number > 0, rad/s, the
-    divergence bound), ``render_mode`` (``"rgb_array"`` or None; the green marker is where the
+    divergence bound), ``start_noise`` (the half-width of the uniform start offsets, rad; 0 starts
+    on the reference), ``render_mode`` (``"rgb_array"`` or None; the green marker is where the
     tip would be with the tracked joints at their reference), ``width``, ``height``. Anything
     else raises ``ValueError`` naming the argument.
 

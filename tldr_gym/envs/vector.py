@@ -127,6 +127,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         render_mode: str | None = None,
         width: int = 480,
         height: int = 480,
+        start_noise: float | None = None,
     ):
         cls = env_cls if env_cls is not None else type(self).env_cls
         if not (isinstance(cls, type) and issubclass(cls, TrackingEnv)):
@@ -157,6 +158,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 render_mode=render_mode,
                 width=width,
                 height=height,
+                start_noise=start_noise,
             )
             for _ in range(self.num_envs)
         )

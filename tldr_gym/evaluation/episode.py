@@ -38,6 +38,9 @@ class EpisodeJob:
     forgetting: float = DEFAULTS.forgetting
     checkpoint: str | None = None
     """the method's checkpoint directory (methods that need one)"""
+    start_on_reference: bool = False
+    """start the episode exactly on the reference (no initial error): isolates the model from the
+    start-up transient"""
     checkpoint_sha256: str | None = None
     """checksum of the checkpoint's files: new weights in the same folder are a new job"""
     metrics: int = 2
@@ -72,12 +75,15 @@ def payload_event(step: int) -> Any:
 
 
 @functools.lru_cache(maxsize=8)
-def _env(env_id: str, split: str) -> Any:
+def _env(env_id: str, split: str, start_on_reference: bool = False) -> Any:
     import gymnasium as gym
 
     import tldr_gym  # noqa: F401  (registers the ids)
 
-    return gym.make(env_id, split=split)
+    kwargs: dict[str, Any] = {"split": split}
+    if start_on_reference:
+        kwargs["start_noise"] = 0.0
+    return gym.make(env_id, **kwargs)
 
 
 def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
@@ -92,7 +98,7 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     if plugins is not None:
         plugins.install()
     torch.set_num_threads(1)
-    env = _env(job.env_id, job.split)
+    env = _env(job.env_id, job.split, job.start_on_reference)
     policy = make_policy(
         job.method,
         env,

@@ -52,6 +52,9 @@ class EvaluateConfig:
     """extra K values for the shots sweep (adaptive methods only)"""
     scenario: str = "none"
     """"none" or "payload" (the distal mass x1.5 at half time)"""
+    start_on_reference: bool = False
+    """start every episode exactly on the reference (no initial error), to isolate the model from
+    the start-up transient"""
     checkpoints: str | None = None
     """directory with <method>/ checkpoints for learned and RL methods"""
     bandwidth: float = DEFAULTS.bandwidth
@@ -162,11 +165,12 @@ def make_jobs(cfg: EvaluateConfig) -> list[EpisodeJob]:
                         i,
                         base_seed + i,
                         k,
-                        cfg.scenario,
-                        cfg.bandwidth,
-                        cfg.forgetting,
-                        ckpt,
-                        digest,
+                        scenario=cfg.scenario,
+                        bandwidth=cfg.bandwidth,
+                        forgetting=cfg.forgetting,
+                        checkpoint=ckpt,
+                        checkpoint_sha256=digest,
+                        start_on_reference=cfg.start_on_reference,
                         trace=(i == 0 and k == shots),
                     )
                 )
