@@ -1,0 +1,745 @@
+"""Many episodes in lockstep: batched controllers, online models, policies and the batched rollout loop.
+
+The batched counterparts of :class:`~tldr_gym.controllers.tracking.TrackingController`, the online
+models of :mod:`tldr_gym.controllers.adaptation`, :class:`~tldr_gym.evaluation.policy.Policy` and
+:func:`~tldr_gym.evaluation.rollout.rollout`, for a
+:class:`~tldr_gym.envs.vector.TrackingVectorEnv` of ``N`` sub-envs. Each does the per-episode
+maths operation by operation over the batch (NumPy, no Python loop over episodes), so episode
+``i`` of a batch gives what the same episode run alone gives, up to round-off (the tests hold
+the tracking errors to 1e-9 rad):
+
+- :class:`BatchedTrackingController`: computed torque, collocated PFL (the Newton iterations over
+  the batch with per-episode convergence masks) and PD, with the PD fallback per episode;
+- :class:`BatchedTrueModel` (oracle), :class:`BatchedFixedModel` (nominal) and
+  :class:`BatchedLinearRLS` (the true regressor, TLDR): least squares after K shots as batched
+  solves, then RLS with forgetting, trace bound and covariance resetting under per-episode masks;
+- :class:`BatchedControllerPolicy`, and :class:`PerEpisodePolicies`, the fallback for every other
+  method (MAML, ANIL, CoDA, SAC, PPO, random): one per-episode policy per sub-env, in a loop;
+- :func:`batched_policy` and :func:`rollout_batch`.
+
+>>> envs = gym.make_vec("tldr_gym/TwoLinkArm-v0", 20, autoreset_mode=AutoresetMode.DISABLED)
+>>> episodes = rollout_batch(envs, batched_policy("oracle", envs), seeds=range(20))
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel
+from tldr_gym.controllers.tracking import TrackingController
+from tldr_gym.defaults import DEFAULTS
+from tldr_gym.evaluation.policy import ControllerPolicy, Policy
+from tldr_gym.evaluation.rollout import RECORDABLE, Episode, Event
+from tldr_gym.meta.base import Predictor
+
+__all__ = [
+    "BatchedControllerPolicy",
+    "BatchedEpisode",
+    "BatchedFixedModel",
+    "BatchedLinearRLS",
+    "BatchedModel",
+    "BatchedPolicy",
+    "BatchedTrackingController",
+    "BatchedTrueModel",
+    "PerEpisodePolicies",
+    "batched_model",
+    "batched_policy",
+    "rollout_batch",
+]
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _mT(a: np.ndarray) -> np.ndarray:
+    return np.swapaxes(a, -1, -2)
+
+
+def _row_mask(infos: Mapping[str, Any], key: str, n: int) -> np.ndarray:
+    """The sub-envs that report ``key`` in a batched ``info`` (all of them without a ``_key`` mask)."""
+    mask = infos.get(f"_{key}")
+    return np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+
+
+# -- online models -----------------------------------------------------------------------------
+class BatchedModel:
+    """An online inverse-dynamics model per episode of a batch of ``n`` episodes.
+
+    ``predict(x, rows)`` evaluates row ``b`` of ``x`` (B, d) with the model of episode ``rows[b]``;
+    ``observe(x, y, mask, infos)`` records the transitions ``x`` (n, d), ``y`` (n, m) of the
+    episodes in ``mask`` (n,)."""
+
+    n: int
+
+    def reset(self, infos: Mapping[str, Any]) -> None:
+        """Every episode back to its prior (``infos``: the vector env's reset info)."""
+
+    def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def observe(self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]) -> None:
+        pass
+
+    @property
+    def adapted(self) -> np.ndarray:
+        """(n,) bool: whether each episode's model has adapted."""
+        return np.zeros(self.n, dtype=bool)
+
+
+def _linear(features: Callable[[np.ndarray], np.ndarray], weights: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``V(x) w`` row by row: features (B, m, r) of ``x`` (B, d), weights (B, r) -> (B, m)."""
+    return (features(x) @ weights[:, :, None])[:, :, 0]
+
+
+class BatchedFixedModel(BatchedModel):
+    """One fixed predictor for every episode (:class:`~tldr_gym.controllers.adaptation.FixedModel`)."""
+
+    def __init__(self, predictor: Predictor, n: int):
+        self.predictor = predictor
+        self.n = n
+
+    def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return np.asarray(self.predictor.predict(x), dtype=np.float64)
+
+
+class BatchedTrueModel(BatchedModel):
+    """The oracle: the true features with each episode's current ``info["true_weights"]``."""
+
+    def __init__(self, features: Callable[[np.ndarray], np.ndarray], weights: np.ndarray, n: int):
+        self.features = features
+        self.n = n
+        self._initial = np.array(weights, dtype=np.float64).reshape(-1)
+        self.weights = np.tile(self._initial, (n, 1))
+
+    def reset(self, infos: Mapping[str, Any]) -> None:
+        if "true_weights" in infos:
+            self.weights = np.array(infos["true_weights"], dtype=np.float64).reshape(self.n, -1)
+        else:
+            self.weights = np.tile(self._initial, (self.n, 1))
+
+    def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        return _linear(self.features, self.weights[rows], x)
+
+    def observe(self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]) -> None:
+        if "true_weights" in infos:
+            self.weights[mask] = np.asarray(infos["true_weights"], dtype=np.float64)[mask]
+
+
+class BatchedLinearRLS(BatchedModel):
+    """:class:`~tldr_gym.controllers.adaptation.LinearRLSModel` for ``n`` episodes at once.
+
+    The same maths per episode: the regularised least-squares fit once an episode has ``shots``
+    finite transitions (batched ``np.linalg.solve`` over the episodes due), then RLS with
+    forgetting, the trace bound and covariance resetting on the normalised-innovation test, as
+    batched linear algebra with per-episode masks. Built from a per-episode model, so both
+    share one prior."""
+
+    def __init__(self, model: LinearRLSModel, n: int):
+        self.n = n
+        self.features = model.features
+        self.bias = model.bias
+        self.shots = model.shots
+        self.forgetting = model.forgetting
+        self.noise_var = model.noise_var
+        self.reset_factor = model.reset_factor
+        self.prior_weights = model.prior_weights.copy()
+        self._p_prior = model._p_prior.copy()
+        self._precision_prior = model._precision_prior.copy()
+        self._prior_rhs = self._precision_prior @ self.prior_weights
+        self._max_trace = model._max_trace
+        self.reset({})
+
+    @property
+    def adapted(self) -> np.ndarray:
+        return self._adapted.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """(n, r, r): each episode's weight covariance (``noise_var`` units scaled back)."""
+        return self._p * self.noise_var
+
+    def reset(self, infos: Mapping[str, Any]) -> None:
+        n, r = self.n, self.prior_weights.shape[0]
+        self.weights = np.tile(self.prior_weights, (n, 1))
+        self._p = np.tile(self._p_prior, (n, 1, 1))
+        self._xs: np.ndarray | None = None  # (n, capacity, d), allocated at the first transition
+        self._ys: np.ndarray | None = None
+        self._count = np.zeros(n, dtype=np.int64)
+        self._adapted = np.zeros(n, dtype=bool)
+        self.n_updates = np.zeros(n, dtype=np.int64)
+        self.n_resets = np.zeros(n, dtype=np.int64)
+        self._nis_mean = np.zeros(n)
+        self._has_mean = np.zeros(n, dtype=bool)
+        self._since_reset = np.zeros(n, dtype=np.int64)
+        assert self._p.shape == (n, r, r)
+
+    def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        y = _linear(self.features, self.weights[rows], x)
+        if self.bias is not None:
+            y = y + self.bias(x)
+        return y
+
+    def observe(self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]) -> None:
+        x = np.asarray(x, dtype=np.float64)
+        y = np.array(y, dtype=np.float64)
+        valid = mask & np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
+        if not valid.any():
+            return
+        if self.bias is not None:
+            y[valid] -= self.bias(x[valid])
+        collect = np.flatnonzero(valid & ~self._adapted)
+        update = np.flatnonzero(valid & self._adapted)
+        if collect.size:
+            self._record(collect, x[collect], y[collect])
+            due = collect[self._count[collect] >= self.shots]
+            if due.size:
+                self._fit(due)
+        if update.size:
+            self._rls(update, x[update], y[update])
+
+    def _record(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
+        if self._xs is None or self._ys is None:
+            self._xs = np.zeros((self.n, self.shots, x.shape[1]))
+            self._ys = np.zeros((self.n, self.shots, y.shape[1]))
+        cap = self._xs.shape[1]
+        if int(self._count[idx].max()) >= cap:  # a failed fit keeps collecting, as the per-episode model does
+            self._xs = np.concatenate([self._xs, np.zeros_like(self._xs)], axis=1)
+            self._ys = np.concatenate([self._ys, np.zeros_like(self._ys)], axis=1)
+        self._xs[idx, self._count[idx]] = x
+        self._ys[idx, self._count[idx]] = y
+        self._count[idx] += 1
+
+    def _fit(self, due: np.ndarray) -> None:
+        assert self._xs is not None and self._ys is not None
+        for c in np.unique(self._count[due]):  # one group unless a fit failed earlier
+            idx = due[self._count[due] == c]
+            b_n, c = len(idx), int(c)
+            xs = self._xs[idx, :c].reshape(b_n * c, -1)
+            v = self.features(xs)  # (B c, m, r)
+            a = v.reshape(b_n, c * v.shape[1], v.shape[2])
+            b = self._ys[idx, :c].reshape(b_n, -1)
+            precision = self._precision_prior + _mT(a) @ a
+            rhs = self._prior_rhs + (_mT(a) @ b[:, :, None])[:, :, 0]
+            try:
+                w = np.linalg.solve(precision, rhs[:, :, None])[:, :, 0]
+                p = np.linalg.inv(precision)
+                ok = np.isfinite(w).all(axis=1)
+            except np.linalg.LinAlgError:  # one singular system fails the batch: solve them one by one
+                w = np.zeros((b_n, rhs.shape[1]))
+                p = np.zeros_like(precision)
+                ok = np.zeros(b_n, dtype=bool)
+                for j in range(b_n):
+                    try:
+                        w[j] = np.linalg.solve(precision[j], rhs[j])
+                        p[j] = np.linalg.inv(precision[j])
+                        ok[j] = bool(np.isfinite(w[j]).all())
+                    except np.linalg.LinAlgError:
+                        pass
+            done = idx[ok]
+            self.weights[done] = w[ok]
+            self._p[done] = 0.5 * (p[ok] + _mT(p[ok]))
+            self._adapted[done] = True
+            self.n_updates[done] += 1
+
+    def _rls(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
+        lam = self.forgetting
+        v = self.features(x)  # (B, m, r)
+        m = v.shape[1]
+        vt = _mT(v)
+        w = self.weights[idx]
+        innovation = y - (v @ w[:, :, None])[:, :, 0]
+        p = self._p[idx]
+        pv = p @ vt
+        eye = lam * np.eye(m)
+        s = eye + v @ pv
+        nis = (innovation[:, None, :] @ np.linalg.solve(s, innovation[:, :, None]))[:, 0, 0] / self.noise_var
+        self._since_reset[idx] += 1
+        if self.reset_factor is not None:
+            finite = np.isfinite(nis)
+            has_mean = self._has_mean[idx]
+            mean = self._nis_mean[idx]
+            reset = (
+                finite
+                & has_mean
+                & (self._since_reset[idx] > self.shots)
+                & (nis > self.reset_factor * np.maximum(mean, float(m)))
+            )
+            if reset.any():
+                p[reset] = self._p_prior
+                pv[reset] = p[reset] @ vt[reset]
+                s[reset] = eye + v[reset] @ pv[reset]
+                self.n_resets[idx[reset]] += 1
+                self._since_reset[idx[reset]] = 0
+            grow = finite & ~reset
+            self._nis_mean[idx[grow]] = np.where(has_mean[grow], 0.98 * mean[grow] + 0.02 * nis[grow], nis[grow])
+            self._has_mean[idx[grow]] = True
+        k = _mT(np.linalg.solve(s, _mT(pv)))  # (B, r, m)
+        w_new = w + (k @ innovation[:, :, None])[:, :, 0]
+        p = (p - k @ _mT(pv)) / lam
+        p = 0.5 * (p + _mT(p))
+        tr = np.trace(p, axis1=1, axis2=2)
+        over = tr > self._max_trace
+        if over.any():
+            p[over] *= (self._max_trace / tr[over])[:, None, None]
+        ok = np.isfinite(w_new).all(axis=1) & np.isfinite(p).all(axis=(1, 2))
+        done = idx[ok]
+        self.weights[done] = w_new[ok]
+        self._p[done] = p[ok]
+        self.n_updates[done] += 1
+
+
+def batched_model(model: OnlineModel | None, n: int) -> BatchedModel | None:
+    """The batched counterpart of a per-episode online model (None for None); ValueError for a model
+    with no batched form (gradient learners run per episode: :class:`PerEpisodePolicies`)."""
+    if model is None:
+        return None
+    if isinstance(model, TrueModel):
+        predictor = model.predictor
+        assert isinstance(predictor, Predictor)
+        return BatchedTrueModel(predictor.features, model._initial, n)  # type: ignore[attr-defined]
+    if isinstance(model, FixedModel):
+        return BatchedFixedModel(model.predictor, n)
+    if isinstance(model, LinearRLSModel):
+        return BatchedLinearRLS(model, n)
+    raise ValueError(
+        f"{type(model).__name__} has no batched form; valid models are TrueModel, FixedModel, LinearRLSModel"
+    )
+
+
+# -- the controller ----------------------------------------------------------------------------
+class BatchedTrackingController:
+    """:class:`~tldr_gym.controllers.tracking.TrackingController` over a batch of ``n`` episodes.
+
+    Built from a per-episode controller (:meth:`from_controller`), whose law, gains, PD gains,
+    limits, Newton steps and sample time it takes, so the two compute the same torques. ``act``
+    maps observations (n, obs_dim) to torques (n, n_actions); :attr:`fallbacks` (n,) counts each
+    episode's PD fallbacks (a model output that is not finite, or a PFL solve that failed)."""
+
+    def __init__(self, controller: TrackingController, model: BatchedModel | None, n: int):
+        if (model is None) != (controller.model is None):
+            raise ValueError("model must be None exactly when the per-episode controller has none")
+        self.n = int(n)
+        self.model = model
+        self.law = controller.law
+        self.n_dof = controller.n_dof
+        self.actuated = list(controller.actuated)
+        self.tracked = list(controller.tracked)
+        self.limits = controller.limits.copy()
+        self.kp, self.kd = controller.gains.kp, controller.gains.kd
+        self.pd_kp, self.pd_kd = controller.pd_kp, controller.pd_kd
+        self.newton_steps = controller.newton_steps
+        self.sample_time = controller.sample_time
+        self.obs_dim = 3 * self.n_dof + 3 * len(self.tracked)
+        self._rows = np.arange(self.n)
+        self.reset({})
+
+    @classmethod
+    def from_controller(cls, controller: TrackingController, n: int) -> BatchedTrackingController:
+        return cls(controller, batched_model(controller.model, n), n)
+
+    def reset(self, infos: Mapping[str, Any]) -> None:
+        if self.model is not None:
+            self.model.reset(infos)
+        self.fallbacks = np.zeros(self.n, dtype=np.int64)
+        self._a1 = np.zeros(self.n)
+
+    def observe(self, infos: Mapping[str, Any]) -> None:
+        """Feed each episode's last transition to its model (a diverged step's is not data)."""
+        if self.model is None or "model_input" not in infos:
+            return
+        mask = _row_mask(infos, "model_input", self.n) & ~np.asarray(infos.get("diverged", False), dtype=bool)
+        self.model.observe(infos["model_input"], infos["joint_torque"], mask, infos)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Torques (n, n_actions) for observations (n, obs_dim) ``(cos q, sin q, q', reference)``."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape != (self.n, self.obs_dim):
+            raise ValueError(f"observations must have shape (n, obs_dim) = {(self.n, self.obs_dim)}, got {obs.shape}")
+        finite = np.isfinite(obs).all(axis=1)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            raise ValueError(f"the observation of sub-env {i} must be finite, got obs[{i}] = {obs[i].tolist()}")
+        n, k = self.n_dof, len(self.tracked)
+        q = np.arctan2(obs[:, n : 2 * n], obs[:, :n])
+        qd = obs[:, 2 * n : 3 * n]
+        ref = obs[:, 3 * n :].reshape(self.n, 3, k)
+        err = _wrap(ref[:, 0] - q[:, self.tracked])
+        derr = ref[:, 1] - (0.5 * self.sample_time) * ref[:, 2] - qd[:, self.tracked]
+        pd = self.pd_kp * err + self.pd_kd * derr
+        if self.model is None:
+            return self._clip(pd)
+        v = ref[:, 2] + self.kd * derr + self.kp * err
+        tau = self._pfl(q, qd, v) if self.law == "pfl" else self._computed_torque(q, qd, v)
+        bad = ~np.isfinite(tau).all(axis=1)
+        if bad.any():
+            self.fallbacks += bad
+            tau[bad] = pd[bad]
+        return self._clip(tau)
+
+    __call__ = act
+
+    def _clip(self, tau: np.ndarray) -> np.ndarray:
+        return np.clip(tau, -self.limits, self.limits)
+
+    def _predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        assert self.model is not None
+        with np.errstate(all="ignore"):
+            return np.asarray(self.model.predict(x, rows), dtype=np.float64)
+
+    def _computed_torque(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> np.ndarray:
+        y = self._predict(np.concatenate([np.sin(q), np.cos(q), qd, v], axis=-1), self._rows)
+        if y.shape != (self.n, self.n_dof):
+            raise ValueError(f"the model must predict {self.n_dof} joint torques per episode, got shape {y.shape}")
+        return y[:, self.actuated]
+
+    def _pfl(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Row 1 solved for the shoulder acceleration by Newton steps on a finite-difference slope,
+        episode by episode as :meth:`TrackingController._pfl`, each until it converges or fails."""
+        num = self.n
+        head = np.concatenate([np.sin(q), np.cos(q), qd], axis=1)
+        v2 = v[:, 0]
+
+        def rows(idx: np.ndarray, a1s: np.ndarray) -> np.ndarray:
+            x = np.empty((len(idx), 8))
+            x[:, :6] = head[idx]
+            x[:, 6] = a1s
+            x[:, 7] = v2[idx]
+            y = self._predict(x, idx)
+            if y.shape != (len(idx), 2):
+                raise ValueError(f"PFL needs a model of both rows (N, 2), got shape {y.shape}")
+            return y
+
+        h = np.ones(num)
+        a = np.where(np.isfinite(self._a1), self._a1, 0.0)
+        y = rows(np.concatenate([self._rows, self._rows]), np.concatenate([a, a + h]))
+        f0, f1 = y[:num, 0].copy(), y[num:, 0].copy()
+        fa = f0.copy()
+        ya = np.full((num, 2), np.nan)
+        ok = np.ones(num, dtype=bool)
+        running = np.ones(num, dtype=bool)
+        with np.errstate(all="ignore"):
+            for _ in range(max(self.newton_steps, 1)):
+                idx = np.flatnonzero(running)
+                if not idx.size:
+                    break
+                slope = (f1[idx] - f0[idx]) / h[idx]
+                good = np.isfinite(slope) & (np.abs(slope) > 1e-9) & np.isfinite(fa[idx])
+                ok[idx[~good]] = running[idx[~good]] = False
+                idx, slope = idx[good], slope[good]
+                if not idx.size:
+                    break
+                a_new = a[idx] - fa[idx] / slope
+                y_new = rows(idx, a_new)
+                finite = np.isfinite(y_new).all(axis=1)
+                ok[idx[~finite]] = running[idx[~finite]] = False
+                idx, a_new, y_new = idx[finite], a_new[finite], y_new[finite]
+                h[idx] = a_new - a[idx]
+                f0[idx] = fa[idx]
+                f1[idx] = y_new[:, 0]
+                a[idx] = a_new
+                fa[idx] = y_new[:, 0]
+                ya[idx] = y_new
+                running[idx[(np.abs(fa[idx]) <= 1e-8) | (np.abs(h[idx]) < 1e-12)]] = False
+        self._a1[ok] = a[ok]
+        tau = ya[:, 1:2].copy()
+        tau[~ok] = np.nan  # a failed solve: the PD fallback
+        return tau
+
+
+# -- policies ----------------------------------------------------------------------------------
+@runtime_checkable
+class BatchedPolicy(Protocol):
+    """What :func:`rollout_batch` asks of a policy: :class:`~tldr_gym.evaluation.policy.Policy` for
+    a batch, with the vector env's batched ``info`` (sub-envs along axis 0)."""
+
+    n: int
+
+    def reset(self, infos: Mapping[str, Any]) -> None:
+        """Start every episode; ``infos`` is the vector env's reset info."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (n, n_actions) for observations (n, obs_dim)."""
+
+    def observe(self, infos: Mapping[str, Any]) -> None:
+        """The batched ``info`` of the step just taken."""
+
+    def diagnostics(self) -> list[dict[str, Any]]:
+        """Per episode, what :meth:`Policy.diagnostics` reports."""
+
+
+class BatchedControllerPolicy:
+    """:class:`~tldr_gym.evaluation.policy.ControllerPolicy` for a batch: a
+    :class:`BatchedTrackingController`, and with ``score_from`` set the closed-loop torque error of
+    each episode's model (``diagnostics()[i]["torque_error"]``)."""
+
+    def __init__(self, controller: BatchedTrackingController, score_from: int | None = None):
+        self.controller = controller
+        self.n = controller.n
+        self.score_from = score_from
+        self._reset_score()
+
+    def _reset_score(self) -> None:
+        self._step = 0
+        self._sq_error = np.zeros(self.n)
+        self._sq_torque = np.zeros(self.n)
+
+    def reset(self, infos: Mapping[str, Any]) -> None:
+        self.controller.reset(infos)
+        self._reset_score()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return self.controller.act(obs)
+
+    def observe(self, infos: Mapping[str, Any]) -> None:
+        model = self.controller.model
+        if self.score_from is not None and model is not None and self._step >= self.score_from:
+            mask = _row_mask(infos, "joint_torque", self.n) & ~np.asarray(infos.get("diverged", False), dtype=bool)
+            idx = np.flatnonzero(mask)
+            if idx.size:
+                y = np.asarray(infos["joint_torque"], dtype=np.float64)[idx]
+                with np.errstate(all="ignore"):
+                    pred = np.asarray(model.predict(np.asarray(infos["model_input"])[idx], idx), dtype=np.float64)
+                    self._sq_error[idx] += np.sum((pred.reshape(y.shape) - y) ** 2, axis=1)
+                self._sq_torque[idx] += np.sum(y**2, axis=1)
+        self._step += 1
+        self.controller.observe(infos)
+
+    def diagnostics(self) -> list[dict[str, Any]]:
+        model = self.controller.model
+        adapted = model.adapted if model is not None else np.zeros(self.n, dtype=bool)
+        out: list[dict[str, Any]] = []
+        for i in range(self.n):
+            d: dict[str, Any] = {"fallbacks": int(self.controller.fallbacks[i]), "adapted": bool(adapted[i])}
+            if self.score_from is not None and model is not None:
+                with np.errstate(all="ignore"):
+                    ratio = self._sq_error[i] / self._sq_torque[i] if self._sq_torque[i] > 0 else math.nan
+                d["torque_error"] = float(np.sqrt(ratio)) if np.isfinite(ratio) else None
+            out.append(d)
+        return out
+
+
+def _row(infos: Mapping[str, Any], i: int) -> dict[str, Any]:
+    """Sub-env ``i``'s ``info`` from a batched one (the keys it reports)."""
+    out: dict[str, Any] = {}
+    for key, value in infos.items():
+        if key.startswith("_"):
+            continue
+        mask = infos.get(f"_{key}")
+        if mask is None or mask[i]:
+            out[key] = value[i]
+    return out
+
+
+class PerEpisodePolicies:
+    """The per-episode fallback: one :class:`~tldr_gym.evaluation.policy.Policy` per sub-env,
+    driven in a Python loop (MAML, ANIL and CoDA, whose adaptation is not vectorised yet; SAC, PPO,
+    random)."""
+
+    def __init__(self, policies: Sequence[Policy]):
+        self.policies = list(policies)
+        self.n = len(self.policies)
+
+    def reset(self, infos: Mapping[str, Any]) -> None:
+        for i, policy in enumerate(self.policies):
+            policy.reset(_row(infos, i))
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        if obs.ndim < 1 or obs.shape[0] != self.n:
+            raise ValueError(f"observations must have {self.n} rows (one per sub-env), got shape {obs.shape}")
+        return np.stack([np.asarray(p.act(o), dtype=np.float64) for p, o in zip(self.policies, obs)])
+
+    def observe(self, infos: Mapping[str, Any]) -> None:
+        for i, policy in enumerate(self.policies):
+            policy.observe(_row(infos, i))
+
+    def diagnostics(self) -> list[dict[str, Any]]:
+        return [p.diagnostics() for p in self.policies]
+
+
+def batched_policy(
+    method: str,
+    vector_env: Any,
+    shots: int | None = None,
+    bandwidth: float = DEFAULTS.bandwidth,
+    forgetting: float = DEFAULTS.forgetting,
+    checkpoint: str | Path | None = None,
+    seed: int = 0,
+    score_model: bool = False,
+) -> BatchedPolicy:
+    """The batched policy of ``method`` for a :class:`~tldr_gym.envs.vector.TrackingVectorEnv`.
+
+    Built as :func:`~tldr_gym.evaluation.methods.make_policy` builds the per-episode one (same
+    arguments, same checks), then batched: oracle, nominal, pd, regressor and every task-linear
+    learner (TLDR) as one :class:`BatchedControllerPolicy`; any other method (MAML, ANIL, CoDA,
+    SAC, PPO, random) as :class:`PerEpisodePolicies`.
+    """
+    from tldr_gym.evaluation.methods import make_policy
+
+    base = getattr(vector_env, "unwrapped", vector_env)
+    envs = getattr(base, "envs", None)
+    if not envs:
+        raise ValueError(f"vector_env must be a TrackingVectorEnv, got {type(vector_env).__name__}")
+    n = len(envs)
+
+    def build() -> Policy:
+        return make_policy(
+            method,
+            envs[0],
+            shots,
+            bandwidth=bandwidth,
+            forgetting=forgetting,
+            checkpoint=checkpoint,
+            seed=seed,
+            score_model=score_model,
+        )
+
+    first = build()
+    if isinstance(first, ControllerPolicy):
+        try:
+            controller = BatchedTrackingController.from_controller(first.controller, n)
+        except ValueError:
+            pass
+        else:
+            return BatchedControllerPolicy(controller, first.score_from)
+    return PerEpisodePolicies([first] + [build() for _ in range(n - 1)])
+
+
+# -- the batched rollout loop ------------------------------------------------------------------
+@dataclass
+class BatchedEpisode(Episode):
+    """An :class:`~tldr_gym.evaluation.rollout.Episode` of a batch, with the policy's diagnostics
+    taken when the episode ended."""
+
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+class _SubEnv:
+    """Sub-env ``i`` of a vector env as an :class:`~tldr_gym.evaluation.rollout.Event` sees an env:
+    ``unwrapped``, ``params`` and ``set_params`` (through the vector env, which keeps its batch in step)."""
+
+    def __init__(self, vector_env: Any, i: int):
+        self._env, self._i = vector_env, i
+
+    @property
+    def unwrapped(self) -> _SubEnv:
+        return self
+
+    @property
+    def params(self) -> Any:
+        return self._env.call("params", indices=[self._i])[0]
+
+    def set_params(self, params: Any) -> Any:
+        return self._env.set_params(params, indices=[self._i])[0]
+
+
+def rollout_batch(
+    vector_env: Any,
+    policy: BatchedPolicy,
+    seeds: Sequence[int],
+    max_steps: int | None = None,
+    events: Sequence[Event] = (),
+    record: Sequence[str] = ("tracking_error", "applied_torque"),
+    options: dict[str, Any] | None = None,
+) -> list[BatchedEpisode]:
+    """Run one episode per sub-env of ``vector_env`` in lockstep under ``policy``.
+
+    Episode ``i`` (seed ``seeds[i]``) records what :func:`~tldr_gym.evaluation.rollout.rollout`
+    records for it alone: every step up to the one that ended it (diverged or truncated, that step
+    included) or ``max_steps`` (default: the vector env's ``max_episode_steps``, else 1000).
+
+    Parameters
+    ----------
+    vector_env
+        A :class:`~tldr_gym.envs.vector.TrackingVectorEnv` (``autoreset_mode`` DISABLED: an ended
+        sub-env is reset to keep the batch stepping, and its rows are dropped from then on).
+    policy
+        A :class:`BatchedPolicy` for ``vector_env.num_envs`` episodes.
+    seeds
+        One seed per sub-env.
+    events
+        Applied before their step to every sub-env still running, each seen as an env with
+        ``unwrapped``, ``params`` and ``set_params`` (the payload scenario's event works as is).
+    record
+        ``info`` entries to keep per step (see :data:`~tldr_gym.evaluation.rollout.RECORDABLE`).
+    options
+        Passed to the reset.
+    """
+    from gymnasium.vector import AutoresetMode
+
+    bad = [r for r in record if r not in RECORDABLE]
+    if bad:
+        raise ValueError(f"cannot record {bad}; valid entries are {', '.join(RECORDABLE)}")
+    base = getattr(vector_env, "unwrapped", vector_env)
+    num = int(base.num_envs)
+    seeds = [int(s) for s in seeds]
+    if len(seeds) != num:
+        raise ValueError(f"seeds must hold one seed per sub-env ({num}), got {len(seeds)}")
+    if getattr(policy, "n", num) != num:
+        raise ValueError(f"the policy is for {policy.n} episodes, the vector env has {num} sub-envs")
+    if AutoresetMode(base.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)) is not AutoresetMode.DISABLED:
+        raise ValueError("rollout_batch needs a vector env with autoreset_mode=AutoresetMode.DISABLED")
+    if max_steps is None:
+        max_steps = getattr(base, "max_episode_steps", None) or 1000
+    if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
+        raise ValueError(f"max_steps = {max_steps!r} is invalid; valid range is integers >= 1")
+    obs, info = vector_env.reset(seed=seeds, options=options)
+    params = list(info["params"])
+    policy.reset(info)
+    by_step: dict[int, list[Event]] = {}
+    for e in events:
+        by_step.setdefault(e.step, []).append(e)
+    lists: dict[str, list[np.ndarray]] = {name: [] for name in record}
+    rewards: list[np.ndarray] = []
+    diverged = np.zeros(num, dtype=bool)
+    steps = np.full(num, int(max_steps), dtype=np.int64)
+    running = np.ones(num, dtype=bool)
+    diagnostics: list[dict[str, Any] | None] = [None] * num
+    zeros = np.zeros((num, *base.single_action_space.shape))
+    for t in range(int(max_steps)):
+        for event in by_step.get(t, ()):
+            for i in np.flatnonzero(running):
+                event.apply(_SubEnv(base, int(i)))
+        action = policy.act(obs)
+        if not running.all():
+            action = np.where(running[:, None], action, zeros)  # ended sub-envs run on, ignored
+        obs, reward, terminated, truncated, info = vector_env.step(action)
+        policy.observe(info)
+        for name, values in lists.items():
+            values.append(np.array(info[name]))
+        rewards.append(np.asarray(reward, dtype=np.float64))
+        stopped = np.asarray(terminated) | np.asarray(truncated)
+        ended = running & stopped
+        diverged |= running & np.asarray(info["diverged"], dtype=bool)
+        if ended.any():
+            now = policy.diagnostics()
+            for i in np.flatnonzero(ended):
+                diagnostics[i] = now[i]
+                steps[i] = t + 1
+            running &= ~ended
+            if not running.any():
+                break
+        if stopped.any():  # restart what stopped (rows already ended included), so the batch can step on
+            obs, _ = vector_env.reset(options={"reset_mask": stopped})
+    final = policy.diagnostics()
+    stacked = {name: np.stack(values) for name, values in lists.items()}
+    all_rewards = np.stack(rewards)
+    return [
+        BatchedEpisode(
+            seed=seeds[i],
+            params=params[i],
+            records={name: values[: steps[i], i] for name, values in stacked.items()},
+            rewards=all_rewards[: steps[i], i],
+            diverged=bool(diverged[i]),
+            steps=int(steps[i]),
+            diagnostics=diagnostics[i] or final[i],
+        )
+        for i in range(num)
+    ]
