@@ -32,6 +32,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     )
     add_field(p, E, "scenario")
     add_field(p, E, "start_on_reference", action="store_true")
+    add_field(p, E, "reference")
     add_field(p, E, "bandwidth")
     add_field(p, E, "forgetting")
     add_field(p, E, "seed", type=int, help="seed of episode 0 (default: fixed per split)")

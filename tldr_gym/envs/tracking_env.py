@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import textwrap
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, Generic, TypeVar
 
 import gymnasium as gym
@@ -12,7 +12,15 @@ import mujoco
 import numpy as np
 
 from tldr_gym.defaults import DEFAULTS
-from tldr_gym.envs.reference import ReferenceSpec, SinusoidReference
+from tldr_gym.envs.reference import (
+    Reference,
+    ReferenceFamily,
+    ReferenceSpec,
+    UserReference,
+    check_reference_table,
+    reference_family,
+    reference_names,
+)
 from tldr_gym.envs.simulation import Link, apply_links, chain_xml
 from tldr_gym.physics.parameters import PhysicalParams, check_split
 from tldr_gym.physics.system import DynamicalSystem
@@ -85,7 +93,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         self,
         split: str = "train",
         params: Mapping[str, float] | None = None,
-        reference: ReferenceSpec | None = None,
+        reference: ReferenceFamily | str | Callable[..., Any] | None = None,
         gravity: float = DEFAULTS.gravity,
         max_velocity: float = 50.0,
         render_mode: str | None = None,
@@ -103,9 +111,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         self.system = self.make_system(self.gravity)
         self.fixed_params = self._check_params_mapping("params", params)
         self._true_weights(self.system.params_cls.from_mapping(self.fixed_params, base=self.system.distribution.mean()))
-        if reference is not None and not isinstance(reference, ReferenceSpec):
-            raise ValueError(f"reference = {reference!r} is invalid; it must be a ReferenceSpec or None")
-        self.reference_spec = reference if reference is not None else self.default_reference
+        self.reference_spec = self._reference_family(reference)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode = {render_mode!r} is not supported; valid modes are "
@@ -142,7 +148,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
 
         self.params: P | None = None
         self.true_weights: np.ndarray | None = None
-        self.reference: SinusoidReference | None = None
+        self.reference: Reference | None = None
         self._step_count = 0
         self._ref_block = -1
         self._ref_table = np.empty((0, 3, k))
@@ -341,13 +347,29 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         model.site_pos[site] = frame.T @ (tip - data.xpos[body])
         mujoco.mj_kinematics(model, data)
 
+    def _reference_family(self, reference: Any) -> ReferenceFamily:
+        """The ``reference`` argument as a family: None (the env's default), a family's name, a
+        :class:`ReferenceFamily`, or a user's callable ``t -> (q, q', q'')``."""
+        if reference is None:
+            return self.default_reference
+        if isinstance(reference, str):
+            return reference_family(reference, self.default_reference)
+        if isinstance(reference, ReferenceFamily):
+            return reference
+        if callable(reference):
+            return UserReference(reference)
+        raise ValueError(
+            f"reference = {reference!r} is invalid; expected None, a family name ({', '.join(reference_names())}), "
+            "a ReferenceFamily or a callable t -> (q, q', q'')"
+        )
+
     def reference_table(self, block: int) -> np.ndarray:
         """The episode's reference at steps ``block * REFERENCE_BLOCK`` to ``(block + 1) * REFERENCE_BLOCK - 1``:
         position, velocity and acceleration, shape ``(REFERENCE_BLOCK, 3, len(tracked_joints))``."""
         if self.reference is None:
             raise RuntimeError("call reset() before reference_table()")
         t = (block * REFERENCE_BLOCK + np.arange(REFERENCE_BLOCK)) * self.dt
-        return self.reference(t)
+        return check_reference_table(self.reference(t), t, len(self.tracked_joints), self.max_velocity)
 
     def _reference_at(self, step: int) -> np.ndarray:
         block, i = divmod(step, REFERENCE_BLOCK)

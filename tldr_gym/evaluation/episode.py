@@ -41,6 +41,8 @@ class EpisodeJob:
     start_on_reference: bool = False
     """start the episode exactly on the reference (no initial error): isolates the model from the
     start-up transient"""
+    reference: str = "sinusoids"
+    """the reference family (:data:`tldr_gym.envs.reference.REFERENCE_FAMILIES`)"""
     checkpoint_sha256: str | None = None
     """checksum of the checkpoint's files: new weights in the same folder are a new job"""
     metrics: int = 2
@@ -75,12 +77,12 @@ def payload_event(step: int) -> Any:
 
 
 @functools.lru_cache(maxsize=8)
-def _env(env_id: str, split: str, start_on_reference: bool = False) -> Any:
+def _env(env_id: str, split: str, start_on_reference: bool = False, reference: str = "sinusoids") -> Any:
     import gymnasium as gym
 
     import tldr_gym  # noqa: F401  (registers the ids)
 
-    kwargs: dict[str, Any] = {"split": split}
+    kwargs: dict[str, Any] = {"split": split, "reference": reference}
     if start_on_reference:
         kwargs["start_noise"] = 0.0
     return gym.make(env_id, **kwargs)
@@ -98,7 +100,7 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     if plugins is not None:
         plugins.install()
     torch.set_num_threads(1)
-    env = _env(job.env_id, job.split, job.start_on_reference)
+    env = _env(job.env_id, job.split, job.start_on_reference, job.reference)
     policy = make_policy(
         job.method,
         env,

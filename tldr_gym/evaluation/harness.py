@@ -55,6 +55,9 @@ class EvaluateConfig:
     start_on_reference: bool = False
     """start every episode exactly on the reference (no initial error), to isolate the model from
     the start-up transient"""
+    reference: str = "sinusoids"
+    """the reference family: sinusoids (the training family), fast_sinusoids, min_jerk or chirp
+    (motions never trained on)"""
     checkpoints: str | None = None
     """directory with <method>/ checkpoints for learned and RL methods"""
     bandwidth: float = DEFAULTS.bandwidth
@@ -117,6 +120,9 @@ def validate(cfg: EvaluateConfig) -> EvaluateConfig:
     check_split(cfg.split)
     cfg.methods = check_methods(cfg.methods)
     check_scenario(cfg.scenario)
+    from tldr_gym.envs.reference import reference_family
+
+    reference_family(cfg.reference, env_spec(cfg.env_id).default_reference)
     if cfg.backend not in BACKENDS:
         raise ValueError(f"unknown backend {cfg.backend!r}; valid backends are {', '.join(BACKENDS)}")
     if cfg.backend == "dask" and not cfg.scheduler:
@@ -171,6 +177,7 @@ def make_jobs(cfg: EvaluateConfig) -> list[EpisodeJob]:
                         checkpoint=ckpt,
                         checkpoint_sha256=digest,
                         start_on_reference=cfg.start_on_reference,
+                        reference=cfg.reference,
                         trace=(i == 0 and k == shots),
                     )
                 )
@@ -300,6 +307,8 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         "env": cfg.env_id,
         "split": cfg.split,
         "scenario": cfg.scenario,
+        "reference": cfg.reference,
+        "start_on_reference": cfg.start_on_reference,
         "shots": shots,
         "bandwidth": cfg.bandwidth,
         "results": [{k: v for k, v in r.items() if k not in ("trace", "job")} for r in main],
@@ -308,8 +317,11 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         "skipped": len(jobs) - len(todo),
         "wall_time": time.perf_counter() - t0,
     }
-    title = f"{cfg.env_id}, {cfg.split} split, K = {shots}" + (
-        ", payload at half time" if cfg.scenario == "payload" else ""
+    title = (
+        f"{cfg.env_id}, {cfg.split} split, K = {shots}"
+        + (", payload at half time" if cfg.scenario == "payload" else "")
+        + (f", {cfg.reference} references" if cfg.reference != "sinusoids" else "")
+        + (", starting on the reference" if cfg.start_on_reference else "")
     )
     if cfg.sweep:
         adaptive = adaptive_methods()
