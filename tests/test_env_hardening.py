@@ -127,7 +127,7 @@ def test_true_weights_that_overflow_with_gravity_are_out_of_range():
         ({"max_velocity": 0}, r"max_velocity = 0 is invalid"),
         (
             {"reference": {"amplitude": 1.0}},
-            r"reference = \{'amplitude': 1.0\} is invalid; it must be a ReferenceSpec or None",
+            r"reference = \{'amplitude': 1.0\} is invalid; expected None, a family name",
         ),
     ],
 )

@@ -1,6 +1,8 @@
 """Benchmark metrics: steady and transient errors, closed-loop torque error, bootstrap intervals,
 the oracle as the floor."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -70,6 +72,7 @@ def test_evaluate_reports_steady_errors_intervals_and_the_models_torque_error(tm
     assert s["regressor"]["median_torque_error"] < 0.1 * s["nominal"]["median_torque_error"]
     assert s["oracle"]["median_steady_rmse"] < s["nominal"]["median_steady_rmse"]
     assert doc["below_the_oracle"] == []
+    assert json.loads((tmp_path / "ev" / "tracking.json").read_text())["below_the_oracle"] == []
     assert "median steady RMSE (rad) [95% CI]" in (tmp_path / "ev" / "tracking.md").read_text()
 
 

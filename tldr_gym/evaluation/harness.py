@@ -328,9 +328,9 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         sweep_rows = [r for r in results if r["method"] in adaptive]
         doc["shots_sweep"] = report.sweep_summary(sweep_rows)
         report.plot_sweep(out / "shots_sweep.png", doc["shots_sweep"], f"{cfg.env_id} ({cfg.split})")
+    doc["below_the_oracle"] = report.below_the_oracle(summary)
     _write_json(out / "tracking.json", doc)
     table = report.markdown_table(summary, title)
-    doc["below_the_oracle"] = report.below_the_oracle(summary)
     if doc["below_the_oracle"]:
         table += "\n\n" + "\n".join(f"> **check**: {line}" for line in doc["below_the_oracle"])
     if cfg.sweep:
