@@ -18,7 +18,7 @@ from tldr_gym.evaluation.batched import (
 from tldr_gym.evaluation.episode import payload_event
 from tldr_gym.evaluation.methods import make_policy
 from tldr_gym.evaluation.policy import ControllerPolicy
-from tldr_gym.evaluation.rollout import rollout
+from tldr_gym.evaluation.rollout import Event, rollout
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 
@@ -124,17 +124,26 @@ def test_pd_fallbacks_counted_per_episode_as_alone(env_id):
     assert max(counts) > 0 and len(set(counts)) > 1, counts
 
 
-@pytest.mark.skip(
-    reason="max_velocity=1.2 no longer builds (issue 10 refuses references faster than max_velocity); "
-    "needs another way to make some episodes diverge"
-)
+def _blow_up_heavy_ones(step):
+    """Before ``step``, a huge damping on the episodes whose distal link is heavy: MuJoCo flags the
+    next step unstable and the env ends that episode as diverged, the others go on."""
+
+    def apply(env):
+        params = env.unwrapped.params
+        if params.mass2 > 1.0:
+            env.unwrapped.set_params({"damping2": 1e12})
+
+    return Event(step, apply)
+
+
 @pytest.mark.parametrize("method", ["nominal", "regressor"])
 def test_diverging_episode_truncated_alone_as_alone(method):
     env_id = "tldr_gym/Acrobot-v0"
     seeds = tuple(range(8))
-    envs = make_vec(env_id, len(seeds), max_velocity=1.2)
-    batch = rollout_batch(envs, batched_policy(method, envs), seeds, max_steps=STEPS)
-    singles = run_singles(env_id, lambda env: make_policy(method, env), seeds, max_velocity=1.2)
+    events = [_blow_up_heavy_ones(120)]
+    envs = make_vec(env_id, len(seeds))
+    batch = rollout_batch(envs, batched_policy(method, envs), seeds, max_steps=STEPS, events=events)
+    singles = run_singles(env_id, lambda env: make_policy(method, env), seeds, events=events)
     assert_equivalent(batch, singles)
     ended = [b.diverged for b in batch]
     assert any(ended) and not all(ended), ended
