@@ -180,15 +180,7 @@ class CoDA(MetaLearner):
 
     def _predictor(self, xi: torch.Tensor, support_loss=None) -> NetworkPredictor:
         params = self._params_dict(self._task_params(xi[None].detach())[0])
-        return NetworkPredictor(
-            params,
-            self.config.activation,
-            self.input_mean.numpy(),
-            self.input_std.numpy(),
-            self.output_scale,
-            self.input_dim,
-            support_loss,
-        )
+        return NetworkPredictor.of(self, params, support_loss)
 
     def prior(self) -> NetworkPredictor:
         """The network at the mean training context."""

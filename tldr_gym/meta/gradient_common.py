@@ -40,6 +40,21 @@ class NetworkPredictor(Predictor):
         self.fell_back = False
         """whether adaptation fell back (to the prior or the best finite model seen)"""
 
+    @classmethod
+    def of(
+        cls, learner: Any, params: Mapping[str, torch.Tensor], support_loss: float | None = None
+    ) -> NetworkPredictor:
+        """The network ``params`` with ``learner``'s activation, input standardisation and output scale."""
+        return cls(
+            params,
+            learner.config.activation,
+            learner.input_mean.numpy(),
+            learner.input_std.numpy(),
+            learner.output_scale,
+            learner.input_dim,
+            support_loss,
+        )
+
     def predict(self, x: np.ndarray) -> np.ndarray:
         xb, single = as_batch(x, self.input_dim)
         y = self.net(xb) * self.output_scale

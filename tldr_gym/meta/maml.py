@@ -164,15 +164,7 @@ class MAML(MetaLearner):
 
     # -- adaptation -------------------------------------------------------------------------------
     def _predictor(self, params, support_loss=None) -> NetworkPredictor:
-        return NetworkPredictor(
-            params,
-            self.config.activation,
-            self.input_mean.numpy(),
-            self.input_std.numpy(),
-            self.output_scale,
-            self.input_dim,
-            support_loss,
-        )
+        return NetworkPredictor.of(self, params, support_loss)
 
     def prior(self) -> NetworkPredictor:
         """The meta-initialisation."""
