@@ -45,6 +45,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="Dask scheduler address, e.g. tcp://127.0.0.1:8786 (trusted clusters only: "
         "Dask's transport unpickles what it receives)",
     )
+    add_field(p, E, "batch_size", type=int)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=evaluate_command)
 
@@ -70,6 +71,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "quick", action="store_true")
     add_field(p, S, "n_jobs", "--jobs")
     add_field(p, S, "shots_per_rank")
+    add_field(p, S, "batch_size", type=int)
     p.set_defaults(func=benchmark_command)
 
 

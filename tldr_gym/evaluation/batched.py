@@ -571,7 +571,7 @@ def batched_policy(
     bandwidth: float = DEFAULTS.bandwidth,
     forgetting: float = DEFAULTS.forgetting,
     checkpoint: str | Path | None = None,
-    seed: int = 0,
+    seed: int | Sequence[int] = 0,
     score_model: bool = False,
 ) -> BatchedPolicy:
     """The batched policy of ``method`` for a :class:`~tldr_gym.envs.vector.TrackingVectorEnv`.
@@ -579,7 +579,8 @@ def batched_policy(
     Built as :func:`~tldr_gym.evaluation.methods.make_policy` builds the per-episode one (same
     arguments, same checks), then batched: oracle, nominal, pd, regressor and every task-linear
     learner (TLDR) as one :class:`BatchedControllerPolicy`; any other method (MAML, ANIL, CoDA,
-    SAC, PPO, random) as :class:`PerEpisodePolicies`.
+    SAC, PPO, random) as :class:`PerEpisodePolicies`. ``seed``: one seed for every episode's
+    policy, or one per sub-env (what the episodes' policies get run one at a time).
     """
     from tldr_gym.evaluation.methods import make_policy
 
@@ -588,8 +589,11 @@ def batched_policy(
     if not envs:
         raise ValueError(f"vector_env must be a TrackingVectorEnv, got {type(vector_env).__name__}")
     n = len(envs)
+    seeds = [int(seed)] * n if isinstance(seed, (int, np.integer)) else [int(s) for s in seed]
+    if len(seeds) != n:
+        raise ValueError(f"seed must be one seed or one per sub-env ({n}), got {len(seeds)}")
 
-    def build() -> Policy:
+    def build(i: int) -> Policy:
         return make_policy(
             method,
             envs[0],
@@ -597,11 +601,11 @@ def batched_policy(
             bandwidth=bandwidth,
             forgetting=forgetting,
             checkpoint=checkpoint,
-            seed=seed,
+            seed=seeds[i],
             score_model=score_model,
         )
 
-    first = build()
+    first = build(0)
     if isinstance(first, ControllerPolicy):
         try:
             controller = BatchedTrackingController.from_controller(first.controller, n)
@@ -609,7 +613,7 @@ def batched_policy(
             pass
         else:
             return BatchedControllerPolicy(controller, first.score_from)
-    return PerEpisodePolicies([first] + [build() for _ in range(n - 1)])
+    return PerEpisodePolicies([first] + [build(i) for i in range(1, n)])
 
 
 # -- the batched rollout loop ------------------------------------------------------------------

@@ -152,3 +152,151 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     if job.trace:
         result["trace"] = np.sqrt(np.mean(e**2, axis=1)).tolist()
     return result
+
+
+@functools.lru_cache(maxsize=8)
+def _vector_env(env_id: str, n: int, split: str, start_on_reference: bool = False, reference: str = "sinusoids") -> Any:
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    from tldr_gym.envs import env_spec
+
+    kwargs: dict[str, Any] = {"split": split, "reference": reference}
+    if start_on_reference:
+        kwargs["start_noise"] = 0.0
+    return gym.make_vec(
+        env_id,
+        n,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=AutoresetMode.DISABLED,
+        max_episode_steps=env_spec(env_id).max_episode_steps,
+        **kwargs,
+    )
+
+
+def batch_key(job: EpisodeJob) -> dict[str, Any]:
+    """What the jobs of one batch share: the job's key without the episode and its seed."""
+    d = job.key()
+    d.pop("episode")
+    d.pop("seed")
+    return d
+
+
+class _WarningsPerEpisode:
+    """A per-episode policy of a batch whose RuntimeWarnings are recorded for its episode alone."""
+
+    def __init__(self, policy: Any):
+        self.policy = policy
+        self.messages: list[str] = []
+
+    def _call(self, name: str, *args: Any) -> Any:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            out = getattr(self.policy, name)(*args)
+        for w in caught:
+            if issubclass(w.category, RuntimeWarning):
+                self.messages.append(str(w.message))
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return out
+
+    def reset(self, info: Any) -> None:
+        self._call("reset", info)
+
+    def act(self, obs: Any) -> Any:
+        return self._call("act", obs)
+
+    def observe(self, info: Any) -> None:
+        self._call("observe", info)
+
+    def diagnostics(self) -> dict[str, Any]:
+        return dict(self.policy.diagnostics())
+
+
+def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any]]:
+    """Run the episodes of ``jobs`` in lockstep in one vector env (:func:`run_job`'s result per job,
+    in order, with the same keys and meaning). The jobs must differ only in ``episode``, ``seed``
+    and ``trace`` (:func:`batch_key`).
+
+    Two fields differ in how they are measured: ``wall_time`` is the batch's wall time divided by
+    its size; ``warnings`` / ``first_warning`` count each episode's own RuntimeWarnings when the
+    batch runs one policy per episode (MAML, ANIL, CoDA, SAC, ...: each policy's calls are
+    recorded apart), but a warning raised by the vectorised maths or the vector env (which cannot
+    tell which episode raised it) is counted for every episode of the batch."""
+    import torch
+
+    from tldr_gym.evaluation.batched import PerEpisodePolicies, batched_policy, rollout_batch
+    from tldr_gym.evaluation.methods import episode_metrics
+
+    if not jobs:
+        return []
+    first = jobs[0]
+    shared = batch_key(first)
+    for j in jobs[1:]:
+        if batch_key(j) != shared:
+            raise ValueError(f"the jobs of a batch must differ only in episode, seed and trace; got {j} and {first}")
+    if plugins is not None:
+        plugins.install()
+    torch.set_num_threads(1)
+    envs = _vector_env(first.env_id, len(jobs), first.split, first.start_on_reference, first.reference)
+    base = envs.unwrapped
+    policy = batched_policy(
+        first.method,
+        envs,
+        first.shots,
+        bandwidth=first.bandwidth,
+        forgetting=first.forgetting,
+        checkpoint=first.checkpoint,
+        seed=[j.seed for j in jobs],
+        score_model=True,
+    )
+    own: list[_WarningsPerEpisode] = []
+    if isinstance(policy, PerEpisodePolicies):
+        own = [_WarningsPerEpisode(p) for p in policy.policies]
+        policy.policies = own  # type: ignore[assignment]
+    n_steps = int(base.max_episode_steps or 1000)
+    change_at = n_steps // 2 if first.scenario == "payload" else None
+    events = [payload_event(change_at)] if change_at is not None else []
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        # counted per batch (see above), not printed per step
+        warnings.simplefilter("always", RuntimeWarning)
+        episodes = rollout_batch(envs, policy, [j.seed for j in jobs], max_steps=n_steps, events=events)
+    wall = (time.perf_counter() - t0) / len(jobs)
+    runtime_warnings = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    for w in caught:
+        if not issubclass(w.category, RuntimeWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    dt = base.envs[0].unwrapped.dt
+    results = []
+    for i, (job, ep) in enumerate(zip(jobs, episodes)):
+        messages = (own[i].messages if own else []) + runtime_warnings
+        errors = ep["tracking_error"]
+        m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps, dt)
+        diagnostics = ep.diagnostics
+        result: dict[str, Any] = {
+            "method": job.method,
+            "episode": job.episode,
+            "seed": job.seed,
+            **m,
+            "params": ep.params.as_dict(),
+            "shots": job.shots,
+            "scenario": job.scenario,
+            "torque_error": diagnostics.get("torque_error"),
+            "fallbacks": int(diagnostics["fallbacks"]),
+            "warnings": len(messages),
+            "first_warning": messages[0] if messages else None,
+            "adapted": bool(diagnostics["adapted"]),
+            "diverged": ep.diverged,
+            "steps": ep.steps,
+            "wall_time": wall,
+            "job": job.key(),
+        }
+        e = np.asarray(errors, dtype=np.float64).reshape(len(errors), -1)
+        if change_at is not None:
+            tail = e[change_at:]
+            result["rmse_after_change"] = float(np.sqrt(np.mean(tail**2))) if len(tail) else float("nan")
+        if job.trace:
+            result["trace"] = np.sqrt(np.mean(e**2, axis=1)).tolist()
+        results.append(result)
+    return results

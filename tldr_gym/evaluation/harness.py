@@ -3,7 +3,11 @@
 Each episode is an :class:`~tldr_gym.evaluation.episode.EpisodeJob`. Its result is written to
 ``DIR/episodes/<method>_k<K>_<scenario>_ep<i>.json`` as soon as it completes (atomically), and a
 rerun skips every episode whose file holds the same job: an interrupted sweep loses nothing.
-Jobs run with joblib (processes on one machine) or on a Dask cluster (``backend="dask"``).
+Jobs run with joblib (processes on one machine) or on a Dask cluster (``backend="dask"``). With
+``batch_size`` B, the episodes still to run are grouped by method, K and everything else but the
+episode and its seed, and each group runs in batches of up to B episodes in lockstep
+(:func:`~tldr_gym.evaluation.episode.run_batch`), one job per batch; each episode's file is
+still written (as its batch completes) and read back per episode on a rerun.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from tldr_gym.defaults import DEFAULTS, default_shots
-from tldr_gym.evaluation.episode import EpisodeJob, check_scenario, run_job
+from tldr_gym.evaluation.episode import EpisodeJob, batch_key, check_scenario, run_batch, run_job
 from tldr_gym.evaluation.methods import (
     adaptive_methods,
     check_checkpoint,
@@ -74,6 +78,9 @@ class EvaluateConfig:
     """Dask scheduler address (backend="dask")"""
     progress: bool = True
     """show a progress bar"""
+    batch_size: int | None = None
+    """run up to this many episodes of the same method, K and scenario in lockstep as one job (a
+    vector env and a batched policy); None: one job per episode"""
 
 
 def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
@@ -129,6 +136,8 @@ def validate(cfg: EvaluateConfig) -> EvaluateConfig:
         raise ValueError("--backend dask needs --scheduler ADDRESS")
     _check_int("episodes", cfg.episodes, 1)
     _check_int("jobs", cfg.n_jobs, 1)
+    if cfg.batch_size is not None:
+        _check_int("batch_size", cfg.batch_size, 1)
     for k in ([cfg.shots] if cfg.shots is not None else []) + list(cfg.sweep):
         _check_int("shots", k, 1, 999)
     if cfg.seed is not None:
@@ -228,19 +237,30 @@ def shutdown_workers() -> None:
     get_reusable_executor().shutdown(wait=False, kill_workers=True)
 
 
-def _run_parallel(jobs: Sequence[EpisodeJob], cfg: EvaluateConfig) -> Iterator[dict[str, Any]]:
+def make_batches(jobs: Sequence[EpisodeJob], size: int) -> list[list[EpisodeJob]]:
+    """``jobs`` grouped by everything but their episode, seed and trace
+    (:func:`~tldr_gym.evaluation.episode.batch_key`), each group split into batches of at most
+    ``size`` episodes, in the jobs' order."""
+    groups: dict[str, list[EpisodeJob]] = {}
+    for j in jobs:
+        groups.setdefault(json.dumps(batch_key(j), sort_keys=True), []).append(j)
+    return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+
+
+def _run_parallel(jobs: Sequence[Any], cfg: EvaluateConfig, run: Any = run_job) -> Iterator[Any]:
+    """``run(job)`` for every job (an episode, or a batch of them), results as they complete."""
     if not jobs:
         return
     if cfg.backend == "serial" or (cfg.backend == "joblib" and cfg.n_jobs == 1):
         for j in jobs:
-            yield run_job(j)
+            yield run(j)
     elif cfg.backend == "joblib":
         from joblib import Parallel, delayed
 
         try:
             extra = plugins()  # a user's own methods and learners, for the worker processes
             yield from Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(
-                delayed(run_job)(j, extra) for j in jobs
+                delayed(run)(j, extra) for j in jobs
             )
         finally:
             shutdown_workers()
@@ -248,9 +268,18 @@ def _run_parallel(jobs: Sequence[EpisodeJob], cfg: EvaluateConfig) -> Iterator[d
         from distributed import Client, as_completed
 
         with Client(cfg.scheduler) as client:
-            futures = client.map(run_job, list(jobs), plugins=plugins(), pure=False)
+            futures = client.map(run, list(jobs), plugins=plugins(), pure=False)
             for fut in as_completed(futures):
                 yield fut.result()
+
+
+def _results(todo: Sequence[EpisodeJob], cfg: EvaluateConfig) -> Iterator[list[dict[str, Any]]]:
+    """The results of ``todo``: per episode, or per batch with ``cfg.batch_size``."""
+    if cfg.batch_size is None:
+        for r in _run_parallel(todo, cfg):
+            yield [r]
+    else:
+        yield from _run_parallel(make_batches(todo, cfg.batch_size), cfg, run_batch)
 
 
 def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
@@ -282,11 +311,12 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         disable=not cfg.progress,
         leave=False,
     ) as bar:
-        for r in _run_parallel(todo, cfg):
-            job = by_key[json.dumps(r["job"], sort_keys=True)]
-            _write_json(ep_dir / job.filename(), r)
-            results.append(r)
-            bar.update(1)
+        for batch in _results(todo, cfg):
+            for r in batch:
+                job = by_key[json.dumps(r["job"], sort_keys=True)]
+                _write_json(ep_dir / job.filename(), r)
+                results.append(r)
+            bar.update(len(batch))
     warned: dict[str, tuple[int, str | None]] = {}
     for r in results:
         if r.get("warnings"):

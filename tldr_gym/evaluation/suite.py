@@ -68,12 +68,18 @@ class SuiteConfig:
     next to the main K (empty: no sweep)"""
     extra: dict[str, Any] = field(default_factory=dict)
     """free-form notes saved with the config"""
+    batch_size: int | None = None
+    """episodes run in lockstep per evaluation job (evaluate's batch_size); None: one job per episode"""
 
     def budgets(self) -> SuiteConfig:
         for name, low in (("episodes", 1), ("payload_episodes", 0), ("n_jobs", 1), ("seed", 0)):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
                 raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= {low}")
+        if self.batch_size is not None and not (
+            isinstance(self.batch_size, int) and not isinstance(self.batch_size, bool) and self.batch_size >= 1
+        ):
+            raise ValueError(f"batch_size = {self.batch_size!r} is invalid; valid range is integers >= 1 or None")
         if self.rl_steps is not None and not (isinstance(self.rl_steps, int) and self.rl_steps >= 1):
             raise ValueError(f"rl_steps = {self.rl_steps!r} is invalid; valid range is integers >= 1")
         for f in (self.shots_per_rank, *self.sweep):
@@ -260,6 +266,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
                 checkpoints=str(ck),
                 bandwidth=cfg.bandwidth,
                 n_jobs=cfg.n_jobs,
+                batch_size=cfg.batch_size,
             )
         )
         docs[f"{env_name(env_id)}/{sub.name}"] = doc["summary"]
