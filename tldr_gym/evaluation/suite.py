@@ -68,8 +68,10 @@ class SuiteConfig:
     next to the main K (empty: no sweep)"""
     extra: dict[str, Any] = field(default_factory=dict)
     """free-form notes saved with the config"""
-    batch_size: int | None = None
-    """episodes run in lockstep per evaluation job (evaluate's batch_size); None: one job per episode"""
+    batch_size: int | None = 20
+    """episodes run in lockstep per evaluation job (evaluate's batch_size; None: one job per
+    episode). Measured on the suite: every median equal to the per-episode path to 3 digits (the
+    oracle's 1e-15 torque errors aside), the evaluation 1.4x faster"""
 
     def budgets(self) -> SuiteConfig:
         for name, low in (("episodes", 1), ("payload_episodes", 0), ("n_jobs", 1), ("seed", 0)):
