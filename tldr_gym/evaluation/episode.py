@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -94,7 +96,7 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     a worker process first."""
     import torch
 
-    from tldr_gym.evaluation.methods import episode_metrics, make_policy
+    from tldr_gym.evaluation.methods import make_policy
     from tldr_gym.evaluation.rollout import rollout
 
     if plugins is not None:
@@ -115,18 +117,41 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     change_at = n_steps // 2 if job.scenario == "payload" else None
     events = [payload_event(change_at)] if change_at is not None else []
     t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
-        # an adaptation that falls back warns: counted per episode here, not printed per step
-        warnings.simplefilter("always", RuntimeWarning)
+    with _runtime_warnings() as runtime_warnings:
         ep = rollout(env, policy, seed=job.seed, max_steps=n_steps, events=events)
     wall = time.perf_counter() - t0
-    runtime_warnings = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    return episode_result(job, ep, policy.diagnostics(), runtime_warnings, wall, n_steps, env.unwrapped.dt, change_at)
+
+
+@contextlib.contextmanager
+def _runtime_warnings() -> Iterator[list[str]]:
+    """Collect the RuntimeWarnings raised inside (an adaptation that fell back), so they are
+    counted per episode rather than printed per step; other warnings pass on."""
+    messages: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        yield messages
+    messages.extend(str(w.message) for w in caught if issubclass(w.category, RuntimeWarning))
     for w in caught:
         if not issubclass(w.category, RuntimeWarning):
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+
+def episode_result(
+    job: EpisodeJob,
+    ep: Any,
+    diagnostics: dict[str, Any],
+    messages: list[str],
+    wall: float,
+    n_steps: int,
+    dt: float,
+    change_at: int | None,
+) -> dict[str, Any]:
+    """The result row of ``tracking.json`` for one finished episode (``run_job`` and ``run_batch`` alike)."""
+    from tldr_gym.evaluation.methods import episode_metrics
+
     errors = ep["tracking_error"]
-    m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps, env.unwrapped.dt)
-    diagnostics = policy.diagnostics()
+    m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps, dt)
     result: dict[str, Any] = {
         "method": job.method,
         "episode": job.episode,
@@ -137,8 +162,8 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
         "scenario": job.scenario,
         "torque_error": diagnostics.get("torque_error"),
         "fallbacks": int(diagnostics["fallbacks"]),
-        "warnings": len(runtime_warnings),
-        "first_warning": runtime_warnings[0] if runtime_warnings else None,
+        "warnings": len(messages),
+        "first_warning": messages[0] if messages else None,
         "adapted": bool(diagnostics["adapted"]),
         "diverged": ep.diverged,
         "steps": ep.steps,
@@ -190,14 +215,9 @@ class _WarningsPerEpisode:
         self.messages: list[str] = []
 
     def _call(self, name: str, *args: Any) -> Any:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", RuntimeWarning)
+        with _runtime_warnings() as messages:
             out = getattr(self.policy, name)(*args)
-        for w in caught:
-            if issubclass(w.category, RuntimeWarning):
-                self.messages.append(str(w.message))
-            else:
-                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        self.messages.extend(messages)
         return out
 
     def reset(self, info: Any) -> None:
@@ -226,7 +246,6 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
     import torch
 
     from tldr_gym.evaluation.batched import PerEpisodePolicies, batched_policy, rollout_batch
-    from tldr_gym.evaluation.methods import episode_metrics
 
     if not jobs:
         return []
@@ -258,45 +277,13 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
     change_at = n_steps // 2 if first.scenario == "payload" else None
     events = [payload_event(change_at)] if change_at is not None else []
     t0 = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
-        # counted per batch (see above), not printed per step
-        warnings.simplefilter("always", RuntimeWarning)
+    with _runtime_warnings() as runtime_warnings:  # counted per batch (see above)
         episodes = rollout_batch(envs, policy, [j.seed for j in jobs], max_steps=n_steps, events=events)
     wall = (time.perf_counter() - t0) / len(jobs)
-    runtime_warnings = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
-    for w in caught:
-        if not issubclass(w.category, RuntimeWarning):
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     dt = base.envs[0].unwrapped.dt
-    results = []
-    for i, (job, ep) in enumerate(zip(jobs, episodes)):
-        messages = (own[i].messages if own else []) + runtime_warnings
-        errors = ep["tracking_error"]
-        m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps, dt)
-        diagnostics = ep.diagnostics
-        result: dict[str, Any] = {
-            "method": job.method,
-            "episode": job.episode,
-            "seed": job.seed,
-            **m,
-            "params": ep.params.as_dict(),
-            "shots": job.shots,
-            "scenario": job.scenario,
-            "torque_error": diagnostics.get("torque_error"),
-            "fallbacks": int(diagnostics["fallbacks"]),
-            "warnings": len(messages),
-            "first_warning": messages[0] if messages else None,
-            "adapted": bool(diagnostics["adapted"]),
-            "diverged": ep.diverged,
-            "steps": ep.steps,
-            "wall_time": wall,
-            "job": job.key(),
-        }
-        e = np.asarray(errors, dtype=np.float64).reshape(len(errors), -1)
-        if change_at is not None:
-            tail = e[change_at:]
-            result["rmse_after_change"] = float(np.sqrt(np.mean(tail**2))) if len(tail) else float("nan")
-        if job.trace:
-            result["trace"] = np.sqrt(np.mean(e**2, axis=1)).tolist()
-        results.append(result)
-    return results
+    return [
+        episode_result(
+            job, ep, ep.diagnostics, (own[i].messages if own else []) + runtime_warnings, wall, n_steps, dt, change_at
+        )
+        for i, (job, ep) in enumerate(zip(jobs, episodes))
+    ]
