@@ -51,6 +51,12 @@ def test_quick_suite_trains_evaluates_and_reuses(tmp_path, capsys):
     summary = doc["summaries"]["Pendulum-v0/test"]
     assert {row["method"] for row in summary} == {"oracle", "nominal", "tldr"}
     assert all(row["median_rmse"] > 0 for row in summary)
+    # quick keeps two reference families: the training one and a held-out one, each its own case
+    assert set(doc["summaries"]) == {"Pendulum-v0/test", "Pendulum-v0/test-fast_sinusoids"}
+    assert {(r["reference"], r["sensing"], r["scenario"]) for r in doc["rows"]} == {
+        ("sinusoids", "ideal", "none"),
+        ("fast_sinusoids", "ideal", "none"),
+    }
     run_suite(SuiteConfig(**{**cfg.__dict__}))  # a rerun reuses the data, checkpoint and episodes
     assert "0 training job(s)" in capsys.readouterr().out
 
@@ -86,6 +92,27 @@ def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_
         kept = tasks[0].y[::k, 0]
         assert np.any(kept == 0) and np.any(kept != 0)
     assert data_spec("tldr_gym/Acrobot-v0")["off_manifold"] == 1.0
+
+
+def test_unknown_reference_families_are_rejected_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match=r"references = \['zigzag'\] is invalid; valid families are sinusoids"):
+        run_suite(SuiteConfig(out=str(tmp_path / "s"), references=("zigzag",)))
+    assert not (tmp_path / "s").exists()
+
+
+def test_the_suite_cases_name_their_folders_by_what_differs_from_the_defaults():
+    from tldr_gym.evaluation.suite import Case, suite_cases
+
+    cfg = SuiteConfig(envs=("tldr_gym/TwoLinkArm-v0",), references=("sinusoids", "chirp")).budgets()
+    cases = suite_cases(cfg)
+    assert [c.label for c in cases] == [
+        "TwoLinkArm-v0/test",
+        "TwoLinkArm-v0/test-chirp",
+        "TwoLinkArm-v0/ood",
+        "TwoLinkArm-v0/ood-chirp",
+        "TwoLinkArm-v0/test-payload",
+    ]
+    assert Case("tldr_gym/Acrobot-v0", "ood", "min_jerk", "realistic").directory == "ood-min_jerk-realistic"
 
 
 def test_bad_shot_factors_are_rejected_before_any_work(tmp_path):

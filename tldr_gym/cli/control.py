@@ -72,6 +72,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "n_jobs", "--jobs")
     add_field(p, S, "shots_per_rank")
     add_field(p, S, "batch_size", type=int)
+    add_field(p, S, "references", nargs="+", metavar="FAMILY")
     p.set_defaults(func=benchmark_command)
 
 

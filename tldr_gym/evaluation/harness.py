@@ -160,6 +160,13 @@ def main_shots(cfg: EvaluateConfig) -> int:
     return cfg.shots if cfg.shots is not None else default_shots(env_spec(cfg.env_id).rank)
 
 
+def episode_steps(env_id: str) -> int:
+    """The step budget of one episode of ``env_id`` (its registered ``max_episode_steps``)."""
+    from tldr_gym.envs import env_spec
+
+    return int(env_spec(env_id).max_episode_steps or 1000)
+
+
 def make_jobs(cfg: EvaluateConfig) -> list[EpisodeJob]:
     shots = main_shots(cfg)
     base_seed = SPLIT_SEEDS[cfg.split] if cfg.seed is None else cfg.seed
@@ -304,10 +311,14 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
             todo.append(j)
     by_key = {json.dumps(j.key(), sort_keys=True): j for j in todo}
     t0 = time.perf_counter()
+    steps = episode_steps(cfg.env_id)
+    # the bar counts episode-steps (an episode that ends early counts its whole budget)
     with tqdm(
-        total=len(jobs),
-        initial=len(results),
+        total=len(jobs) * steps,
+        initial=len(results) * steps,
         desc=f"evaluate {cfg.env_id} {cfg.split}",
+        unit="step",
+        unit_scale=True,
         disable=not cfg.progress,
         leave=False,
     ) as bar:
@@ -316,7 +327,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
                 job = by_key[json.dumps(r["job"], sort_keys=True)]
                 _write_json(ep_dir / job.filename(), r)
                 results.append(r)
-            bar.update(len(batch))
+            bar.update(len(batch) * steps)
     warned: dict[str, tuple[int, str | None]] = {}
     for r in results:
         if r.get("warnings"):

@@ -60,6 +60,9 @@ class SuiteConfig:
     """methods evaluated"""
     splits: tuple[str, ...] = ("test", "ood")
     """splits evaluated"""
+    references: tuple[str, ...] = ("sinusoids", "fast_sinusoids", "min_jerk", "chirp")
+    """reference families evaluated on every env and split (the models train on sinusoids only: the
+    others are motions never trained on)"""
     shots_per_rank: float = DEFAULTS.shots_per_rank
     """adaptation shots of every adaptive method: K = max(1, round(f r)), r the env's true rank
     (1: K = r, the paper's "about r samples")"""
@@ -84,6 +87,13 @@ class SuiteConfig:
             raise ValueError(f"batch_size = {self.batch_size!r} is invalid; valid range is integers >= 1 or None")
         if self.rl_steps is not None and not (isinstance(self.rl_steps, int) and self.rl_steps >= 1):
             raise ValueError(f"rl_steps = {self.rl_steps!r} is invalid; valid range is integers >= 1")
+        from tldr_gym.envs.reference import REFERENCE_FAMILIES
+
+        unknown = [name for name in self.references if name not in REFERENCE_FAMILIES]
+        if unknown or not self.references:
+            raise ValueError(
+                f"references = {list(self.references)} is invalid; valid families are {', '.join(REFERENCE_FAMILIES)}"
+            )
         for f in (self.shots_per_rank, *self.sweep):
             if not (isinstance(f, (int, float)) and f > 0):
                 raise ValueError(f"shots factor {f!r} is invalid; valid range is (0, inf) (K = f x r)")
@@ -93,6 +103,7 @@ class SuiteConfig:
             self.episodes = min(self.episodes, 2)
             self.sweep = self.sweep[:1]
             self.payload_episodes = min(self.payload_episodes, 1)
+            self.references = self.references[:2]
         return self
 
 
@@ -172,18 +183,49 @@ ROW_KEYS = (
 )
 
 
-def result_rows(env_id: str, split: str, scenario: str, summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """``summary.json``'s rows: one per case and method (today's references are the sinusoid
-    family, the sensing ideal, one training seed)."""
+@dataclass(frozen=True)
+class Case:
+    """One evaluation of the suite: an env, a split, a reference family, a sensing mode and a scenario."""
+
+    env_id: str
+    split: str
+    reference: str = "sinusoids"
+    sensing: str = "ideal"
+    scenario: str = "none"
+
+    @property
+    def directory(self) -> str:
+        """Its folder under ``out/<env>/``: the split, then whatever differs from the defaults
+        (``test``, ``ood-chirp``, ``test-payload``)."""
+        parts = [self.split]
+        parts += [v for v, default in ((self.reference, "sinusoids"), (self.sensing, "ideal")) if v != default]
+        parts += [self.scenario] if self.scenario != "none" else []
+        return "-".join(parts)
+
+    @property
+    def label(self) -> str:
+        return f"{env_name(self.env_id)}/{self.directory}"
+
+
+def suite_cases(cfg: SuiteConfig) -> list[Case]:
+    """The suite's cases: every env x split x reference family, then the scenarios on the arm."""
+    cases = [Case(e, s, reference=r) for e in cfg.envs for s in cfg.splits for r in cfg.references]
+    if "tldr_gym/TwoLinkArm-v0" in cfg.envs and cfg.payload_episodes > 0:
+        cases.append(Case("tldr_gym/TwoLinkArm-v0", "test", scenario="payload"))
+    return cases
+
+
+def result_rows(case: Case, summary: list[dict[str, Any]], seeds: int = 1) -> list[dict[str, Any]]:
+    """``summary.json``'s rows: one per case and method."""
     return [
         {
-            "env": env_id,
-            "split": split,
-            "reference": "sinusoids",
-            "sensing": "ideal",
-            "scenario": scenario,
+            "env": case.env_id,
+            "split": case.split,
+            "reference": case.reference,
+            "sensing": case.sensing,
+            "scenario": case.scenario,
             "method": s["method"],
-            "seeds": 1,
+            "seeds": seeds,
             **{k: s.get(k) for k in ROW_KEYS},
         }
         for s in summary
@@ -243,43 +285,44 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     # 2. evaluation
     tables, checks, docs, sweeps = [], [], {}, {}
     rows: list[dict[str, Any]] = []
-    runs = [(e, s, "none") for e in cfg.envs for s in cfg.splits]
-    if "tldr_gym/TwoLinkArm-v0" in cfg.envs and cfg.payload_episodes > 0:
-        runs.append(("tldr_gym/TwoLinkArm-v0", "test", "payload"))
-    for env_id, split, scenario in runs:
-        ck = out / "checkpoints" / env_name(env_id)
+    cases = suite_cases(cfg)
+    for n, case in enumerate(cases, 1):
+        print(f"benchmark: case {n} of {len(cases)}: {case.label}", flush=True)
+        ck = out / "checkpoints" / env_name(case.env_id)
         methods = list(cfg.methods)
-        if scenario == "payload":
+        if case.scenario == "payload":
             methods = [m for m in methods if m not in ("pd", "sac")]
-        sub = out / env_name(env_id) / (split if scenario == "none" else f"{split}-{scenario}")
-        rank = env_spec(env_id).rank
+        rank = env_spec(case.env_id).rank
         shots = default_shots(rank, cfg.shots_per_rank)
-        sweep = sorted({default_shots(rank, f) for f in cfg.sweep}) if (split, scenario) == ("test", "none") else []
+        main_case = (case.split, case.reference, case.sensing, case.scenario) == ("test", "sinusoids", "ideal", "none")
+        sweep = sorted({default_shots(rank, f) for f in cfg.sweep}) if main_case else []
         doc = evaluate(
             EvaluateConfig(
-                env_id=env_id,
+                env_id=case.env_id,
                 methods=methods,
-                out=str(sub),
+                out=str(out / env_name(case.env_id) / case.directory),
                 shots=shots,
                 sweep=sweep,
-                episodes=cfg.episodes if scenario == "none" else cfg.payload_episodes,
-                split=split,
-                scenario=scenario,
+                episodes=cfg.episodes if case.scenario == "none" else cfg.payload_episodes,
+                split=case.split,
+                scenario=case.scenario,
+                reference=case.reference,
                 checkpoints=str(ck),
                 bandwidth=cfg.bandwidth,
                 n_jobs=cfg.n_jobs,
                 batch_size=cfg.batch_size,
             )
         )
-        docs[f"{env_name(env_id)}/{sub.name}"] = doc["summary"]
-        rows.extend(result_rows(env_id, split, scenario, doc["summary"]))
+        docs[case.label] = doc["summary"]
+        rows.extend(result_rows(case, doc["summary"]))
         if "shots_sweep" in doc:
-            sweeps[f"{env_name(env_id)}/{sub.name}"] = doc["shots_sweep"]
+            sweeps[case.label] = doc["shots_sweep"]
         tables.append(doc["table"])
-        target_lines = check_targets(doc["summary"], doc["shots"]) if scenario == "none" else []
+        trained_family = case.reference == "sinusoids" and case.scenario == "none"
+        target_lines = check_targets(doc["summary"], doc["shots"]) if trained_family else []
         target_lines += [f"CHECK  {line}" for line in doc.get("below_the_oracle", [])]
         if target_lines:
-            checks.append(f"**{env_id}, {split}**\n\n" + "\n".join(f"    {ln}" for ln in target_lines))
+            checks.append(f"**{case.label}**\n\n" + "\n".join(f"    {ln}" for ln in target_lines))
         print("\n" + doc["table"] + ("\n\n" + "\n".join(target_lines) if target_lines else ""), flush=True)
     wall = time.perf_counter() - t0
     text = (
