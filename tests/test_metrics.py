@@ -33,6 +33,23 @@ def test_bootstrap_interval_is_seeded_and_holds_the_median():
     assert bootstrap_ci([2.0] * 5) == [2.0, 2.0]
 
 
+def test_the_interval_over_training_seeds_resamples_seeds_then_episodes():
+    """Three seeds that agree within each seed but not between them: the hierarchical interval
+    spans the seeds' spread; treating the 60 episodes as one pool understates it."""
+    rng = np.random.default_rng(2)
+    values = np.concatenate([level * (1 + 0.01 * rng.standard_normal(20)) for level in (1.0, 2.0, 4.0)])
+    seeds = [s for s in range(3) for _ in range(20)]
+    lo, hi = bootstrap_ci(values, groups=seeds)
+    flat_lo, flat_hi = bootstrap_ci(values)
+    assert lo <= np.median(values) <= hi
+    assert lo < 1.1 and hi > 3.5  # a resample of seeds can be all seed 0 or all seed 2
+    assert hi - lo > 2 * (flat_hi - flat_lo)
+    assert bootstrap_ci(values, groups=[0] * 60) == [flat_lo, flat_hi]  # one group: the plain bootstrap
+    rows = [{"method": "m", "rmse": v, "steady_rmse": v, "training_seed": s} for v, s in zip(values, seeds)]
+    (row,) = summarise(rows, ["m"])
+    assert row["seeds"] == 3 and row["steady_rmse_ci95"] == [lo, hi]
+
+
 def test_a_method_below_the_oracle_beyond_its_interval_is_flagged():
     def rows(method, values):
         return [{"method": method, "rmse": v, "steady_rmse": v, "episode": i} for i, v in enumerate(values)]

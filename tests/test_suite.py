@@ -94,6 +94,31 @@ def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_
     assert data_spec("tldr_gym/Acrobot-v0")["off_manifold"] == 1.0
 
 
+@pytest.mark.slow
+def test_training_seeds_are_trained_apart_and_pooled_per_case(tmp_path):
+    cfg = SuiteConfig(
+        out=str(tmp_path),
+        quick=True,
+        envs=("tldr_gym/Pendulum-v0",),
+        methods=("nominal", "tldr"),
+        splits=("test",),
+        references=("sinusoids",),
+        sweep=(),
+        seeds=2,
+        n_jobs=1,
+    )
+    run_suite(cfg)
+    first = tmp_path / "checkpoints" / "Pendulum-v0" / "tldr"
+    second = tmp_path / "checkpoints" / "seed1" / "Pendulum-v0" / "tldr"
+    assert (first / "model.safetensors").read_bytes() != (second / "model.safetensors").read_bytes()
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    rows = {r["method"]: r for r in doc["rows"]}
+    assert rows["tldr"]["seeds"] == 2 and rows["tldr"]["episodes"] == 4  # 2 episodes x 2 seeds
+    assert rows["nominal"]["seeds"] == 1 and rows["nominal"]["episodes"] == 2
+    assert (tmp_path / "Pendulum-v0" / "test" / "seed1" / "tracking.json").exists()
+    assert "2 training seeds" in (tmp_path / "summary.md").read_text()
+
+
 def test_unknown_reference_families_are_rejected_before_any_work(tmp_path):
     with pytest.raises(ValueError, match=r"references = \['zigzag'\] is invalid; valid families are sinusoids"):
         run_suite(SuiteConfig(out=str(tmp_path / "s"), references=("zigzag",)))

@@ -73,6 +73,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "shots_per_rank")
     add_field(p, S, "batch_size", type=int)
     add_field(p, S, "references", nargs="+", metavar="FAMILY")
+    add_field(p, S, "seeds")
     p.set_defaults(func=benchmark_command)
 
 

@@ -45,14 +45,32 @@ BOOTSTRAP_RESAMPLES = 2000
 
 
 def bootstrap_ci(
-    values: Sequence[float] | np.ndarray, level: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0
+    values: Sequence[float] | np.ndarray,
+    level: float = 0.95,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = 0,
+    groups: Sequence[Any] | None = None,
 ) -> list[float]:
-    """The percentile bootstrap interval of the median of ``values`` (``[lo, hi]``)."""
+    """The percentile bootstrap interval of the median of ``values`` (``[lo, hi]``).
+
+    With ``groups`` (one label per value, e.g. the training seed of each episode) and more than one
+    group, the bootstrap is hierarchical: each resample draws the groups with replacement, then
+    the values within each drawn group, so the interval carries the spread between training seeds
+    as well as between episodes."""
     v = np.asarray(values, dtype=np.float64)
     if v.size == 0:
         return [float("nan"), float("nan")]
     rng = np.random.default_rng(seed)
-    medians = np.median(v[rng.integers(0, v.size, size=(resamples, v.size))], axis=1)
+    labels = list(dict.fromkeys(groups)) if groups is not None else []
+    if len(labels) > 1:
+        assert groups is not None and len(groups) == v.size
+        members = [v[[g == label for g in groups]] for label in labels]
+        medians = np.empty(resamples)
+        for i in range(resamples):
+            drawn = [members[j] for j in rng.integers(0, len(members), size=len(members))]
+            medians[i] = np.median(np.concatenate([m[rng.integers(0, m.size, size=m.size)] for m in drawn]))
+    else:
+        medians = np.median(v[rng.integers(0, v.size, size=(resamples, v.size))], axis=1)
     tail = 100 * (1 - level) / 2
     return [float(np.percentile(medians, tail)), float(np.percentile(medians, 100 - tail))]
 
@@ -64,7 +82,9 @@ def _median(rs: Sequence[dict[str, Any]], key: str) -> float | None:
 
 def summarise(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> list[dict[str, Any]]:
     """Per method: medians of the episode metrics, the 95% bootstrap intervals of the median
-    steady and whole-episode RMSE, the 90th-percentile RMSE, and the counters."""
+    steady and whole-episode RMSE, the 90th-percentile RMSE, and the counters. Episodes of several
+    training seeds (``r["training_seed"]``) are pooled, their intervals resampling seeds, then
+    episodes (:func:`bootstrap_ci`)."""
     by_method: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for r in results:
         by_method[r["method"]].append(r)
@@ -74,13 +94,17 @@ def summarise(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> list
         if not rs:
             continue
         rmse = np.array([r["rmse"] for r in rs])
-        steady = [r["steady_rmse"] for r in rs if "steady_rmse" in r]
+        seeds = [r.get("training_seed") for r in rs]
+        with_steady = [r for r in rs if "steady_rmse" in r]
+        steady = [r["steady_rmse"] for r in with_steady]
+        steady_seeds = [r.get("training_seed") for r in with_steady]
         row: dict[str, Any] = {
             "method": m,
             "median_steady_rmse": float(np.median(steady)) if steady else None,
-            "steady_rmse_ci95": bootstrap_ci(steady) if steady else None,
+            "steady_rmse_ci95": bootstrap_ci(steady, groups=steady_seeds) if steady else None,
             "median_rmse": float(np.median(rmse)),
-            "rmse_ci95": bootstrap_ci(rmse),
+            "rmse_ci95": bootstrap_ci(rmse, groups=seeds),
+            "seeds": len(set(seeds)),
             "p90_rmse": float(np.percentile(rmse, 90)),
             "median_rmse_after_adaptation": _median(rs, "rmse_after_adaptation"),
             "median_transient_rmse": _median(rs, "transient_rmse"),

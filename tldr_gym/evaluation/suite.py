@@ -54,6 +54,9 @@ class SuiteConfig:
     """tiny budgets: a smoke test of the pipeline, not a benchmark"""
     seed: int = DEFAULTS.seed
     """seed of the training data, the learners and SAC"""
+    seeds: int = 1
+    """training seeds per learned method and SAC (seed, seed + 1, ...): each case pools their
+    episodes, its intervals resampling seeds, then episodes"""
     envs: tuple[str, ...] = SUITE_ENVS
     """envs of the suite"""
     methods: tuple[str, ...] = SUITE_METHODS
@@ -77,7 +80,7 @@ class SuiteConfig:
     oracle's 1e-15 torque errors aside), the evaluation 1.4x faster"""
 
     def budgets(self) -> SuiteConfig:
-        for name, low in (("episodes", 1), ("payload_episodes", 0), ("n_jobs", 1), ("seed", 0)):
+        for name, low in (("episodes", 1), ("payload_episodes", 0), ("n_jobs", 1), ("seed", 0), ("seeds", 1)):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
                 raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= {low}")
@@ -215,8 +218,8 @@ def suite_cases(cfg: SuiteConfig) -> list[Case]:
     return cases
 
 
-def result_rows(case: Case, summary: list[dict[str, Any]], seeds: int = 1) -> list[dict[str, Any]]:
-    """``summary.json``'s rows: one per case and method."""
+def result_rows(case: Case, summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``summary.json``'s rows: one per case and method (``seeds``: the training seeds pooled)."""
     return [
         {
             "env": case.env_id,
@@ -225,18 +228,80 @@ def result_rows(case: Case, summary: list[dict[str, Any]], seeds: int = 1) -> li
             "sensing": case.sensing,
             "scenario": case.scenario,
             "method": s["method"],
-            "seeds": seeds,
+            "seeds": s.get("seeds", 1),
             **{k: s.get(k) for k in ROW_KEYS},
         }
         for s in summary
     ]
 
 
+def training_seeds(cfg: SuiteConfig) -> list[int]:
+    """The training seeds of the learned and RL methods: ``seed`` to ``seed + seeds - 1``."""
+    return list(range(cfg.seed, cfg.seed + cfg.seeds))
+
+
+def checkpoint_dir(out: Path, env_id: str, seed: int, first: int) -> Path:
+    """Where the models of ``env_id`` trained with ``seed`` live (the first seed's at the top)."""
+    base = out / "checkpoints" if seed == first else out / "checkpoints" / f"seed{seed}"
+    return base / env_name(env_id)
+
+
+def data_path(out: Path, env_id: str, seed: int, first: int) -> str:
+    """The meta-training data of ``env_id`` drawn with ``seed``."""
+    return str(out / "data" / (f"{env_name(env_id)}.npz" if seed == first else f"{env_name(env_id)}-seed{seed}.npz"))
+
+
+def evaluate_case(
+    cfg: SuiteConfig,
+    case: Case,
+    methods: list[str],
+    directory: Path,
+    checkpoints: Path,
+    shots: int,
+    sweep: list[int] | None = None,
+) -> dict[str, Any]:
+    """``tldr-gym evaluate`` of ``methods`` on ``case`` with the models under ``checkpoints``."""
+    from tldr_gym.evaluation.harness import EvaluateConfig, evaluate
+
+    return evaluate(
+        EvaluateConfig(
+            env_id=case.env_id,
+            methods=methods,
+            out=str(directory),
+            shots=shots,
+            sweep=sweep or [],
+            episodes=cfg.episodes if case.scenario == "none" else cfg.payload_episodes,
+            split=case.split,
+            scenario=case.scenario,
+            reference=case.reference,
+            checkpoints=str(checkpoints),
+            bandwidth=cfg.bandwidth,
+            n_jobs=cfg.n_jobs,
+            batch_size=cfg.batch_size,
+        )
+    )
+
+
+def pooled(doc: dict[str, Any], results: list[dict[str, Any]], methods: list[str], seeds: int) -> dict[str, Any]:
+    """``doc`` (an evaluate run of the first seed) with its summary, table and oracle check redone
+    on ``results``: every seed's episodes of the trained methods (``training_seed``) and the other
+    methods' episodes once."""
+    from tldr_gym.evaluation import report
+
+    summary = report.summarise(results, methods)
+    title = doc["table"].split("\n", 1)[0].strip("*") + f", {seeds} training seeds"
+    table = report.markdown_table(summary, title)
+    below = report.below_the_oracle(summary)
+    if below:
+        table += "\n\n" + "\n".join(f"> **check**: {line}" for line in below)
+    return {**doc, "results": results, "summary": summary, "below_the_oracle": below, "table": table}
+
+
 def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     from joblib import Parallel, delayed
 
     from tldr_gym.envs import env_spec
-    from tldr_gym.evaluation.harness import EvaluateConfig, check_output_dir, evaluate
+    from tldr_gym.evaluation.harness import check_output_dir
     from tldr_gym.evaluation.methods import check_methods, get_method
 
     cfg = cfg.budgets()
@@ -253,23 +318,26 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
 
     # 1. each env's meta-training data, collected once; then the training jobs not done yet
     learned = [m for m in cfg.methods if get_method(m).group == "learned"]
-    data_paths = {e: str(out / "data" / f"{env_name(e)}.npz") for e in cfg.envs}
+    seeds = training_seeds(cfg)
     if learned:
         print("benchmark: collecting meta-training data", flush=True)
         for r in Parallel(n_jobs=cfg.n_jobs)(
-            delayed(collect_training_data)(data_spec(e, cfg.quick, cfg.seed), data_paths[e]) for e in cfg.envs
+            delayed(collect_training_data)(data_spec(e, cfg.quick, s), data_path(out, e, s, cfg.seed))
+            for s in seeds
+            for e in cfg.envs
         ):
             print(f"  data for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
     jobs = []
     assert cfg.rl_steps is not None  # set by the config's __post_init__
-    for env_id in cfg.envs:
-        ck = out / "checkpoints" / env_name(env_id)
-        for m in learned:
-            spec = training_spec(env_id, m, cfg.quick, cfg.seed)
-            if trained_spec(ck / m) != spec:
-                jobs.append(delayed(train_for_env)(spec, str(ck / m), data_paths[env_id]))
-        if "sac" in cfg.methods and not _sac_done(ck / "sac", env_id, cfg.rl_steps, cfg.seed):
-            jobs.append(delayed(train_sac)(env_id, cfg.rl_steps, cfg.seed, str(ck / "sac")))
+    for s in seeds:
+        for env_id in cfg.envs:
+            ck = checkpoint_dir(out, env_id, s, cfg.seed)
+            for m in learned:
+                spec = training_spec(env_id, m, cfg.quick, s)
+                if trained_spec(ck / m) != spec:
+                    jobs.append(delayed(train_for_env)(spec, str(ck / m), data_path(out, env_id, s, cfg.seed)))
+            if "sac" in cfg.methods and not _sac_done(ck / "sac", env_id, cfg.rl_steps, s):
+                jobs.append(delayed(train_sac)(env_id, cfg.rl_steps, s, str(ck / "sac")))
     print(f"benchmark: {len(jobs)} training job(s) to run", flush=True)
     timings = []
     if jobs:
@@ -288,7 +356,6 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     cases = suite_cases(cfg)
     for n, case in enumerate(cases, 1):
         print(f"benchmark: case {n} of {len(cases)}: {case.label}", flush=True)
-        ck = out / "checkpoints" / env_name(case.env_id)
         methods = list(cfg.methods)
         if case.scenario == "payload":
             methods = [m for m in methods if m not in ("pd", "sac")]
@@ -296,23 +363,21 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         shots = default_shots(rank, cfg.shots_per_rank)
         main_case = (case.split, case.reference, case.sensing, case.scenario) == ("test", "sinusoids", "ideal", "none")
         sweep = sorted({default_shots(rank, f) for f in cfg.sweep}) if main_case else []
-        doc = evaluate(
-            EvaluateConfig(
-                env_id=case.env_id,
-                methods=methods,
-                out=str(out / env_name(case.env_id) / case.directory),
-                shots=shots,
-                sweep=sweep,
-                episodes=cfg.episodes if case.scenario == "none" else cfg.payload_episodes,
-                split=case.split,
-                scenario=case.scenario,
-                reference=case.reference,
-                checkpoints=str(ck),
-                bandwidth=cfg.bandwidth,
-                n_jobs=cfg.n_jobs,
-                batch_size=cfg.batch_size,
-            )
+        case_dir = out / env_name(case.env_id) / case.directory
+
+        doc = evaluate_case(
+            cfg, case, methods, case_dir, checkpoint_dir(out, case.env_id, cfg.seed, cfg.seed), shots, sweep
         )
+        trained = [m for m in methods if get_method(m).needs == "checkpoint"]
+        if len(seeds) > 1 and trained:
+            # the other training seeds' models on the same episodes, pooled with the first seed's
+            results = [dict(r, training_seed=cfg.seed) if r["method"] in trained else r for r in doc["results"]]
+            for s in seeds[1:]:
+                more = evaluate_case(
+                    cfg, case, trained, case_dir / f"seed{s}", checkpoint_dir(out, case.env_id, s, cfg.seed), shots
+                )
+                results += [dict(r, training_seed=s) for r in more["results"]]
+            doc = pooled(doc, results, methods, len(seeds))
         docs[case.label] = doc["summary"]
         rows.extend(result_rows(case, doc["summary"]))
         if "shots_sweep" in doc:
