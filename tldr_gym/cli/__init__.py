@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "tldr_gym.cli.meta",
     "tldr_gym.cli.rollout",
     "tldr_gym.cli.control",
+    "tldr_gym.cli.tune",
 )
 
 
