@@ -428,3 +428,50 @@ def test_bad_reset_options_raise_and_leave_the_batch_usable():
     assert_same(ours.reset(seed=[3, np.int64(4)]), theirs.reset(seed=[3, 4]))
     for a in action_batches(env_id, n, 10):
         assert_same(ours.step(a), theirs.step(a))
+
+
+SCENARIOS = {
+    "realistic": dict(sensing="realistic"),
+    "realistic_delay_friction_disturbance": dict(
+        sensing="realistic", actuation_delay=1, friction=(0.1, 0.5), disturbance=0.05
+    ),
+    "friction": dict(friction=0.5),
+    "disturbance": dict(disturbance=0.1),
+}
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
+def test_each_sub_env_is_the_single_env_bit_for_bit_in_every_scenario(env_id, scenario):
+    """Sensing noise, friction and disturbance: every sub-env equals its single env through the time
+    limit and past a noise block (REFERENCE_BLOCK steps), the scenario's info entries included."""
+    n, seed, kwargs = 3, 8, SCENARIOS[scenario]
+    envs = make_vec(env_id, n, max_episode_steps=REFERENCE_BLOCK + 50, **kwargs)
+    singles = [gym.make(env_id, max_episode_steps=REFERENCE_BLOCK + 50, **kwargs) for _ in range(n)]
+    obs, info = envs.reset(seed=seed)
+    for i, env in enumerate(singles):
+        obs_i, info_i = env.reset(seed=seed + i)
+        assert_same(obs[i], obs_i, f"reset obs {i}")
+        assert {key for key in info if not key.startswith("_")} == set(info_i)
+        for key in info_i:
+            assert_same(row(info, key, i), info_i[key], f"reset info {i} {key}")
+    for t, actions in enumerate(action_batches(env_id, n, REFERENCE_BLOCK + 50, seed=1, scale=0.6)):
+        obs, rewards, terminated, truncated, info = envs.step(actions)
+        for i, env in enumerate(singles):
+            obs_i, reward_i, terminated_i, truncated_i, info_i = env.step(actions[i])
+            where = f"step {t + 1}, sub-env {i}"
+            assert_same(obs[i], obs_i, f"{where} obs")
+            assert (rewards[i], terminated[i], truncated[i]) == (reward_i, terminated_i, truncated_i), where
+            assert {key for key in info if not key.startswith("_")} == set(info_i), where
+            for key in info_i:
+                assert_same(row(info, key, i), info_i[key], f"{where} {key}")
+    assert truncated.all()
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
+@pytest.mark.parametrize("env_id", ALL_ENV_IDS)
+def test_autoreset_equals_sync_vector_env_with_every_scenario_on(env_id, mode):
+    n = 3
+    kwargs = SCENARIOS["realistic_delay_friction_disturbance"]
+    ended = run_both(env_id, n, 5, action_batches(env_id, n, 300, seed=2), mode, max_velocity=6.0, **kwargs)
+    assert ended.sum() >= n

@@ -18,6 +18,8 @@ import gymnasium as gym
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.envs.pendulum import PendulumEnv
 from tldr_gym.envs.reference import ReferenceSpec
+from tldr_gym.envs.scenarios import DEFAULT_DISTURBANCE, DEFAULT_FRICTION, friction_torque
+from tldr_gym.envs.sensing import SENSING_MODES, SensorModel, measured_info
 from tldr_gym.envs.tracking_env import TrackingEnv, state_from_observation, wrap_angle
 from tldr_gym.envs.two_link import AcrobotEnv, TwoLinkArmEnv
 from tldr_gym.envs.wrappers import ObserveParams
@@ -181,13 +183,17 @@ register_envs()
 ENV_IDS = ENVS
 
 __all__ = [
+    "DEFAULT_DISTURBANCE",
+    "DEFAULT_FRICTION",
     "ENVS",
     "ENV_IDS",
     "MAX_EPISODE_STEPS",
+    "SENSING_MODES",
     "AcrobotEnv",
     "ObserveParams",
     "PendulumEnv",
     "ReferenceSpec",
+    "SensorModel",
     "TrackingEnv",
     "TrackingEnvSpec",
     "TwoLinkArmEnv",
@@ -195,6 +201,8 @@ __all__ = [
     "env_ids",
     "env_spec",
     "env_spec_of",
+    "friction_torque",
+    "measured_info",
     "register_env",
     "register_envs",
     "state_from_observation",

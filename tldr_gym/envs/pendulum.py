@@ -80,6 +80,8 @@ class PendulumEnv(TrackingEnv[PendulumParams]):
     tip would be at the reference angle), ``width``, ``height``. Anything else raises
     ``ValueError`` naming the argument.
 
+    {scenario_doc}
+
     ## Version History
     * v0: initial release.
     """

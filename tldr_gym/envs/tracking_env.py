@@ -21,6 +21,18 @@ from tldr_gym.envs.reference import (
     reference_family,
     reference_names,
 )
+from tldr_gym.envs.scenarios import (
+    DISTURBANCE_STREAM,
+    FRICTION_STREAM,
+    FRICTION_VELOCITY,
+    SENSING_STREAM,
+    Disturbance,
+    disturbance_level,
+    friction_range,
+    friction_torque,
+    side_stream,
+)
+from tldr_gym.envs.sensing import SensorModel, quantise, sensor_model
 from tldr_gym.envs.simulation import Link, apply_links, chain_xml
 from tldr_gym.physics.parameters import PhysicalParams, check_split
 from tldr_gym.physics.system import DynamicalSystem
@@ -100,8 +112,29 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         width: int = 480,
         height: int = 480,
         start_noise: float | None = None,
+        sensing: str = "ideal",
+        encoder_bits: int | None = None,
+        angle_noise: float | None = None,
+        velocity_noise: float | None = None,
+        torque_gain_error: float | None = None,
+        torque_noise: float | None = None,
+        actuation_delay: int | None = None,
+        friction: float | tuple[float, float] | None = None,
+        disturbance: float | None = None,
     ):
         self.split = check_split(split)
+        self.sensing = sensing
+        self.sensor: SensorModel | None = sensor_model(
+            sensing,
+            encoder_bits=encoder_bits,
+            angle_noise=angle_noise,
+            velocity_noise=velocity_noise,
+            torque_gain_error=torque_gain_error,
+            torque_noise=torque_noise,
+            actuation_delay=actuation_delay,
+        )
+        self.friction_range = friction_range(friction)
+        self.disturbance_level = disturbance_level(disturbance)
         if start_noise is not None:
             # an instance attribute shadows the class default; 0 starts every episode on the
             # reference (the draws still happen, so parameters and references stay the same)
@@ -152,6 +185,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         self._step_count = 0
         self._ref_block = -1
         self._ref_table = np.empty((0, 3, k))
+        self._init_scenarios()
 
     # -- what subclasses define -------------------------------------------------------------
     @classmethod
@@ -254,7 +288,14 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         qvel[self._tracked] = ref[1]
         self.data.qpos[:], self.data.qvel[:] = qpos, qvel
         mujoco.mj_forward(self.model, self.data)
-        return self._observation(ref, qpos.tolist(), qvel.tolist()), self._info(ref, diverged=False)
+        info = self._info(ref, diverged=False)
+        if not self.scenario:
+            return self._observation(ref, qpos.tolist(), qvel.tolist()), info
+        self._draw_scenarios(rng)
+        info.update(self._episode_constants())
+        if self.sensor is None:
+            return self._observation(ref, qpos.tolist(), qvel.tolist()), info
+        return self._measured_observation(ref, qpos.tolist(), qvel.tolist(), info), info
 
     def step(self, action):
         # The state has one or two joints: Python floats beat NumPy calls (~1 us each) here,
@@ -273,7 +314,11 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         tau = [min(max(u, -lim), lim) for u, lim in zip(requested, self._limit_list)]
         q0, v0 = self._qpos.tolist(), self._qvel.tolist()
         sin0, cos0 = self._sin, self._cos
-        self._ctrl[:] = tau
+        if self.scenario:
+            applied, extra = self._actuate(tau, v0)
+        else:
+            applied, extra = tau, None
+        self._ctrl[:] = applied
         w = self._warnings.tolist()
         warned = w[0] + w[3] + w[4] + w[5]  # INSTABILITY_WARNINGS
         mujoco.mj_step(self.model, self.data)
@@ -295,16 +340,21 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         verr = [qd - r for qd, r in zip(v1[tracked], ref_qd)]
         cost = sum(e * e for e in err) + VELOCITY_WEIGHT * sum(e * e for e in verr)
         cost += EFFORT_WEIGHT * sum((u / lim) ** 2 for u, lim in zip(tau, self._limit_list))
-        obs = self._observation(ref, q1, v1)
+        if extra is None or self.sensor is None:
+            obs = self._observation(ref, q1, v1)
+        else:
+            obs = self._measured_observation(ref, q1, v1, extra)
         joint_torque = [0.0] * self.n_dof
-        for j, u in zip(self._actuated, tau):
+        for j, u in zip(self._actuated, applied):
             joint_torque[j] = u
         info = self._info(ref, diverged)
         info["qacc"] = np.array(qacc)
-        info["applied_torque"] = np.array(tau)
+        info["applied_torque"] = np.array(applied)
         info["joint_torque"] = np.array(joint_torque)
         info["model_input"] = np.array(sin0 + cos0 + v0 + qacc)
         info["tracking_error"] = np.array(err)
+        if extra is not None:
+            info.update(extra)
         return obs, -cost, False, diverged, info
 
     def render(self):
@@ -392,6 +442,121 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
             "diverged": diverged,
         }
 
+    # -- sensing, friction and disturbance ---------------------------------------------------
+    def _init_scenarios(self) -> None:
+        """What the sensing, friction and disturbance arguments fix for every episode."""
+        n, limits = self.n_dof, self._limits
+        self.scenario = self.sensor is not None or self.friction_range is not None or self.disturbance_level is not None
+        """whether any of sensing="realistic", friction or disturbance is on (else the plain env)"""
+        # the passive joints of a disturbance take the largest actuator's limit as their scale
+        joint_limits = np.full(n, float(limits.max()))
+        joint_limits[self._actuated] = limits
+        self.disturbance_bounds = (self.disturbance_level or 0.0) * joint_limits
+        """the bound of each joint's disturbance torque (N m)"""
+        sensor = self.sensor
+        self._noise_scale = (
+            None
+            if sensor is None
+            else np.concatenate(
+                [np.full(n, sensor.angle_noise), np.full(n, sensor.velocity_noise), sensor.torque_noise * limits]
+            )
+        )
+        self.actuator_gain = np.ones(len(limits))
+        """this episode's actuator gains ``1 + e`` (realistic sensing; ones otherwise)"""
+        self.friction_coef = np.zeros(n)
+        """this episode's Coulomb coefficients per joint (N m; zeros without friction)"""
+        self.disturbance: Disturbance | None = None
+        """this episode's disturbance (None without)"""
+        self._pending = np.zeros(len(limits))  # the command waiting for the next step (actuation_delay=1)
+        self._noise_rng: np.random.Generator | None = None
+        self._scn_block = -1
+        self._scn_table = np.zeros((0, 3 * n + len(limits)))
+
+    def _draw_scenarios(self, rng: np.random.Generator) -> None:
+        """This episode's friction, disturbance and sensing draws, from streams seeded by ``rng``."""
+        n, m = self.n_dof, len(self._limit_list)
+        if self.friction_range is not None:
+            self.friction_coef = side_stream(rng, FRICTION_STREAM).uniform(*self.friction_range, size=n)
+        if self.disturbance_level is not None:
+            self.disturbance = Disturbance.sample(side_stream(rng, DISTURBANCE_STREAM), self.disturbance_bounds)
+        if self.sensor is not None:
+            self._noise_rng = side_stream(rng, SENSING_STREAM)
+            error = self.sensor.torque_gain_error
+            self.actuator_gain = 1.0 + self._noise_rng.uniform(-error, error, size=m)
+        self._pending = np.zeros(m)
+        self._scn_block = -1
+        self._scenario_table(0)
+
+    def _scenario_table(self, block: int) -> np.ndarray:
+        """The episode's noise and disturbance at steps ``block * REFERENCE_BLOCK`` on, shape
+        ``(REFERENCE_BLOCK, 3 n_dof + n_actuators)``: angle noise, velocity noise and torque noise
+        (scaled to their levels; zero in ideal sensing), then the disturbance torque (zero without).
+
+        The noise is drawn block after block: blocks must be asked in order (the current one
+        again, or the next)."""
+        if block != self._scn_block:
+            if block != self._scn_block + 1:
+                raise RuntimeError(f"scenario block {block} asked after block {self._scn_block}: they go in order")
+            n, m = self.n_dof, len(self._limit_list)
+            table = np.zeros((REFERENCE_BLOCK, 3 * n + m))
+            if self._noise_rng is not None and self._noise_scale is not None:
+                table[:, : 2 * n + m] = (
+                    self._noise_rng.standard_normal((REFERENCE_BLOCK, 2 * n + m)) * self._noise_scale
+                )
+            if self.disturbance is not None:
+                table[:, 2 * n + m :] = self.disturbance(
+                    (block * REFERENCE_BLOCK + np.arange(REFERENCE_BLOCK)) * self.dt
+                )
+            self._scn_table, self._scn_block = table, block
+        return self._scn_table
+
+    def _episode_constants(self) -> dict[str, Any]:
+        constants: dict[str, Any] = {}
+        if self.sensor is not None:
+            constants["actuator_gain"] = self.actuator_gain.copy()
+        if self.friction_range is not None:
+            constants["friction"] = self.friction_coef.copy()
+        return constants
+
+    def _actuate(self, tau: list[float], v0: list[float]) -> tuple[list[float], dict[str, Any]]:
+        """The actuator torques that act in this step (from the commanded, clipped ``tau``), with
+        friction and disturbance written to ``qfrc_applied``; and what ``info`` adds."""
+        n, m = self.n_dof, len(tau)
+        row = self._scenario_table(self._step_count // REFERENCE_BLOCK)[self._step_count % REFERENCE_BLOCK]
+        extra = self._episode_constants()
+        applied = tau
+        if self.sensor is not None:
+            commanded = np.array(tau)
+            fed = commanded
+            if self.sensor.actuation_delay:
+                fed, self._pending = self._pending, commanded
+            torque = np.minimum(
+                np.maximum(fed * self.actuator_gain + row[2 * n : 2 * n + m], -self._limits), self._limits
+            )
+            applied = torque.tolist()
+            extra["commanded_torque"] = commanded.copy()
+        friction = friction_torque(np.array(v0), self.friction_coef, FRICTION_VELOCITY)
+        disturbance = row[2 * n + m :]
+        self._qfrc[:] = friction + disturbance
+        if self.friction_range is not None:
+            extra["friction_torque"] = friction
+        if self.disturbance is not None:
+            extra["disturbance_torque"] = disturbance.copy()
+        return applied, extra
+
+    def _measured_observation(
+        self, ref: np.ndarray, q: list[float], qd: list[float], info: dict[str, Any]
+    ) -> np.ndarray:
+        """The observation of realistic sensing at the current step; the measurements into ``info``."""
+        assert self.sensor is not None
+        n = self.n_dof
+        row = self._scenario_table(self._step_count // REFERENCE_BLOCK)[self._step_count % REFERENCE_BLOCK]
+        measured_q = quantise(np.array(q) + row[:n], self.sensor.angle_resolution)
+        measured_qd = np.array(qd) + row[n : 2 * n]
+        self._sin, self._cos = [math.sin(a) for a in q], [math.cos(a) for a in q]  # the truth, for model_input
+        info["measured_q"], info["measured_qd"] = measured_q, measured_qd
+        return np.concatenate((np.cos(measured_q), np.sin(measured_q), measured_qd, ref.ravel()))
+
     def _reference_tip(self) -> np.ndarray:
         """Where the chain's tip would be with the tracked joints at their reference."""
         q = self.data.qpos.copy()
@@ -403,11 +568,12 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
 
     def _bind_views(self) -> None:
         self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
+        self._qfrc = self.data.qfrc_applied
         self._warnings = self.data.warning.number  # a view: MuJoCo's counters, read every step
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        for view in ("_renderer", "_qpos", "_qvel", "_ctrl", "_warnings"):
+        for view in ("_renderer", "_qpos", "_qvel", "_ctrl", "_qfrc", "_warnings"):
             state.pop(view, None)
         return state
 
@@ -417,11 +583,60 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         self._bind_views()
 
 
+SCENARIO_DOC = """## Sensing, friction and disturbance
+Three more arguments make the env less ideal; each is off by default, and each draws from
+generators seeded from ``self.np_random`` at reset after the usual draws, so a seeded episode has
+the same parameters, reference and start state with or without them
+(:mod:`tldr_gym.envs.sensing`, :mod:`tldr_gym.envs.scenarios`).
+
+``sensing``: ``"ideal"`` (default: the exact state is observed and the clipped action acts) or
+``"realistic"``. Realistic levels, each an argument (None: the default, from
+:class:`~tldr_gym.envs.sensing.SensorModel`, which says where it comes from):
+
+| argument | default | what |
+|---|---|---|
+| ``encoder_bits`` | 16 | angles rounded to a count of ``2 pi / 2**bits`` rad (9.6e-5) |
+| ``angle_noise`` | 5e-5 rad | std of the white noise added before the rounding |
+| ``velocity_noise`` | 0.01 rad/s | std of the velocities' white noise |
+| ``torque_gain_error`` | 0.05 | per-episode actuator gain ``1 + U(-0.05, 0.05)`` |
+| ``torque_noise`` | 0.005 | std of the torque's white noise, a fraction of the limit |
+| ``actuation_delay`` | 0 | 1: the torque of step t is the one commanded at t - 1 (0 first) |
+
+The observation then holds the measured angles (as cos and sin) and velocities. ``info`` keeps
+the truth for scoring (``tracking_error``, ``qacc``, ``model_input``, ``joint_torque``,
+``applied_torque`` = what acted: ``clip(command x actuator_gain + noise)``, ``actuator_gain``)
+and adds the measurements ``measured_q``, ``measured_qd`` (at reset too) and the
+``commanded_torque``; :func:`tldr_gym.envs.sensing.measured_info` keeps only what a policy may
+see. Rewards (their effort term on the commanded torque) and ``tracking_error`` use the true
+state.
+
+``friction``: None (default) or the range of a per-episode, per-joint Coulomb coefficient ``c``:
+a real number ``high`` (``U(0, high)``) or a pair ``(low, high)`` in N m (suggested:
+:data:`~tldr_gym.envs.scenarios.DEFAULT_FRICTION` = (0.1, 0.5)). The smooth law
+``tau_f = -c tanh(q' / 0.25)`` (:func:`~tldr_gym.envs.scenarios.friction_torque`) is applied
+through ``qfrc_applied`` from the state before each step; ``info["friction"]`` holds ``c``,
+``info["friction_torque"]`` the step's torque.
+
+``disturbance``: None (default) or an amplitude in (0, 1] as a fraction of each joint's torque
+limit (passive joints: the largest actuator's; suggested
+:data:`~tldr_gym.envs.scenarios.DEFAULT_DISTURBANCE` = 0.05): a sum of three sinusoids per joint
+with random amplitudes (summing to at most the bound), frequencies in [0.05, 1] Hz and phases,
+through ``qfrc_applied``; ``info["disturbance_torque"]``.
+
+``info["joint_torque"]``, the label the models learn from, stays the actuator torque: with
+friction or a disturbance ``V*(info["model_input"]) w*`` no longer equals it but
+``joint_torque + friction_torque + disturbance_torque``. Bad values raise ``ValueError``
+naming them and the valid range.
+"""
+
+
 def parameter_docs(env_cls: type[TrackingEnv]) -> type[TrackingEnv]:
-    """Fill ``{param_table}`` in the class docstring with the live parameter ranges."""
+    """Fill ``{param_table}`` and ``{scenario_doc}`` in the class docstring with the live parameter
+    ranges and :data:`SCENARIO_DOC`."""
     dist = env_cls.make_system(9.81).distribution
     table = textwrap.indent(dist.table(), "    ").lstrip()
-    env_cls.__doc__ = (env_cls.__doc__ or "").replace("{param_table}", table)
+    scenarios = textwrap.indent(SCENARIO_DOC, "    ").strip()
+    env_cls.__doc__ = (env_cls.__doc__ or "").replace("{param_table}", table).replace("{scenario_doc}", scenarios)
     return env_cls
 
 

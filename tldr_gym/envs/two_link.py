@@ -45,6 +45,8 @@ _COMMON_DOC = """
     tip would be with the tracked joints at their reference), ``width``, ``height``. Anything
     else raises ``ValueError`` naming the argument.
 
+    {scenario_doc}
+
     ## Version History
     * v0: initial release.
 """

@@ -33,6 +33,8 @@ from mujoco.batch import Batch
 
 from tldr_gym.envs.pendulum import PendulumEnv
 from tldr_gym.envs.reference import ReferenceSpec
+from tldr_gym.envs.scenarios import FRICTION_VELOCITY, friction_torque
+from tldr_gym.envs.sensing import quantise
 from tldr_gym.envs.tracking_env import (
     _FLOAT64,
     EFFORT_WEIGHT,
@@ -93,8 +95,15 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         Sub-envs, >= 1.
     env_cls : type of TrackingEnv, optional
         The env; the subclasses registered for the built-in ids set it.
-    split, params, reference, gravity, max_velocity, render_mode, width, height
+    split, params, reference, gravity, max_velocity, render_mode, width, height, start_noise
         The env's own arguments, given to every sub-env.
+    sensing, encoder_bits, angle_noise, velocity_noise, torque_gain_error, torque_noise, actuation_delay
+        The env's sensing arguments.
+    friction, disturbance
+        The env's unmodelled effects. These and the sensing arguments (see :class:`TrackingEnv`'s subclasses),
+        given to every sub-env: each sub-env still equals its single env bit for bit, with the
+        scenario's ``info`` entries batched as the others (:func:`tldr_gym.envs.sensing.measured_info`
+        cuts a batched info to what a policy may see).
     max_episode_steps : int or None
         Truncate every episode after this many steps (``gym.make_vec`` passes the registration's).
     autoreset_mode : AutoresetMode or str
@@ -128,6 +137,15 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         width: int = 480,
         height: int = 480,
         start_noise: float | None = None,
+        sensing: str = "ideal",
+        encoder_bits: int | None = None,
+        angle_noise: float | None = None,
+        velocity_noise: float | None = None,
+        torque_gain_error: float | None = None,
+        torque_noise: float | None = None,
+        actuation_delay: int | None = None,
+        friction: float | tuple[float, float] | None = None,
+        disturbance: float | None = None,
     ):
         cls = env_cls if env_cls is not None else type(self).env_cls
         if not (isinstance(cls, type) and issubclass(cls, TrackingEnv)):
@@ -159,6 +177,15 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 width=width,
                 height=height,
                 start_noise=start_noise,
+                sensing=sensing,
+                encoder_bits=encoder_bits,
+                angle_noise=angle_noise,
+                velocity_noise=velocity_noise,
+                torque_gain_error=torque_gain_error,
+                torque_noise=torque_noise,
+                actuation_delay=actuation_delay,
+                friction=friction,
+                disturbance=disturbance,
             )
             for _ in range(self.num_envs)
         )
@@ -202,6 +229,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._params = np.full(self.num_envs, None, dtype=object)
         self._weights = np.zeros((self.num_envs, len(first.system.weight_names)))
         self._ended = np.zeros(self.num_envs, dtype=bool)  # terminated or truncated at the last step
+        self._init_scenarios(first)
         self._any_ended = False
         self._started = False
         self._make_batch(None)
@@ -219,6 +247,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         for part, view in ((self._x[:, :n], self._qpos), (self._x[:, n:], self._qvel)):
             assert (part.ctypes.data, part.strides) == (view.ctypes.data, view.strides), "state layout changed"
         self._ctrl = self._batch.bind("ctrl")
+        self._qfrc = self._batch.bind("qfrc_applied")
         self._warnings = self._batch.warning[:, :, 1]  # a view of each simulation's counters
         self._warn_select = np.zeros(self._warnings.shape[1], dtype=np.int64)
         self._warn_select[[int(w) for w in INSTABILITY_WARNINGS]] = 1
@@ -230,6 +259,8 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._params[i] = env.params
         assert env.true_weights is not None
         self._weights[i] = env.true_weights
+        self._gains[i] = env.actuator_gain
+        self._coefs[i] = env.friction_coef
 
     def _pull(self, i: int) -> TrackingEnv:
         """Sub-env ``i`` brought up to the batch's state (for rendering, reading, set_params)."""
@@ -241,11 +272,17 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
 
     def _reset_env(self, i: int, seed: int | None, options: dict[str, Any] | None) -> None:
         env = self.envs[i]
-        obs, _ = env.reset(seed=seed, options=options)
+        obs, info = env.reset(seed=seed, options=options)
         self._push(i)
         self._obs[i] = obs
         self._steps[i] = 0
         self._ref_tables[i] = env.reference_table(0)
+        if self._scenario:
+            self._scn_tables[i] = env._scenario_table(0)
+            self._pending[i] = 0.0
+        if self._sensor is not None:
+            self._true_sc[i] = env._sin + env._cos
+            self._measured_q[i], self._measured_qd[i] = info["measured_q"], info["measured_qd"]
         self._ref_blocks[i] = 0
         self._ref_pos[i] = i * REFERENCE_BLOCK
         self._ended[i] = False
@@ -255,6 +292,8 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         blocks = self._steps // REFERENCE_BLOCK
         for i in np.flatnonzero(blocks != self._ref_blocks):
             self._ref_tables[i] = self.envs[i].reference_table(int(blocks[i]))
+            if self._scenario:
+                self._scn_tables[i] = self.envs[i]._scenario_table(int(blocks[i]))
             self._ref_blocks[i] = blocks[i]
         self._ref_pos[:] = self._rows * REFERENCE_BLOCK + self._steps % REFERENCE_BLOCK
         self._headroom = int(np.min((self._ref_blocks + 1) * REFERENCE_BLOCK - 1 - self._steps))
@@ -309,6 +348,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 "reference": self._ref_tables[:, 0],
                 "time": np.zeros(n),
                 "diverged": np.zeros(n, dtype=bool),
+                **self._scenario_episode_info(),
             },
             mask,
         )
@@ -339,7 +379,11 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         x = self._x  # (qpos, qvel) of every sub-env: a view of the state rows
         x0 = x.copy()
         v0 = x0[:, n:]
-        self._ctrl[:] = tau
+        if self._scenario:
+            applied, scenario_step = self._actuate(tau, v0, ~ended if resetting else None)
+        else:
+            applied, scenario_step = tau, {}
+        self._ctrl[:] = applied
         warnings, select = self._warnings, self._warn_select
         warned = warnings @ select
         if resetting:
@@ -373,7 +417,10 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         flat_ref = self._ref_flat[self._ref_pos]  # (q_ref, qd_ref, qdd_ref) of the tracked joints
         ref = flat_ref.reshape(num, 3, k)
         old = self._obs
-        model_input = np.concatenate((old[:, n : 2 * n], old[:, :n], v0, qacc), axis=1)
+        if self._sensor is None:
+            model_input = np.concatenate((old[:, n : 2 * n], old[:, :n], v0, qacc), axis=1)
+        else:  # the observation holds measurements: the regression input is the truth
+            model_input = np.concatenate((self._true_sc, v0, qacc), axis=1)
         diff = x[:, self._tracked_qv] - flat_ref[:, : 2 * k]
         err = np.remainder(diff[:, :k] + math.pi, 2 * math.pi) - math.pi
         verr = diff[:, k:]
@@ -389,16 +436,20 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             ecost = ecost + effort[:, j]
         rewards = -(cost + VELOCITY_WEIGHT * vcost + EFFORT_WEIGHT * ecost)
         obs = np.empty_like(old)
-        np.cos(qpos, out=obs[:, :n])
-        np.sin(qpos, out=obs[:, n : 2 * n])
-        obs[:, 2 * n : 3 * n] = qvel
+        if self._sensor is None:
+            np.cos(qpos, out=obs[:, :n])
+            np.sin(qpos, out=obs[:, n : 2 * n])
+            obs[:, 2 * n : 3 * n] = qvel
+            scenario_common = self._scenario_episode_info() if self._scenario else {}
+        else:
+            scenario_common = self._measure(qpos, qvel, obs)
         obs[:, 3 * n :] = flat_ref
         self._obs = obs
         if self._fully_actuated:
-            joint_torque = tau.copy()
+            joint_torque = applied.copy()
         else:
             joint_torque = np.zeros((num, n))
-            joint_torque[:, self._actuated] = tau
+            joint_torque[:, self._actuated] = applied
         terminations = np.zeros(num, dtype=bool)  # the task never terminates
         any_ended = not all_ok
         if self.max_episode_steps is not None:
@@ -434,7 +485,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 "_diverged": every.copy(),
                 "qacc": qacc,
                 "_qacc": every.copy(),
-                "applied_torque": tau,
+                "applied_torque": applied,
                 "_applied_torque": every.copy(),
                 "joint_torque": joint_torque,
                 "_joint_torque": every.copy(),
@@ -443,16 +494,20 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
                 "tracking_error": err,
                 "_tracking_error": every.copy(),
             }
+            if self._scenario:
+                info |= self._info({**scenario_common, **scenario_step}, None)
             return obs.copy(), rewards, terminations, truncations, info
 
         # some sub-envs reset in this call: their rows of info are their reset's (SyncVectorEnv's batching)
         common = {"true_weights": self._weights.copy(), "reference": ref, "time": times, "diverged": diverged}
+        common |= scenario_common
         step_only = {
             "qacc": qacc,
-            "applied_torque": tau,
+            "applied_torque": applied,
             "joint_torque": joint_torque,
             "model_input": model_input,
             "tracking_error": err,
+            **scenario_step,
         }
         final: dict[str, Any] = {}
         if mode is AutoresetMode.SAME_STEP:
@@ -469,6 +524,8 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         common["reference"][reset] = self._ref_tables[reset, 0]
         common["time"][reset] = 0.0
         common["diverged"][reset] = False
+        for key, value in self._scenario_episode_info().items():
+            common[key][reset] = value[reset]
         info = self._info({"params": self._params.copy(), **common}, None)
         if not reset.all():
             info |= self._info(step_only, ~reset)
@@ -479,6 +536,83 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._ended = truncations & ~reset
         self._recount()
         return obs.copy(), rewards, terminations, truncations, info
+
+    # -- sensing, friction and disturbance ---------------------------------------------------
+    def _init_scenarios(self, first: TrackingEnv) -> None:
+        """The batch's copies of the sub-envs' scenario state (:meth:`TrackingEnv._actuate`'s)."""
+        num, n, m = self.num_envs, self._n, len(self._limits)
+        self._scenario = first.scenario
+        self._sensor = first.sensor
+        self._friction_on = first.friction_range is not None
+        self._disturbance_on = first.disturbance_level is not None
+        # the sub-envs' noise and disturbance tables, as the reference tables (rows at _ref_pos)
+        self._scn_tables = np.zeros((num, REFERENCE_BLOCK if self._scenario else 0, 3 * n + m))
+        self._scn_flat = self._scn_tables.reshape(-1, 3 * n + m)
+        self._gains = np.ones((num, m))
+        self._coefs = np.zeros((num, n))
+        self._pending = np.zeros((num, m))
+        self._true_sc = np.zeros((num, 2 * n))  # sin q, cos q of the true angles (realistic sensing)
+        self._measured_q = np.zeros((num, n))  # the measurements of each sub-env's last reset
+        self._measured_qd = np.zeros((num, n))
+
+    def _scenario_episode_info(self) -> dict[str, np.ndarray]:
+        """The per-episode scenario entries of info (fresh arrays), and the reset measurements."""
+        values: dict[str, np.ndarray] = {}
+        if self._sensor is not None:
+            values["actuator_gain"] = self._gains.copy()
+            values["measured_q"] = self._measured_q.copy()
+            values["measured_qd"] = self._measured_qd.copy()
+        if self._friction_on:
+            values["friction"] = self._coefs.copy()
+        return values
+
+    def _actuate(
+        self, tau: np.ndarray, v0: np.ndarray, stepped: np.ndarray | None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """:meth:`TrackingEnv._actuate` over the batch: the actuator torques that act, friction and
+        disturbance into ``qfrc_applied``, and the step's entries of info. ``stepped``: the rows
+        that step (None: all)."""
+        n, m = self._n, len(self._limits)
+        row = self._scn_flat[self._ref_pos]  # each sub-env's noise and disturbance at its current step
+        extra: dict[str, np.ndarray] = {}
+        applied = tau
+        sensor = self._sensor
+        if sensor is not None:
+            fed = tau
+            if sensor.actuation_delay:
+                fed = self._pending.copy()
+                if stepped is None:
+                    self._pending[:] = tau
+                else:
+                    self._pending[stepped] = tau[stepped]
+            applied = np.minimum(
+                np.maximum(fed * self._gains + row[:, 2 * n : 2 * n + m], self._neg_limits), self._limits
+            )
+            extra["commanded_torque"] = tau.copy()
+        friction = friction_torque(v0, self._coefs, FRICTION_VELOCITY)
+        disturbance = row[:, 2 * n + m :]
+        self._qfrc[:] = friction + disturbance
+        if self._friction_on:
+            extra["friction_torque"] = friction
+        if self._disturbance_on:
+            extra["disturbance_torque"] = disturbance.copy()
+        return applied, extra
+
+    def _measure(self, qpos: np.ndarray, qvel: np.ndarray, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """Realistic sensing: the measured state into ``obs``; the true sin and cos kept for the
+        next step's regression input; the per-episode and measured entries of info."""
+        assert self._sensor is not None
+        n = self._n
+        row = self._scn_flat[self._ref_pos]
+        measured_q = quantise(qpos + row[:, :n], self._sensor.angle_resolution)
+        measured_qd = qvel + row[:, n : 2 * n]
+        np.cos(measured_q, out=obs[:, :n])
+        np.sin(measured_q, out=obs[:, n : 2 * n])
+        obs[:, 2 * n : 3 * n] = measured_qd
+        self._true_sc = np.concatenate((np.sin(qpos), np.cos(qpos)), axis=1)
+        values = self._scenario_episode_info()
+        values["measured_q"], values["measured_qd"] = measured_q, measured_qd
+        return values
 
     def _check_actions(self, actions: Any, skipped: np.ndarray | None) -> np.ndarray:
         """``actions`` as float64 ``(num_envs, n_actions)``; a ValueError unless real, of that shape and
@@ -568,7 +702,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for view in ("_batch", "_qpos", "_qvel", "_x", "_ctrl", "_warnings", "_ref_flat"):
+        for view in ("_batch", "_qpos", "_qvel", "_x", "_ctrl", "_qfrc", "_warnings", "_ref_flat", "_scn_flat"):
             state.pop(view, None)
         state["_batch_state"] = self._batch.state.copy()
         return state
@@ -577,6 +711,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         batch_state = state.pop("_batch_state")
         self.__dict__.update(state)
         self._ref_flat = self._ref_tables.reshape(self.num_envs * REFERENCE_BLOCK, -1)
+        self._scn_flat = self._scn_tables.reshape(self.num_envs * REFERENCE_BLOCK, -1)
         self._make_batch(batch_state)
 
 
