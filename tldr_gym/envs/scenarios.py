@@ -32,10 +32,13 @@ at ``4 v_s``. Explicit Euler on the law is stable while ``dt c / (v_s M) < 2`` (
 smallest eigenvalue of the inertia matrix, 0.017 kg m^2 on the out-of-range arms): a sharper
 law would make the step chatter around zero velocity."""
 DEFAULT_FRICTION = (0.1, 0.5)
-"""the suggested coefficient range (N m): 0.3-2% of the torque limits, 2-10% of the torques a
-tracking episode needs"""
-DEFAULT_DISTURBANCE = 0.05
-"""the suggested disturbance amplitude (a fraction of each joint's torque limit)"""
+"""the suggested coefficient range (N m): 0.2-2% of the torque limits. It matters and stays
+trackable: the nominal model's steady tracking error (computed torque or PFL at bandwidth 5 rad/s,
+test split) grows 1.7-3.5x, to 0.05-0.15 rad, and no episode diverges"""
+DEFAULT_DISTURBANCE = 0.02
+"""the suggested disturbance amplitude (a fraction of each joint's torque limit: 1.2 N m on the
+arm's shoulder): the nominal model's steady error grows 1.6-3x, to 0.05-0.13 rad; at 0.05 the
+true model itself errs by 0.08-0.3 rad"""
 DISTURBANCE_COMPONENTS = 3
 DISTURBANCE_MIN_FREQUENCY = 0.05
 """lowest disturbance frequency (Hz)"""

@@ -619,7 +619,7 @@ through ``qfrc_applied`` from the state before each step; ``info["friction"]`` h
 
 ``disturbance``: None (default) or an amplitude in (0, 1] as a fraction of each joint's torque
 limit (passive joints: the largest actuator's; suggested
-:data:`~tldr_gym.envs.scenarios.DEFAULT_DISTURBANCE` = 0.05): a sum of three sinusoids per joint
+:data:`~tldr_gym.envs.scenarios.DEFAULT_DISTURBANCE` = 0.02): a sum of three sinusoids per joint
 with random amplitudes (summing to at most the bound), frequencies in [0.05, 1] Hz and phases,
 through ``qfrc_applied``; ``info["disturbance_torque"]``.
 
