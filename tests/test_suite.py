@@ -119,23 +119,35 @@ def test_training_seeds_are_trained_apart_and_pooled_per_case(tmp_path):
     assert "2 training seeds" in (tmp_path / "summary.md").read_text()
 
 
-def test_unknown_reference_families_are_rejected_before_any_work(tmp_path):
+def test_unknown_families_sensing_modes_and_scenarios_are_rejected_before_any_work(tmp_path):
     with pytest.raises(ValueError, match=r"references = \['zigzag'\] is invalid; valid families are sinusoids"):
         run_suite(SuiteConfig(out=str(tmp_path / "s"), references=("zigzag",)))
+    with pytest.raises(ValueError, match=r"unknown sensing mode 'noisy'; valid modes are ideal, realistic"):
+        run_suite(SuiteConfig(out=str(tmp_path / "s"), sensing=("noisy",)))
+    with pytest.raises(ValueError, match=r"scenarios = \['wind'\] is invalid; valid scenarios are"):
+        run_suite(SuiteConfig(out=str(tmp_path / "s"), scenarios=("wind",)))
     assert not (tmp_path / "s").exists()
 
 
 def test_the_suite_cases_name_their_folders_by_what_differs_from_the_defaults():
     from tldr_gym.evaluation.suite import Case, suite_cases
 
-    cfg = SuiteConfig(envs=("tldr_gym/TwoLinkArm-v0",), references=("sinusoids", "chirp")).budgets()
+    cfg = SuiteConfig(
+        envs=("tldr_gym/TwoLinkArm-v0",), references=("sinusoids", "chirp"), sensing=("ideal", "realistic")
+    ).budgets()
     cases = suite_cases(cfg)
     assert [c.label for c in cases] == [
         "TwoLinkArm-v0/test",
+        "TwoLinkArm-v0/test-realistic",
         "TwoLinkArm-v0/test-chirp",
+        "TwoLinkArm-v0/test-chirp-realistic",
         "TwoLinkArm-v0/ood",
+        "TwoLinkArm-v0/ood-realistic",
         "TwoLinkArm-v0/ood-chirp",
+        "TwoLinkArm-v0/ood-chirp-realistic",
         "TwoLinkArm-v0/test-payload",
+        "TwoLinkArm-v0/test-friction",
+        "TwoLinkArm-v0/test-disturbance",
     ]
     assert Case("tldr_gym/Acrobot-v0", "ood", "min_jerk", "realistic").directory == "ood-min_jerk-realistic"
 

@@ -33,6 +33,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, E, "scenario")
     add_field(p, E, "start_on_reference", action="store_true")
     add_field(p, E, "reference")
+    add_field(p, E, "sensing")
     add_field(p, E, "bandwidth")
     add_field(p, E, "forgetting")
     add_field(p, E, "seed", type=int, help="seed of episode 0 (default: fixed per split)")
@@ -74,6 +75,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "batch_size", type=int)
     add_field(p, S, "references", nargs="+", metavar="FAMILY")
     add_field(p, S, "seeds")
+    add_field(p, S, "sensing", nargs="+", metavar="MODE")
+    add_field(p, S, "scenarios", nargs="*", metavar="SCENARIO")
     p.set_defaults(func=benchmark_command)
 
 

@@ -152,6 +152,9 @@ class TrainingDataSpec:
     """targets: every joint's torque ("both"; the acrobot's passive row is 0)"""
     seed: int = 0
     """seed of the parameter draws, references and perturbations"""
+    friction: tuple[float, float] | None = None
+    """Coulomb friction coefficient range (N m) of the env the data come from (the friction
+    scenario's models; None: no friction)"""
 
 
 #: Per-env departures from :class:`TrainingDataSpec`: the pendulum's three weights need fewer tasks.
@@ -160,8 +163,11 @@ ENV_DATA: dict[str, dict[str, Any]] = {"tldr_gym/Pendulum-v0": {"n_tasks": 40}}
 QUICK_DATA: dict[str, Any] = {"n_tasks": 4, "steps_per_task": 60, "subsample": 1}
 
 
-def data_spec(env_id: str, quick: bool = False, seed: int = 0) -> dict[str, Any]:
-    """The data spec of ``env_id`` as a plain dict (what checkpoints and the data cache record)."""
+def data_spec(
+    env_id: str, quick: bool = False, seed: int = 0, friction: tuple[float, float] | None = None
+) -> dict[str, Any]:
+    """The data spec of ``env_id`` as a plain dict (what checkpoints and the data cache record);
+    ``friction``: collected on the env with that Coulomb friction range (the friction scenario)."""
     from dataclasses import asdict, replace
 
     from tldr_gym.envs import env_spec
@@ -171,6 +177,10 @@ def data_spec(env_id: str, quick: bool = False, seed: int = 0) -> dict[str, Any]
     out = {"env_id": env_id, **asdict(spec)}
     if not out["off_manifold"]:
         out.pop("off_manifold")
+    if friction is None:
+        out.pop("friction")  # the spec (and so the checkpoints) of friction-free data stay as they were
+    else:
+        out["friction"] = [float(f) for f in friction]
     return out
 
 
@@ -191,6 +201,7 @@ def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
             spec["perturbation"],
             spec.get("off_manifold", 0.0),
             spec["bandwidth"],
+            spec.get("friction"),
         )
     else:
         tasks = env_tasks(
@@ -220,6 +231,7 @@ def closed_loop_tasks(
     perturbation: float = 0.05,
     off_manifold: float = 0.0,
     bandwidth: float = 10.0,
+    friction: Any = None,
 ) -> list:
     """Training tasks from the control regime: the nominal computed-torque controller tracks each
     train-split episode's seeded reference while a multisine torque of ``perturbation`` x the
@@ -228,14 +240,17 @@ def closed_loop_tasks(
     (both rows; the acrobot's passive row is 0), ``true_weights`` the env's.
 
     ``off_manifold > 0`` appends, per task, the same states at accelerations perturbed by
-    ``off_manifold`` x the task's acceleration spread, labelled by :func:`off_manifold_labels`."""
+    ``off_manifold`` x the task's acceleration spread, labelled by :func:`off_manifold_labels`.
+    ``friction``: the env's Coulomb friction range (the labels stay actuator torques: what the
+    actuators apply, friction included in what they overcome)."""
     import gymnasium as gym
 
     import tldr_gym  # noqa: F401
     from tldr_gym.controllers.baselines import classical_controller
     from tldr_gym.envs import TrackingEnv
 
-    env = gym.make(env_id, split="train")
+    kwargs: dict[str, Any] = {"friction": tuple(friction)} if friction is not None else {}
+    env = gym.make(env_id, split="train", **kwargs)
     base = env.unwrapped
     assert isinstance(base, TrackingEnv)  # a tldr-gym env
     nominal = ControllerPolicy(classical_controller("nominal", env, bandwidth=bandwidth))
@@ -255,7 +270,8 @@ def closed_loop_tasks(
         keep = ep.steps - int(ep.diverged)  # the diverged step's transition is not data
         x, y = ep["model_input"][:keep], ep["joint_torque"][:keep]
         if off_manifold > 0:
-            xp, yp = off_manifold_labels(base, x, off_manifold, rng)
+            coef = base.friction_coef.copy() if friction is not None else None
+            xp, yp = off_manifold_labels(base, x, off_manifold, rng, coef)
             # two equal blocks: every k-th row keeps both kinds evenly for any k
             x, y = np.concatenate([x, xp]), np.concatenate([y, yp])
         tasks.append(TaskData(x, y, np.asarray(base.true_weights).copy(), ep.params))
@@ -263,10 +279,11 @@ def closed_loop_tasks(
     return tasks
 
 
-def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any) -> tuple[Any, Any]:
+def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any, friction: Any = None) -> tuple[Any, Any]:
     """The states of model inputs ``x`` (N, 4n) at accelerations perturbed by ``scale`` x their
     per-joint standard deviation, and the generalised forces MuJoCo's ``mj_inverse`` gives there
-    (every joint, the passive ones too) at the env's current parameters."""
+    (every joint, the passive ones too) at the env's current parameters; with ``friction``
+    coefficients (n,), the actuator torques: the rigid-body force plus what overcomes friction."""
     import mujoco
 
     from tldr_gym.envs.simulation import inverse_dynamics
@@ -277,4 +294,8 @@ def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any) -> tuple[Any, 
     qdd_new = qdd + scale * qdd.std(axis=0) * rng.standard_normal(qdd.shape)
     scratch = mujoco.MjData(env.model)
     y = np.array([inverse_dynamics(env.model, scratch, a, b, c) for a, b, c in zip(q, qd, qdd_new)])
+    if friction is not None:
+        from tldr_gym.envs.scenarios import friction_torque
+
+        y = y - friction_torque(qd, friction)
     return np.concatenate([x[:, : 3 * n], qdd_new], axis=1), y

@@ -15,7 +15,11 @@ import numpy as np
 
 from tldr_gym.defaults import DEFAULTS
 
-SCENARIOS = ("none", "payload")
+#: what happens in an episode besides tracking: nothing; a payload (the distal mass x
+#: PAYLOAD_FACTOR at half time); Coulomb friction on every joint (a per-episode coefficient in
+#: the env's default range, :data:`~tldr_gym.envs.scenarios.DEFAULT_FRICTION`); a smooth external
+#: torque (:data:`~tldr_gym.envs.scenarios.DEFAULT_DISTURBANCE` of the torque limits)
+SCENARIOS = ("none", "payload", "friction", "disturbance")
 PAYLOAD_FACTOR = 1.5
 
 
@@ -23,6 +27,25 @@ def check_scenario(scenario: str) -> str:
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}; valid scenarios are {', '.join(SCENARIOS)}")
     return scenario
+
+
+def check_sensing(sensing: str) -> str:
+    from tldr_gym.envs.sensing import SENSING_MODES
+
+    if sensing not in SENSING_MODES:
+        raise ValueError(f"unknown sensing mode {sensing!r}; valid modes are {', '.join(SENSING_MODES)}")
+    return sensing
+
+
+def scenario_env_kwargs(scenario: str) -> dict[str, Any]:
+    """The env arguments of ``scenario`` (the payload is an event, not an argument)."""
+    from tldr_gym.envs.scenarios import DEFAULT_DISTURBANCE, DEFAULT_FRICTION
+
+    if check_scenario(scenario) == "friction":
+        return {"friction": DEFAULT_FRICTION}
+    if scenario == "disturbance":
+        return {"disturbance": DEFAULT_DISTURBANCE}
+    return {}
 
 
 @dataclass(frozen=True)
@@ -45,6 +68,9 @@ class EpisodeJob:
     start-up transient"""
     reference: str = "sinusoids"
     """the reference family (:data:`tldr_gym.envs.reference.REFERENCE_FAMILIES`)"""
+    sensing: str = "ideal"
+    """"ideal" (policies read the exact state and transitions) or "realistic" (encoder, noise and
+    actuator errors; policies get only what is measured)"""
     checkpoint_sha256: str | None = None
     """checksum of the checkpoint's files: new weights in the same folder are a new job"""
     metrics: int = 2
@@ -56,10 +82,26 @@ class EpisodeJob:
     def key(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d.pop("trace")
+        if d["sensing"] == "ideal":
+            d.pop("sensing")  # the key of an ideal-sensing episode is the one it had before sensing modes
         return d
 
+    def env_kwargs(self) -> dict[str, Any]:
+        """The arguments of the env (or vector env) this episode runs in."""
+        kwargs: dict[str, Any] = {
+            "split": self.split,
+            "reference": self.reference,
+            **scenario_env_kwargs(self.scenario),
+        }
+        if self.start_on_reference:
+            kwargs["start_noise"] = 0.0
+        if self.sensing != "ideal":
+            kwargs["sensing"] = self.sensing
+        return kwargs
+
     def filename(self) -> str:
-        return f"{self.method}_k{self.shots}_{self.scenario}_ep{self.episode:04d}.json"
+        sensing = "" if self.sensing == "ideal" else f"_{self.sensing}"
+        return f"{self.method}_k{self.shots}_{self.scenario}{sensing}_ep{self.episode:04d}.json"
 
 
 def distal_mass_field(params: Any) -> str:
@@ -78,16 +120,28 @@ def payload_event(step: int) -> Any:
     return Event(step, apply)
 
 
+def _measured(policy: Any, job: EpisodeJob, env: Any, batched: bool = False) -> Any:
+    """``policy`` as it runs in realistic sensing: measurements only, transitions estimated
+    (:mod:`tldr_gym.evaluation.measured`), the torque error scored on the ground truth."""
+    from tldr_gym.evaluation.measured import MeasuredBatchedPolicy, MeasuredPolicy, transition_estimator
+    from tldr_gym.evaluation.methods import get_method
+
+    wrapper = MeasuredBatchedPolicy if batched else MeasuredPolicy
+    ground_truth = get_method(job.method).needs == "ground_truth"
+    return wrapper(policy, transition_estimator(env), ground_truth=ground_truth, score_from=job.shots)
+
+
+def _frozen(kwargs: dict[str, Any]) -> tuple[tuple[str, Any], ...]:
+    return tuple(sorted(kwargs.items()))
+
+
 @functools.lru_cache(maxsize=8)
-def _env(env_id: str, split: str, start_on_reference: bool = False, reference: str = "sinusoids") -> Any:
+def _env(env_id: str, kwargs: tuple[tuple[str, Any], ...]) -> Any:
     import gymnasium as gym
 
     import tldr_gym  # noqa: F401  (registers the ids)
 
-    kwargs: dict[str, Any] = {"split": split, "reference": reference}
-    if start_on_reference:
-        kwargs["start_noise"] = 0.0
-    return gym.make(env_id, **kwargs)
+    return gym.make(env_id, **dict(kwargs))
 
 
 def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
@@ -102,7 +156,8 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     if plugins is not None:
         plugins.install()
     torch.set_num_threads(1)
-    env = _env(job.env_id, job.split, job.start_on_reference, job.reference)
+    env = _env(job.env_id, _frozen(job.env_kwargs()))
+    realistic = job.sensing != "ideal"
     policy = make_policy(
         job.method,
         env,
@@ -111,8 +166,10 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
         forgetting=job.forgetting,
         checkpoint=job.checkpoint,
         seed=job.seed,
-        score_model=True,
+        score_model=not realistic,  # in realistic sensing the wrapper scores on the ground truth
     )
+    if realistic:
+        policy = _measured(policy, job, env)
     n_steps = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 1000
     change_at = n_steps // 2 if job.scenario == "payload" else None
     events = [payload_event(change_at)] if change_at is not None else []
@@ -180,22 +237,19 @@ def episode_result(
 
 
 @functools.lru_cache(maxsize=8)
-def _vector_env(env_id: str, n: int, split: str, start_on_reference: bool = False, reference: str = "sinusoids") -> Any:
+def _vector_env(env_id: str, n: int, kwargs: tuple[tuple[str, Any], ...]) -> Any:
     import gymnasium as gym
     from gymnasium.vector import AutoresetMode
 
     from tldr_gym.envs import env_spec
 
-    kwargs: dict[str, Any] = {"split": split, "reference": reference}
-    if start_on_reference:
-        kwargs["start_noise"] = 0.0
     return gym.make_vec(
         env_id,
         n,
         vectorization_mode="vector_entry_point",
         autoreset_mode=AutoresetMode.DISABLED,
         max_episode_steps=env_spec(env_id).max_episode_steps,
-        **kwargs,
+        **dict(kwargs),
     )
 
 
@@ -257,9 +311,10 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
     if plugins is not None:
         plugins.install()
     torch.set_num_threads(1)
-    envs = _vector_env(first.env_id, len(jobs), first.split, first.start_on_reference, first.reference)
+    envs = _vector_env(first.env_id, len(jobs), _frozen(first.env_kwargs()))
     base = envs.unwrapped
-    policy = batched_policy(
+    realistic = first.sensing != "ideal"
+    policy: Any = batched_policy(
         first.method,
         envs,
         first.shots,
@@ -267,12 +322,14 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
         forgetting=first.forgetting,
         checkpoint=first.checkpoint,
         seed=[j.seed for j in jobs],
-        score_model=True,
+        score_model=not realistic,  # in realistic sensing the wrapper scores on the ground truth
     )
     own: list[_WarningsPerEpisode] = []
     if isinstance(policy, PerEpisodePolicies):
         own = [_WarningsPerEpisode(p) for p in policy.policies]
         policy.policies = own  # type: ignore[assignment]
+    if realistic:
+        policy = _measured(policy, first, envs, batched=True)
     n_steps = int(base.max_episode_steps or 1000)
     change_at = n_steps // 2 if first.scenario == "payload" else None
     events = [payload_event(change_at)] if change_at is not None else []

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from tldr_gym.defaults import DEFAULTS, default_shots
-from tldr_gym.evaluation.episode import EpisodeJob, batch_key, check_scenario, run_batch, run_job
+from tldr_gym.evaluation.episode import EpisodeJob, batch_key, check_scenario, check_sensing, run_batch, run_job
 from tldr_gym.evaluation.methods import (
     adaptive_methods,
     check_checkpoint,
@@ -55,7 +55,11 @@ class EvaluateConfig:
     sweep: list[int] = field(default_factory=list)
     """extra K values for the shots sweep (adaptive methods only)"""
     scenario: str = "none"
-    """"none" or "payload" (the distal mass x1.5 at half time)"""
+    """"none", "payload" (the distal mass x1.5 at half time), "friction" (Coulomb friction on every
+    joint, a coefficient per episode) or "disturbance" (a smooth external torque)"""
+    sensing: str = "ideal"
+    """"ideal" (the exact state and transitions) or "realistic" (a 16-bit encoder, velocity noise,
+    actuator gain error and noise; the policies see only what is measured)"""
     start_on_reference: bool = False
     """start every episode exactly on the reference (no initial error), to isolate the model from
     the start-up transient"""
@@ -127,6 +131,7 @@ def validate(cfg: EvaluateConfig) -> EvaluateConfig:
     check_split(cfg.split)
     cfg.methods = check_methods(cfg.methods)
     check_scenario(cfg.scenario)
+    check_sensing(cfg.sensing)
     from tldr_gym.envs.reference import reference_family
 
     reference_family(cfg.reference, env_spec(cfg.env_id).default_reference)
@@ -194,6 +199,7 @@ def make_jobs(cfg: EvaluateConfig) -> list[EpisodeJob]:
                         checkpoint_sha256=digest,
                         start_on_reference=cfg.start_on_reference,
                         reference=cfg.reference,
+                        sensing=cfg.sensing,
                         trace=(i == 0 and k == shots),
                     )
                 )
@@ -348,6 +354,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         "env": cfg.env_id,
         "split": cfg.split,
         "scenario": cfg.scenario,
+        "sensing": cfg.sensing,
         "reference": cfg.reference,
         "start_on_reference": cfg.start_on_reference,
         "shots": shots,
@@ -361,6 +368,8 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     title = (
         f"{cfg.env_id}, {cfg.split} split, K = {shots}"
         + (", payload at half time" if cfg.scenario == "payload" else "")
+        + (f", {cfg.scenario}" if cfg.scenario in ("friction", "disturbance") else "")
+        + (f", {cfg.sensing} sensing" if cfg.sensing != "ideal" else "")
         + (f", {cfg.reference} references" if cfg.reference != "sinusoids" else "")
         + (", starting on the reference" if cfg.start_on_reference else "")
     )
@@ -369,7 +378,9 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         sweep_rows = [r for r in results if r["method"] in adaptive]
         doc["shots_sweep"] = report.sweep_summary(sweep_rows)
         report.plot_sweep(out / "shots_sweep.png", doc["shots_sweep"], f"{cfg.env_id} ({cfg.split})")
-    doc["below_the_oracle"] = report.below_the_oracle(summary)
+    # the true model is the floor only where it knows everything that acts and sees the exact state
+    oracle_is_floor = cfg.sensing == "ideal" and cfg.scenario != "disturbance"
+    doc["below_the_oracle"] = report.below_the_oracle(summary) if oracle_is_floor else []
     _write_json(out / "tracking.json", doc)
     table = report.markdown_table(summary, title)
     if doc["below_the_oracle"]:

@@ -41,9 +41,7 @@ class SuiteConfig:
     out: str = "runs/benchmark"
     """output directory (reruns reuse it)"""
     episodes: int = 20
-    """test episodes per method, env and split"""
-    payload_episodes: int = 10
-    """episodes of the payload scenario (TwoLinkArm-v0, test split)"""
+    """episodes per method and case"""
     rl_steps: int | None = None
     """SAC training steps per env (None: 4000; quick: 64)"""
     bandwidth: float = DEFAULTS.bandwidth
@@ -66,6 +64,11 @@ class SuiteConfig:
     references: tuple[str, ...] = ("sinusoids", "fast_sinusoids", "min_jerk", "chirp")
     """reference families evaluated on every env and split (the models train on sinusoids only: the
     others are motions never trained on)"""
+    sensing: tuple[str, ...] = ("ideal",)
+    """sensing modes evaluated on every env, split and reference family"""
+    scenarios: tuple[str, ...] = ("payload", "friction", "disturbance")
+    """scenarios evaluated on TwoLinkArm-v0's test split (sinusoids, ideal sensing); the friction
+    scenario's learned models train on data with friction"""
     shots_per_rank: float = DEFAULTS.shots_per_rank
     """adaptation shots of every adaptive method: K = max(1, round(f r)), r the env's true rank
     (1: K = r, the paper's "about r samples")"""
@@ -80,7 +83,7 @@ class SuiteConfig:
     oracle's 1e-15 torque errors aside), the evaluation 1.4x faster"""
 
     def budgets(self) -> SuiteConfig:
-        for name, low in (("episodes", 1), ("payload_episodes", 0), ("n_jobs", 1), ("seed", 0), ("seeds", 1)):
+        for name, low in (("episodes", 1), ("n_jobs", 1), ("seed", 0), ("seeds", 1)):
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
                 raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= {low}")
@@ -100,12 +103,18 @@ class SuiteConfig:
         for f in (self.shots_per_rank, *self.sweep):
             if not (isinstance(f, (int, float)) and f > 0):
                 raise ValueError(f"shots factor {f!r} is invalid; valid range is (0, inf) (K = f x r)")
+        from tldr_gym.evaluation.episode import SCENARIOS, check_sensing
+
+        for mode in self.sensing:
+            check_sensing(mode)
+        bad = [s for s in self.scenarios if s not in SCENARIOS or s == "none"]
+        if bad:
+            raise ValueError(f"scenarios = {list(self.scenarios)} is invalid; valid scenarios are {SCENARIOS[1:]}")
         if self.rl_steps is None:
             self.rl_steps = QUICK_RL_STEPS if self.quick else RL_STEPS
         if self.quick:
             self.episodes = min(self.episodes, 2)
             self.sweep = self.sweep[:1]
-            self.payload_episodes = min(self.payload_episodes, 1)
             self.references = self.references[:2]
         return self
 
@@ -210,12 +219,30 @@ class Case:
         return f"{env_name(self.env_id)}/{self.directory}"
 
 
+SCENARIO_ENV = "tldr_gym/TwoLinkArm-v0"
+#: methods left out of a scenario: PD and SAC under the payload (they have no model to adapt), SAC
+#: under friction and the disturbance (its policy trained without them)
+SCENARIO_EXCLUDES = {"payload": ("pd", "sac"), "friction": ("sac",), "disturbance": ("sac",)}
+
+
 def suite_cases(cfg: SuiteConfig) -> list[Case]:
-    """The suite's cases: every env x split x reference family, then the scenarios on the arm."""
-    cases = [Case(e, s, reference=r) for e in cfg.envs for s in cfg.splits for r in cfg.references]
-    if "tldr_gym/TwoLinkArm-v0" in cfg.envs and cfg.payload_episodes > 0:
-        cases.append(Case("tldr_gym/TwoLinkArm-v0", "test", scenario="payload"))
+    """The suite's cases: every env x split x reference family x sensing mode, then the scenarios
+    on the arm's test split."""
+    cases = [
+        Case(e, s, reference=r, sensing=m)
+        for e in cfg.envs
+        for s in cfg.splits
+        for r in cfg.references
+        for m in cfg.sensing
+    ]
+    if SCENARIO_ENV in cfg.envs:
+        cases += [Case(SCENARIO_ENV, "test", scenario=s) for s in cfg.scenarios]
     return cases
+
+
+def friction_models(cfg: SuiteConfig) -> bool:
+    """Whether the suite trains models on friction data (for its friction scenario)."""
+    return "friction" in cfg.scenarios and SCENARIO_ENV in cfg.envs
 
 
 def result_rows(case: Case, summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -240,15 +267,21 @@ def training_seeds(cfg: SuiteConfig) -> list[int]:
     return list(range(cfg.seed, cfg.seed + cfg.seeds))
 
 
-def checkpoint_dir(out: Path, env_id: str, seed: int, first: int) -> Path:
-    """Where the models of ``env_id`` trained with ``seed`` live (the first seed's at the top)."""
+def _variant(env_id: str, friction: bool) -> str:
+    return env_name(env_id) + ("-friction" if friction else "")
+
+
+def checkpoint_dir(out: Path, env_id: str, seed: int, first: int, friction: bool = False) -> Path:
+    """Where the models of ``env_id`` trained with ``seed`` live (the first seed's at the top;
+    ``friction``: the models trained on data with friction, ``<env>-friction``)."""
     base = out / "checkpoints" if seed == first else out / "checkpoints" / f"seed{seed}"
-    return base / env_name(env_id)
+    return base / _variant(env_id, friction)
 
 
-def data_path(out: Path, env_id: str, seed: int, first: int) -> str:
-    """The meta-training data of ``env_id`` drawn with ``seed``."""
-    return str(out / "data" / (f"{env_name(env_id)}.npz" if seed == first else f"{env_name(env_id)}-seed{seed}.npz"))
+def data_path(out: Path, env_id: str, seed: int, first: int, friction: bool = False) -> str:
+    """The meta-training data of ``env_id`` drawn with ``seed`` (``friction``: with friction)."""
+    name = _variant(env_id, friction) + ("" if seed == first else f"-seed{seed}")
+    return str(out / "data" / f"{name}.npz")
 
 
 def evaluate_case(
@@ -270,10 +303,11 @@ def evaluate_case(
             out=str(directory),
             shots=shots,
             sweep=sweep or [],
-            episodes=cfg.episodes if case.scenario == "none" else cfg.payload_episodes,
+            episodes=cfg.episodes,
             split=case.split,
             scenario=case.scenario,
             reference=case.reference,
+            sensing=case.sensing,
             checkpoints=str(checkpoints),
             bandwidth=cfg.bandwidth,
             n_jobs=cfg.n_jobs,
@@ -319,24 +353,33 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     # 1. each env's meta-training data, collected once; then the training jobs not done yet
     learned = [m for m in cfg.methods if get_method(m).group == "learned"]
     seeds = training_seeds(cfg)
+    # (env, friction range): every env's models, and the arm's trained on friction data
+    variants: list[tuple[str, Any]] = [(e, None) for e in cfg.envs]
+    if friction_models(cfg):
+        from tldr_gym.envs.scenarios import DEFAULT_FRICTION
+
+        variants.append((SCENARIO_ENV, DEFAULT_FRICTION))
     if learned:
         print("benchmark: collecting meta-training data", flush=True)
         for r in Parallel(n_jobs=cfg.n_jobs)(
-            delayed(collect_training_data)(data_spec(e, cfg.quick, s), data_path(out, e, s, cfg.seed))
+            delayed(collect_training_data)(
+                data_spec(e, cfg.quick, s, friction=f), data_path(out, e, s, cfg.seed, f is not None)
+            )
             for s in seeds
-            for e in cfg.envs
+            for e, f in variants
         ):
             print(f"  data for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
     jobs = []
     assert cfg.rl_steps is not None  # set by the config's __post_init__
     for s in seeds:
-        for env_id in cfg.envs:
-            ck = checkpoint_dir(out, env_id, s, cfg.seed)
+        for env_id, friction in variants:
+            ck = checkpoint_dir(out, env_id, s, cfg.seed, friction is not None)
+            data = data_path(out, env_id, s, cfg.seed, friction is not None)
             for m in learned:
-                spec = training_spec(env_id, m, cfg.quick, s)
+                spec = training_spec(env_id, m, cfg.quick, s, friction=friction)
                 if trained_spec(ck / m) != spec:
-                    jobs.append(delayed(train_for_env)(spec, str(ck / m), data_path(out, env_id, s, cfg.seed)))
-            if "sac" in cfg.methods and not _sac_done(ck / "sac", env_id, cfg.rl_steps, s):
+                    jobs.append(delayed(train_for_env)(spec, str(ck / m), data))
+            if friction is None and "sac" in cfg.methods and not _sac_done(ck / "sac", env_id, cfg.rl_steps, s):
                 jobs.append(delayed(train_sac)(env_id, cfg.rl_steps, s, str(ck / "sac")))
     print(f"benchmark: {len(jobs)} training job(s) to run", flush=True)
     timings = []
@@ -356,9 +399,8 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     cases = suite_cases(cfg)
     for n, case in enumerate(cases, 1):
         print(f"benchmark: case {n} of {len(cases)}: {case.label}", flush=True)
-        methods = list(cfg.methods)
-        if case.scenario == "payload":
-            methods = [m for m in methods if m not in ("pd", "sac")]
+        methods = [m for m in cfg.methods if m not in SCENARIO_EXCLUDES.get(case.scenario, ())]
+        friction = case.scenario == "friction"
         rank = env_spec(case.env_id).rank
         shots = default_shots(rank, cfg.shots_per_rank)
         main_case = (case.split, case.reference, case.sensing, case.scenario) == ("test", "sinusoids", "ideal", "none")
@@ -366,16 +408,15 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         case_dir = out / env_name(case.env_id) / case.directory
 
         doc = evaluate_case(
-            cfg, case, methods, case_dir, checkpoint_dir(out, case.env_id, cfg.seed, cfg.seed), shots, sweep
+            cfg, case, methods, case_dir, checkpoint_dir(out, case.env_id, cfg.seed, cfg.seed, friction), shots, sweep
         )
         trained = [m for m in methods if get_method(m).needs == "checkpoint"]
         if len(seeds) > 1 and trained:
             # the other training seeds' models on the same episodes, pooled with the first seed's
             results = [dict(r, training_seed=cfg.seed) if r["method"] in trained else r for r in doc["results"]]
             for s in seeds[1:]:
-                more = evaluate_case(
-                    cfg, case, trained, case_dir / f"seed{s}", checkpoint_dir(out, case.env_id, s, cfg.seed), shots
-                )
+                where = checkpoint_dir(out, case.env_id, s, cfg.seed, friction)
+                more = evaluate_case(cfg, case, trained, case_dir / f"seed{s}", where, shots)
                 results += [dict(r, training_seed=s) for r in more["results"]]
             doc = pooled(doc, results, methods, len(seeds))
         docs[case.label] = doc["summary"]
@@ -383,7 +424,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         if "shots_sweep" in doc:
             sweeps[case.label] = doc["shots_sweep"]
         tables.append(doc["table"])
-        trained_family = case.reference == "sinusoids" and case.scenario == "none"
+        trained_family = (case.reference, case.sensing, case.scenario) == ("sinusoids", "ideal", "none")
         target_lines = check_targets(doc["summary"], doc["shots"]) if trained_family else []
         target_lines += [f"CHECK  {line}" for line in doc.get("below_the_oracle", [])]
         if target_lines:

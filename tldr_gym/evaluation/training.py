@@ -21,8 +21,15 @@ QUICK_CONFIG: dict[str, Any] = {"hidden": (8, 8), "steps": 30, "lbfgs_steps": 0}
 QUICK_STEPS: dict[str, int] = {"maml": 5, "anil": 5}
 
 
-def training_spec(env_id: str, method: str, quick: bool = False, seed: int = DEFAULTS.seed) -> dict[str, Any]:
-    """What ``method`` trains on for ``env_id``: its rank, config and data spec (plain JSON data)."""
+def training_spec(
+    env_id: str,
+    method: str,
+    quick: bool = False,
+    seed: int = DEFAULTS.seed,
+    friction: tuple[float, float] | None = None,
+) -> dict[str, Any]:
+    """What ``method`` trains on for ``env_id``: its rank, config and data spec (plain JSON data);
+    ``friction``: data of the env with that Coulomb friction range (the friction scenario's models)."""
     import dataclasses
 
     from tldr_gym.envs import env_spec
@@ -43,7 +50,7 @@ def training_spec(env_id: str, method: str, quick: bool = False, seed: int = DEF
         "method": method,
         "rank": int(rank) if rank is not None else env.rank,
         "config": config,
-        "data": data_spec(env_id, quick=quick, seed=seed),
+        "data": data_spec(env_id, quick=quick, seed=seed, friction=friction),
         "quick": bool(quick),
     }
 

@@ -1,0 +1,143 @@
+"""Realistic sensing on the policy side: transitions estimated from measurements, ground truth out of reach."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tldr_gym  # noqa: F401
+from tldr_gym.controllers.baselines import classical_controller
+from tldr_gym.controllers.estimation import TransitionEstimator, polynomial_weights
+from tldr_gym.envs.sensing import GROUND_TRUTH_KEYS, MEASURED_KEYS
+from tldr_gym.evaluation import EvaluateConfig, evaluate
+from tldr_gym.evaluation.measured import MODEL_KEYS, MeasuredPolicy, transition_estimator
+from tldr_gym.evaluation.policy import BasePolicy, ControllerPolicy
+from tldr_gym.evaluation.rollout import rollout
+
+#: realistic sensing with every error off but the one-step actuation delay (32-bit encoders)
+EXACT = {
+    "sensing": "realistic",
+    "encoder_bits": 32,
+    "angle_noise": 0.0,
+    "velocity_noise": 0.0,
+    "torque_gain_error": 0.0,
+    "torque_noise": 0.0,
+}
+
+
+def test_polynomial_weights_differentiate_polynomials_exactly():
+    offsets = np.arange(-6, 8)
+    t = offsets * 0.01
+    cubic = 1 + 2 * t - 3 * t**2 + 4 * t**3
+    slope_at_half_step = 2 - 6 * 0.005 + 12 * 0.005**2
+    np.testing.assert_allclose(polynomial_weights(offsets, 0.5, 3, 1, 0.01) @ cubic, slope_at_half_step, rtol=1e-9)
+    np.testing.assert_allclose(polynomial_weights(offsets, 0.0, 3, 0, 0.01) @ cubic, 1.0, rtol=1e-12)
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_estimated_transitions_match_the_true_ones_when_sensing_is_exact(delay):
+    """No noise: the estimate is the env's own transition (the acceleration to the fit's accuracy on
+    smooth closed-loop motion, the torques exactly, the actuation delay accounted for)."""
+    env = gym.make("tldr_gym/TwoLinkArm-v0", actuation_delay=delay, **EXACT)
+    policy = ControllerPolicy(classical_controller("oracle", env))
+    estimator = transition_estimator(env)
+    assert estimator.actuation_delay == delay and estimator.lag == 7
+    obs, info = env.reset(seed=3)
+    policy.reset(info)
+    estimator.reset(info["measured_q"], info["measured_qd"])
+    truth, estimates = [], []
+    for _ in range(200):
+        obs, _, _, _, info = env.step(policy.act(obs))
+        policy.observe(info)
+        truth.append((info["model_input"], info["joint_torque"]))
+        out = estimator.update(info["measured_q"], info["measured_qd"], info["commanded_torque"])
+        if out is not None:
+            estimates.append(out)
+    assert len(estimates) == 200 + 1 - estimator.window + 1  # the reset sample counts
+    for k, (x, y) in enumerate(estimates[5:], start=estimator.lag - 1 + 5):
+        x_true, y_true = truth[k]
+        np.testing.assert_allclose(y, y_true, atol=1e-12)
+        np.testing.assert_allclose(x[:4], x_true[:4], atol=1e-9)  # angles: measured exactly here
+        np.testing.assert_allclose(x[4:6], x_true[4:6], atol=1e-4)  # velocities: the fit's value
+        np.testing.assert_allclose(x[6:], x_true[6:], atol=1e-2 * (1 + np.abs(x_true[6:]).max()))
+
+
+def test_the_acceleration_noise_is_the_documented_noise_gain_times_the_velocity_noise():
+    est = TransitionEstimator(1, [0], 0.01)
+    rng = np.random.default_rng(0)
+    est.reset(np.zeros(1), np.zeros(1))
+    qdd = []
+    for _ in range(4000):
+        out = est.update(np.zeros(1), 0.01 * rng.standard_normal(1), np.zeros(1))
+        if out is not None:
+            qdd.append(out[0][3])
+    assert np.std(qdd) == pytest.approx(0.01 * est.noise_gain, rel=0.05)
+    assert est.noise_gain < 20  # 16.9/s with the defaults: 7x below the raw forward difference's 141/s
+
+
+def test_bad_estimator_settings_are_refused():
+    with pytest.raises(ValueError, match="window = 5 is invalid; valid values are even integers >= 4"):
+        TransitionEstimator(2, [0, 1], 0.01, window=5)
+    with pytest.raises(ValueError, match=r"order = 9 is invalid; valid range is integers in \[1, 8\]"):
+        TransitionEstimator(2, [0, 1], 0.01, window=10, order=9)
+    with pytest.raises(ValueError, match="actuation_delay = 2 is invalid"):
+        TransitionEstimator(2, [0, 1], 0.01, actuation_delay=2)
+
+
+class Spy(BasePolicy):
+    """Records every info it is handed."""
+
+    def __init__(self):
+        self.seen = []
+
+    def reset(self, info):
+        self.seen.append(dict(info))
+
+    def act(self, obs):
+        return np.zeros(2)
+
+    def observe(self, info):
+        self.seen.append(dict(info))
+
+
+@pytest.mark.parametrize("ground_truth", [False, True])
+def test_policies_in_realistic_sensing_see_measurements_and_estimates_only(ground_truth):
+    env = gym.make("tldr_gym/TwoLinkArm-v0", sensing="realistic")
+    spy = Spy()
+    ep = rollout(env, MeasuredPolicy(spy, transition_estimator(env), ground_truth=ground_truth), seed=1, max_steps=40)
+    allowed = set(MEASURED_KEYS) | {"model_input", "joint_torque"} | (set(MODEL_KEYS) if ground_truth else set())
+    assert set().union(*spy.seen) <= allowed
+    assert ("true_weights" in spy.seen[0]) == ground_truth
+    truth_only = set(GROUND_TRUTH_KEYS) - {"model_input", "joint_torque"} - set(MODEL_KEYS)
+    assert not truth_only & set().union(*spy.seen)
+    # the transitions handed over are estimates from noisy measurements, not the simulator's
+    handed = [s for s in spy.seen if "model_input" in s]
+    assert len(handed) == 40 + 1 - 14 + 1
+    assert ep.steps == 40
+
+
+def test_realistic_evaluation_batched_equals_one_at_a_time_and_scores_on_the_truth(tmp_path):
+    results = {}
+    for batch in (None, 3):
+        doc = evaluate(
+            EvaluateConfig(
+                env_id="tldr_gym/TwoLinkArm-v0",
+                methods=["oracle", "regressor"],
+                out=str(tmp_path / str(batch)),
+                episodes=3,
+                sensing="realistic",
+                batch_size=batch,
+                progress=False,
+                n_jobs=1,
+            )
+        )
+        results[batch] = {(r["method"], r["episode"]): r for r in doc["results"]}
+        assert "realistic sensing" in doc["table"] and doc["sensing"] == "realistic"
+        assert doc["below_the_oracle"] == []  # the oracle is no floor with noisy sensing: no bug check
+    for key, single in results[None].items():
+        batched = results[3][key]
+        assert batched["steady_rmse"] == pytest.approx(single["steady_rmse"], rel=1e-9)
+        assert batched["torque_error"] == pytest.approx(single["torque_error"], rel=1e-6, abs=1e-12)
+    oracle = [r for k, r in results[None].items() if k[0] == "oracle"]
+    # the oracle's model is the true one: on the true transitions its torque error is round-off,
+    # though it tracks worse than in ideal sensing (actuator gain errors, noisy feedback)
+    assert all(r["torque_error"] < 1e-12 and r["steady_rmse"] > 1e-3 for r in oracle)
