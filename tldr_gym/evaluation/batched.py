@@ -13,9 +13,12 @@ the tracking errors to 1e-9 rad):
 - :class:`BatchedTrueModel` (oracle), :class:`BatchedFixedModel` (nominal) and
   :class:`BatchedLinearRLS` (the true regressor, TLDR): least squares after K shots as batched
   solves, then RLS with forgetting, trace bound and covariance resetting under per-episode masks;
-- :class:`BatchedControllerPolicy`, and :class:`PerEpisodePolicies`, the fallback for every other
-  method (MAML, ANIL, CoDA, SAC, PPO, random): one per-episode policy per sub-env, in a loop;
+- :class:`BatchedControllerPolicy`, and :class:`PerEpisodePolicies`, the fallback for the
+  methods with no batched form (random, a user's own): one per-episode policy per sub-env, in a loop;
 - :func:`batched_policy` and :func:`rollout_batch`.
+
+MAML, ANIL and CoDA (their adaptation vectorised over the episodes) and SAC and PPO (the batch
+in one ``predict``) are batched in :mod:`tldr_gym.evaluation.batched_learned`.
 
 >>> envs = gym.make_vec("tldr_gym/TwoLinkArm-v0", 20, autoreset_mode=AutoresetMode.DISABLED)
 >>> episodes = rollout_batch(envs, batched_policy("oracle", envs), seeds=range(20))
@@ -577,11 +580,14 @@ def batched_policy(
     """The batched policy of ``method`` for a :class:`~tldr_gym.envs.vector.TrackingVectorEnv`.
 
     Built as :func:`~tldr_gym.evaluation.methods.make_policy` builds the per-episode one (same
-    arguments, same checks), then batched: oracle, nominal, pd, regressor and every task-linear
-    learner (TLDR) as one :class:`BatchedControllerPolicy`; any other method (MAML, ANIL, CoDA,
-    SAC, PPO, random) as :class:`PerEpisodePolicies`. ``seed``: one seed for every episode's
-    policy, or one per sub-env (what the episodes' policies get run one at a time).
+    arguments, same checks), then batched: oracle, nominal, pd, regressor, every task-linear
+    learner (TLDR) and the gradient learners (MAML, ANIL, CoDA) as one
+    :class:`BatchedControllerPolicy`; SAC and PPO as one
+    :class:`~tldr_gym.evaluation.batched_learned.BatchedRLPolicy`; any other method (random, a
+    user's own) as :class:`PerEpisodePolicies`. ``seed``: one seed for every episode's policy, or
+    one per sub-env (what the episodes' policies get run one at a time).
     """
+    from tldr_gym.evaluation.batched_learned import batched_learned_policy
     from tldr_gym.evaluation.methods import make_policy
 
     base = getattr(vector_env, "unwrapped", vector_env)
@@ -606,6 +612,9 @@ def batched_policy(
         )
 
     first = build(0)
+    learned = batched_learned_policy(first, n)
+    if learned is not None:
+        return learned
     if isinstance(first, ControllerPolicy):
         try:
             controller = BatchedTrackingController.from_controller(first.controller, n)

@@ -8,6 +8,7 @@ optional group norm ``lambda_hyper_group * sum_j |Theta_j|``, one group per netw
 the hypernetwork. Adaptation fits a new context by ``adapt_steps`` Adam steps, from the mean
 training context, with ``theta`` and ``Theta`` frozen, guarded as MAML's (non-finite or diverging
 losses keep the best context seen; a non-finite prior loss returns the prior).
+:meth:`CoDA.adapt_batch` fits ``n`` contexts at once, each as ``adapt`` alone fits it.
 """
 
 from __future__ import annotations
@@ -17,13 +18,21 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.func import grad_and_value
 from tqdm.auto import tqdm
 
 from tldr_gym.meta.base import MetaLearner, TaskData
 from tldr_gym.meta.checkpoints import expect_shapes
 from tldr_gym.meta.common import check_field_types, check_positive, check_positive_int
 from tldr_gym.meta.data import experiment_system
-from tldr_gym.meta.gradient_common import AdaptationGuard, NetworkPredictor
+from tldr_gym.meta.gradient_common import (
+    AdaptationGuard,
+    BatchedAdaptation,
+    BatchedAdaptationGuard,
+    NetworkBatch,
+    NetworkPredictor,
+    check_support_batch,
+)
 from tldr_gym.meta.nets import check_activation, init_mlp, layer_sizes, torch_dtype
 from tldr_gym.meta.registry import LearnerSpec, register_learner
 
@@ -71,6 +80,11 @@ class CoDAConfig:
         check_positive("adapt_lr", self.adapt_lr)
         torch_dtype(self.dtype)
         check_positive_int("seed", self.seed, minimum=0)
+
+
+#: torch.optim.Adam's defaults, which adaptation uses (betas, eps; no weight decay, no amsgrad)
+ADAM_BETAS = (0.9, 0.999)
+ADAM_EPS = 1e-8
 
 
 def _batched_forward(layers, x, activation, mean, std):
@@ -213,6 +227,81 @@ class CoDA(MetaLearner):
             return guard.mark(self.prior())
         best, loss = guard.result(xi.detach())
         return guard.mark(self._predictor(best[0], loss))
+
+    def _task_params_batch(self, xi: torch.Tensor) -> torch.Tensor:
+        """:meth:`_task_params` for contexts (n, r), task by task: one (1, r) x (r, P) product per
+        task, which rounds as the per-task product does (a single (n, r) x (r, P) product does not)."""
+        return self.theta + torch.bmm(xi[:, None, :], self.hyper.T.expand(xi.shape[0], -1, -1))[:, 0]
+
+    def _support_mse_batch(self, xi: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """(n,): each task's support MSE (normalised units) at its context."""
+        cfg = self.config
+        pred = _batched_forward(
+            self._layers(self._task_params_batch(xi)), x, cfg.activation, self.input_mean, self.input_std
+        )
+        return ((pred - y) ** 2).mean(dim=(1, 2))
+
+    def adapt_batch(self, xs: np.ndarray, ys: np.ndarray, *, steps: int | None = None) -> BatchedAdaptation:
+        """:meth:`~tldr_gym.meta.base.MetaLearner.adapt` for ``n`` support sets at once: ``xs``
+        (n, K, d), ``ys`` (n, K, m).
+
+        The contexts of every task still stepping move together: one gradient of the sum of the
+        tasks' losses (``torch.func.grad_and_value``; task ``i``'s loss depends on its context
+        alone, so row ``i`` is its own gradient), then Adam's update written out with
+        torch.optim.Adam's operations and defaults, row by row the same floats. The guard decides
+        per task (:class:`~tldr_gym.meta.gradient_common.BatchedAdaptationGuard`). Task ``i`` gets
+        the network, support loss, fallback and warning that ``adapt(xs[i], ys[i])`` gives.
+        """
+        cfg = self.config
+        steps = cfg.adapt_steps if steps is None else check_positive_int("steps", steps, minimum=0)
+        xs, ys = check_support_batch(xs, ys, self.input_dim, self.n_outputs)
+        n = xs.shape[0]
+        xt = torch.from_numpy(xs).to(self._dtype)
+        yt = torch.from_numpy(ys / self.output_scale).to(self._dtype)
+        xi = self._mean_context().expand(n, -1).clone()
+        exp_avg, exp_avg_sq = torch.zeros_like(xi), torch.zeros_like(xi)
+        beta1, beta2 = ADAM_BETAS
+        guard = BatchedAdaptationGuard(self.name, steps, {"xi": xi})
+
+        def total_loss(contexts, x, y):
+            mse = self._support_mse_batch(contexts, x, y)
+            return (mse + cfg.lambda_context * (contexts**2).sum(-1)).sum(), mse
+
+        g_fn = grad_and_value(total_loss, has_aux=True)
+        for step in range(steps):
+            idx = np.flatnonzero(guard.running)
+            if not idx.size:
+                break
+            rows = torch.from_numpy(idx)
+            current = xi[rows]
+            g, (_, mse) = g_fn(current, xt[rows], yt[rows])
+            go = guard.before_step(step, idx, mse.detach().to(torch.float64).numpy(), {"xi": current})
+            at = torch.from_numpy(np.flatnonzero(go))
+            rows, g = rows[at], g[at].detach()
+            # torch.optim.Adam's single-tensor step, operation for operation
+            m = exp_avg[rows].lerp(g, 1 - beta1)
+            v = (exp_avg_sq[rows] * beta2).addcmul(g, g, value=1 - beta2)
+            t = float(step + 1)
+            denom = (v.sqrt() / (1 - beta2**t) ** 0.5).add(ADAM_EPS)
+            new = current[at].addcdiv(m, denom, value=-(cfg.adapt_lr / (1 - beta1**t)))
+            exp_avg[rows], exp_avg_sq[rows], xi[rows] = m, v, new
+            finite = torch.isfinite(new).all(dim=1).numpy()
+            guard.non_finite(step, idx[go][~finite], "context")
+        done = np.flatnonzero(guard.running)  # every step ran
+        if done.size:
+            rows = torch.from_numpy(done)
+            with torch.no_grad():
+                last = self._support_mse_batch(xi[rows], xt[rows], yt[rows])
+            guard.final(done, last.to(torch.float64).numpy())
+        best, support_loss = guard.result({"xi": xi})
+        with torch.no_grad():
+            flat = self._task_params_batch(best["xi"])
+        params = {
+            name: t
+            for li, (w, b) in enumerate(self._layers(flat))
+            for name, t in ((f"layer{li}.weight", w), (f"layer{li}.bias", b))
+        }
+        return BatchedAdaptation(NetworkBatch.of(self, params, n), support_loss, guard.fell_back.copy(), guard.messages)
 
     # -- checkpoints -----------------------------------------------------------------------------
     def _checkpoint_tensors(self) -> dict[str, torch.Tensor]:

@@ -7,6 +7,8 @@ loss of the adapted parameters, differentiated through the inner steps (second o
 ``first_order``). Adaptation at test time is ``adapt_steps`` (50, as in the paper) SGD steps,
 guarded: a step to non-finite parameters, or a support loss diverging above the prior's, stops it
 and the best parameters seen are kept (see :class:`~tldr_gym.meta.gradient_common.AdaptationGuard`).
+:meth:`MAML.adapt_batch` adapts to ``n`` support sets at once (the SGD steps ``vmap``-ed over
+the tasks), each task as :meth:`~tldr_gym.meta.base.MetaLearner.adapt` alone adapts it.
 """
 
 from __future__ import annotations
@@ -24,7 +26,11 @@ from tldr_gym.meta.checkpoints import expect_shapes
 from tldr_gym.meta.common import check_field_types, check_positive, check_positive_int
 from tldr_gym.meta.gradient_common import (
     AdaptationGuard,
+    BatchedAdaptation,
+    BatchedAdaptationGuard,
+    NetworkBatch,
     NetworkPredictor,
+    check_support_batch,
     gather_points,
     sample_batch,
 )
@@ -197,6 +203,56 @@ class MAML(MetaLearner):
             return guard.mark(self.prior())
         best, loss = guard.result(adapted)
         return guard.mark(self._predictor({**fixed, **best}, loss))
+
+    def adapt_batch(self, xs: np.ndarray, ys: np.ndarray, *, steps: int | None = None) -> BatchedAdaptation:
+        """:meth:`~tldr_gym.meta.base.MetaLearner.adapt` for ``n`` support sets at once: ``xs``
+        (n, K, d), ``ys`` (n, K, m).
+
+        The SGD steps of every task still stepping are one ``torch.func.vmap`` of
+        ``grad_and_value`` over the tasks; the guard decides per task
+        (:class:`~tldr_gym.meta.gradient_common.BatchedAdaptationGuard`). Task ``i`` gets the
+        parameters, support loss, fallback and warning that ``adapt(xs[i], ys[i])`` gives (the
+        same float operations, up to the rounding of the batched products: bit for bit on the
+        arm's and the acrobot's support sets).
+        """
+        steps = self.config.adapt_steps if steps is None else check_positive_int("steps", steps, minimum=0)
+        xs, ys = check_support_batch(xs, ys, self.input_dim, self.n_outputs)
+        n = xs.shape[0]
+        xt = torch.from_numpy(xs).to(self._dtype)
+        yt = torch.from_numpy(ys / self.output_scale).to(self._dtype)
+        names = self._adapted_names()
+        fixed = {k: v.detach() for k, v in self.params.items() if k not in names}
+        state = {k: self.params[k].detach().expand(n, *self.params[k].shape).clone() for k in names}
+        guard = BatchedAdaptationGuard(self.name, steps, state)
+        g_fn = vmap(grad_and_value(self._support_loss), in_dims=(0, None, 0, 0))
+        lr = self.config.inner_lr
+        with torch.no_grad():
+            for step in range(steps):
+                idx = np.flatnonzero(guard.running)
+                if not idx.size:
+                    break
+                rows = torch.from_numpy(idx)
+                current = {k: v[rows] for k, v in state.items()}
+                g, loss = g_fn(current, fixed, xt[rows], yt[rows])
+                go = guard.before_step(step, idx, loss.to(torch.float64).numpy(), current)
+                new = {k: current[k] - lr * g[k] for k in current}
+                finite = np.ones(len(idx), dtype=bool)
+                for v in new.values():
+                    finite &= torch.isfinite(v.reshape(len(idx), -1)).all(dim=1).numpy()
+                guard.non_finite(step, idx[go & ~finite], "parameters")
+                keep = torch.from_numpy(np.flatnonzero(go & finite))
+                for k, v in new.items():
+                    state[k][rows[keep]] = v[keep]
+            done = np.flatnonzero(guard.running)  # every step ran
+            if done.size:
+                rows = torch.from_numpy(done)
+                loss_fn = vmap(self._support_loss, in_dims=(0, None, 0, 0))
+                last = loss_fn({k: v[rows] for k, v in state.items()}, fixed, xt[rows], yt[rows])
+                guard.final(done, last.to(torch.float64).numpy())
+        params, support_loss = guard.result(state)
+        return BatchedAdaptation(
+            NetworkBatch.of(self, {**fixed, **params}, n), support_loss, guard.fell_back.copy(), guard.messages
+        )
 
     # -- checkpoints -----------------------------------------------------------------------------
     def _checkpoint_tensors(self) -> dict[str, torch.Tensor]:

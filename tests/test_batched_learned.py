@@ -1,0 +1,256 @@
+"""Batched MAML, ANIL, CoDA and SB3 policies: each episode of a batch equals the same episode run alone."""
+
+import dataclasses
+import warnings
+from functools import partial
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from test_batched_policies import _blow_up_heavy_ones, make_vec, run_singles
+
+from tldr_gym import pretrained
+from tldr_gym.controllers.learned import gradient_model
+from tldr_gym.evaluation.batched import BatchedControllerPolicy, PerEpisodePolicies, batched_policy, rollout_batch
+from tldr_gym.evaluation.batched_learned import BatchedGradientModel, BatchedRLPolicy
+from tldr_gym.evaluation.methods import make_policy
+from tldr_gym.evaluation.policy import RLPolicy
+from tldr_gym.evaluation.rl import RLConfig, load_policy, train_rl
+from tldr_gym.evaluation.rollout import rollout
+from tldr_gym.meta import checkpoint_info, load
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")
+
+ARM, ACROBOT, PENDULUM = "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0", "tldr_gym/Pendulum-v0"
+LEARNERS = ("maml", "anil", "coda")
+SEEDS = (3, 4, 5, 6)
+STEPS = 300  # the first adaptation (K = r) and two readaptations (every 100 transitions)
+#: (tracking error and applied torque in rad / N m, torque error relative). On the arm and the
+#: acrobot the batched adaptation is the per-episode one bit for bit (measured worst 4e-16 rad).
+#: The pendulum's support products are small enough for torch's batched matrix product to take
+#: another kernel than the per-episode one, so the float32 adapted parameters differ by an ulp
+#: (measured worst 8.2e-8 rad, 4.3e-7 N m, torque error 1.3e-6 relative); SB3 predicts a batch
+#: with another float32 kernel than one row (measured worst 3.1e-7 rad, 7.6e-6 N m).
+TOL = {ARM: (1e-9, 1e-9, 1e-6), ACROBOT: (1e-9, 1e-9, 1e-6), PENDULUM: (1e-6, 5e-6, 1e-5)}
+SB3_TOL = (2e-6, 5e-5, 1e-5)
+
+
+def assert_equivalent(batch, singles, tol):
+    """Per episode: the same steps, divergence, fallbacks and adapted flags; records and torque errors to ``tol``."""
+    angle, torque, relative = tol
+    assert len(batch) == len(singles)
+    for b, (single, diag) in zip(batch, singles):
+        assert (b.seed, b.steps, b.diverged) == (single.seed, single.steps, single.diverged)
+        assert b.params == single.params
+        assert b.diagnostics["fallbacks"] == diag["fallbacks"]
+        assert b.diagnostics["adapted"] == diag["adapted"]
+        assert b["tracking_error"].shape == single["tracking_error"].shape
+        np.testing.assert_allclose(b["tracking_error"], single["tracking_error"], rtol=0, atol=angle)
+        np.testing.assert_allclose(b["applied_torque"], single["applied_torque"], rtol=0, atol=torque)
+        if diag.get("torque_error") is not None:
+            assert b.diagnostics["torque_error"] == pytest.approx(diag["torque_error"], rel=relative)
+        else:
+            assert b.diagnostics.get("torque_error") is None
+
+
+def run_both(env_id, method, ck, seeds=SEEDS, steps=STEPS, events=()):
+    envs = make_vec(env_id, len(seeds))
+    policy = batched_policy(method, envs, checkpoint=ck, score_model=True)
+    batch = rollout_batch(envs, policy, seeds, max_steps=steps, events=events)
+    singles = run_singles(
+        env_id, lambda env: make_policy(method, env, checkpoint=ck, score_model=True), seeds, steps, events=events
+    )
+    return policy, batch, singles
+
+
+@pytest.mark.parametrize("method", LEARNERS)
+@pytest.mark.parametrize("env_id", [ARM, ACROBOT, PENDULUM])
+def test_gradient_learner_batch_equals_episodes_one_at_a_time(env_id, method):
+    policy, batch, singles = run_both(env_id, method, pretrained.path(env_id, method))
+    assert isinstance(policy, BatchedControllerPolicy)  # vectorised, not the per-episode loop
+    model = policy.controller.model
+    assert isinstance(model, BatchedGradientModel)
+    assert_equivalent(batch, singles, TOL[env_id])
+    assert all(b.steps == STEPS and not b.diverged and b.diagnostics["adapted"] for b in batch)
+    assert (model.n_updates + model.n_rejected == 3).all()  # the first adaptation and two readaptations
+
+
+def _with_config(tmp_path, env_id, method, **changes):
+    """The pretrained checkpoint of ``method`` with its config changed (a step size far too large)."""
+    source = pretrained.path(env_id, method)
+    learner = load(source, method=method, env_id=env_id)
+    learner.config = dataclasses.replace(learner.config, **changes)
+    return learner.save(tmp_path / method, metadata=checkpoint_info(source)["metadata"])
+
+
+def _warnings_of(run):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        out = run()
+    return out, sorted(str(w.message) for w in caught if issubclass(w.category, RuntimeWarning))
+
+
+@pytest.mark.parametrize(("method", "changes"), [("maml", {"inner_lr": 30.0}), ("coda", {"adapt_lr": 50.0})])
+def test_fallbacks_per_episode_as_alone(tmp_path, method, changes):
+    ck = _with_config(tmp_path, ARM, method, **changes)
+    envs = make_vec(ARM, len(SEEDS))
+    policy = batched_policy(method, envs, checkpoint=ck, score_model=True)
+    batch, batch_warnings = _warnings_of(lambda: rollout_batch(envs, policy, SEEDS, max_steps=STEPS))
+    single_warnings = []
+    singles = []
+    for seed in SEEDS:
+        env = gym.make(ARM)
+        one = make_policy(method, env, checkpoint=ck, score_model=True)
+        ep, messages = _warnings_of(partial(rollout, env, one, seed=seed, max_steps=STEPS))
+        singles.append((ep, one.diagnostics()))
+        single_warnings.append(messages)
+    assert_equivalent(batch, singles, TOL[ARM])
+    # the same fallbacks, episode by episode, with the same warnings
+    model = policy.controller.model
+    assert [sorted(m) for m in model.messages] == single_warnings
+    assert batch_warnings == sorted(m for ms in single_warnings for m in ms)
+    assert sum(map(len, single_warnings)) > 0
+
+
+def test_diverging_episode_ends_alone_as_alone():
+    seeds = tuple(range(6))
+    events = [_blow_up_heavy_ones(150)]  # after the first adaptation, before the readaptation at 107 + 100
+    policy, batch, singles = run_both(ACROBOT, "maml", pretrained.path(ACROBOT, "maml"), seeds, events=events)
+    assert isinstance(policy.controller.model, BatchedGradientModel)
+    assert_equivalent(batch, singles, TOL[ACROBOT])
+    ended = [b.diverged for b in batch]
+    assert any(ended) and not all(ended), ended
+    for b in batch:
+        assert b.steps < STEPS if b.diverged else b.steps == STEPS
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize("method", LEARNERS)
+def test_episodes_out_of_step_adapt_at_their_own_steps(method):
+    """Transitions that are not finite are skipped per episode, so the episodes come due at
+    different steps; each still adapts as its per-episode model does."""
+    learner = pretrained.load(ARM, method)
+    n, steps = 4, 230
+    rng = np.random.default_rng(0)
+    xs = rng.uniform(-1.0, 1.0, (steps, n, 8))
+    ys = rng.normal(0.0, 2.0, (steps, n, 2))
+    xs[[2, 3, 4], 1] = np.nan  # episode 1 skips three transitions before its first adaptation
+    ys[120, 2] = np.inf  # episode 2 skips one between its first adaptation and the next
+    late = np.array([True, True, True, False])  # episode 3 sees nothing before t = 100: its first
+    # adaptation (7 transitions) comes due with episode 0's second (50): two groups at one step
+    batched = BatchedGradientModel(learner, n, shots=7, readapt_every=100, window=50)
+    singles = [gradient_model(learner, 7) for _ in range(n)]
+    probe = rng.uniform(-1.0, 1.0, (n, 8))
+    for t in range(steps):
+        m = late if t < 100 else np.ones(n, dtype=bool)
+        batched.observe(xs[t], ys[t], m, {})
+        for i, model in enumerate(singles):
+            if m[i]:
+                model.observe(xs[t, i], ys[t, i])
+        if t in (6, 9, 106, 109, 206, 207, 229):
+            expected = np.stack([model.predictor.predict(probe[i : i + 1])[0] for i, model in enumerate(singles)])
+            np.testing.assert_array_equal(batched.predict(probe, np.arange(n)), expected)
+            assert batched.adapted.tolist() == [model.adapted for model in singles]
+    assert batched.n_updates.tolist() == [model.n_updates for model in singles]
+    assert batched.n_rejected.tolist() == [model.n_rejected for model in singles]
+    # due at t = 6, 106, 206 (episode 0); 9, 109, 209 (1); 6, 106, 207 (2); 106, 206 (3)
+    assert (batched.n_updates + batched.n_rejected).tolist() == [3, 3, 3, 2]
+
+
+@pytest.mark.parametrize("steps", [None, 0, 3])
+@pytest.mark.parametrize("method", LEARNERS)
+def test_adapt_batch_equals_adapt_task_by_task(method, steps):
+    learner = pretrained.load(ARM, method)
+    options = {} if steps is None else {"steps": steps}
+    rng = np.random.default_rng(1)
+    xs = rng.uniform(-1.0, 1.0, (5, 12, 8))
+    ys = rng.normal(0.0, 3.0, (5, 12, 2))
+    ys[3] *= 1e18  # MAML's support loss overflows to inf along the steps
+    xs[4] *= 1e200  # inputs out of range: the prior's own loss is not finite, the prior comes back
+    (result, got) = _warnings_of(partial(learner.adapt_batch, xs, ys, **options))
+    alone, expected = [], []
+    for i in range(5):
+        pred, messages = _warnings_of(partial(learner.adapt, xs[i], ys[i], **options))
+        alone.append(pred)
+        expected.append(messages)
+    assert got == sorted(m for ms in expected for m in ms)
+    assert [sorted(m) for m in result.messages] == expected
+    assert result.fell_back.tolist() == [p.fell_back for p in alone]
+    assert result.fell_back[4]
+    if method == "maml" and steps is None:
+        assert result.fell_back[3]
+    net = result.network
+    for i, pred in enumerate(alone):
+        assert result.support_loss[i] == pred.support_loss or not np.isfinite(pred.support_loss)
+        for layers, own in ((net.weights, pred.net.weights), (net.biases, pred.net.biases)):
+            for batched_layer, layer in zip(layers, own):  # a shared layer (ANIL's body) is 2-D
+                mine = batched_layer[i] if batched_layer.ndim == layer.ndim + 1 else batched_layer
+                np.testing.assert_array_equal(mine, layer)
+
+
+def test_adapt_batch_refuses_bad_support_sets():
+    learner = pretrained.load(ARM, "maml")
+    with pytest.raises(ValueError, match=r"shape \(n >= 1, K >= 1, 8\), got \(4, 8\)"):
+        learner.adapt_batch(np.zeros((4, 8)), np.zeros((4, 2)))
+    with pytest.raises(ValueError, match=r"targets must have shape \(2, 3, 2\), got \(2, 3, 1\)"):
+        learner.adapt_batch(np.zeros((2, 3, 8)), np.zeros((2, 3, 1)))
+    bad = np.zeros((2, 3, 8))
+    bad[1, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="inputs of task 1 contain NaN"):
+        learner.adapt_batch(bad, np.zeros((2, 3, 2)))
+    with pytest.raises(ValueError, match="steps = -1 is invalid"):
+        learner.adapt_batch(np.zeros((2, 3, 8)), np.zeros((2, 3, 2)), steps=-1)
+    with pytest.raises(ValueError, match="shots = 0 is invalid"):
+        BatchedGradientModel(learner, 3, shots=0)
+    with pytest.raises(ValueError, match="has no adapt_batch"):
+        BatchedGradientModel(pretrained.load(ARM, "tldr"), 3, shots=7)
+
+
+# -- stable-baselines3 ---------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def sac_checkpoints(tmp_path_factory):
+    """A tiny SAC per env (64 training steps, as tests/test_rl.py trains them)."""
+    root = tmp_path_factory.mktemp("sac")
+    out = {}
+    for env_id in (ARM, ACROBOT):
+        out[env_id] = root / env_id.split("/")[-1]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            train_rl(RLConfig(env_id, 64, str(out[env_id])), progress=False)
+    return out
+
+
+@pytest.mark.parametrize("env_id", [ARM, ACROBOT])
+def test_sac_batch_equals_episodes_one_at_a_time(env_id, sac_checkpoints):
+    policy, batch, singles = run_both(env_id, "sac", sac_checkpoints[env_id])
+    assert isinstance(policy, BatchedRLPolicy)
+    assert_equivalent(batch, singles, SB3_TOL)
+
+
+def test_sac_non_finite_action_is_zero_torque_for_that_episode_alone(sac_checkpoints):
+    env = gym.make(ARM)
+    model = load_policy(sac_checkpoints[ARM], env)
+    limits = np.asarray(env.unwrapped.torque_limits)
+    batched = BatchedRLPolicy(model, limits, 3)
+    obs = np.stack([env.reset(seed=s)[0] for s in range(3)])
+    obs[1, 0] = np.nan  # SB3 turns it into a NaN action (once torch stops refusing a NaN mean)
+    batched.reset({})
+    alone = [RLPolicy(model, limits) for _ in range(3)]
+    validate = torch.distributions.Distribution._validate_args
+    torch.distributions.Distribution.set_default_validate_args(False)
+    try:
+        actions = batched.act(obs)
+        expected = np.stack([p.act(o) for p, o in zip(alone, obs)])
+    finally:
+        torch.distributions.Distribution.set_default_validate_args(validate)
+    np.testing.assert_allclose(actions, expected, rtol=0, atol=SB3_TOL[1])
+    assert actions[1].tolist() == [0.0, 0.0] and np.all(np.abs(actions) <= limits)
+    assert [d["fallbacks"] for d in batched.diagnostics()] == [p.diagnostics()["fallbacks"] for p in alone] == [0, 1, 0]
+    with pytest.raises(ValueError, match=r"observations must have shape \(3, 12\)"):
+        batched.act(obs[:2])
+
+
+def test_random_stays_per_episode():
+    envs = make_vec(ARM, 2)
+    assert isinstance(batched_policy("random", envs, seed=[0, 1]), PerEpisodePolicies)
