@@ -100,3 +100,27 @@ def test_sweep_axis_is_ticked_at_the_integer_shots(shots):
     np.testing.assert_array_equal(ax.get_xticks(), shots)
     assert [t.get_text() for t in ax.get_xticklabels()] == [str(k) for k in shots]
     assert len(ax.xaxis.get_minor_ticks()) == 0 or all(not t.label1.get_text() for t in ax.xaxis.get_minor_ticks())
+
+
+def test_the_families_figure_draws_one_panel_per_case_with_an_interval_per_method(tmp_path):
+    from tldr_gym.evaluation.report import families_figure, plot_families
+
+    rows = [
+        {
+            "env": env,
+            "split": "test",
+            "reference": fam,
+            "method": m,
+            "median_steady_rmse": v,
+            "steady_rmse_ci95": [0.5 * v, 2 * v],
+        }
+        for env in ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0")
+        for fam, scale in (("sinusoids", 1.0), ("chirp", 10.0))
+        for m, v in (("oracle", 1e-5 * scale), ("tldr", 1e-3 * scale))
+    ]
+    fig = families_figure(rows, "demo")
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_title() for ax in panels] == ["Pendulum-v0, test", "TwoLinkArm-v0, test"]
+    assert [t.get_text() for t in panels[0].get_xticklabels()] == ["sinusoids", "chirp"]
+    assert len(panels[0].containers) == 2  # one errorbar series per method
+    assert plot_families(tmp_path / "f.png", rows).stat().st_size > 0

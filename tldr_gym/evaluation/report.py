@@ -357,3 +357,56 @@ def sweep_figure(sweep: Sequence[dict[str, Any]], title: str) -> Figure:
 def plot_sweep(path: Path, sweep: Sequence[dict[str, Any]], title: str) -> Path:
     """Write :func:`sweep_figure` to ``path`` (a PNG)."""
     return _save(sweep_figure(sweep, title), path)
+
+
+def families_figure(rows: Sequence[dict[str, Any]], title: str = "") -> Figure:
+    """Median steady RMSE with its 95% interval per method and reference family (log scale):
+    one panel per env and split (``summary.json``'s rows of one sensing mode, no scenario), the
+    families along the x axis, the methods side by side within each family."""
+    cases = list(dict.fromkeys((r["env"], r["split"]) for r in rows))
+    families = list(dict.fromkeys(r["reference"] for r in rows))
+    methods = method_order([r["method"] for r in rows])
+    cols = min(2, max(1, len(cases)))
+    n_rows = max(1, -(-len(cases) // cols))
+    fig = _new_figure((6.5 * cols, 3.6 * n_rows))
+    axes = np.atleast_1d(fig.subplots(n_rows, cols, squeeze=False)).ravel()
+    width = 0.8 / max(1, len(methods))
+    for ax, (env, split) in zip(axes, cases):
+        for j, m in enumerate(methods):
+            xs, ys, lo, hi = [], [], [], []
+            for i, fam in enumerate(families):
+                row = next(
+                    (r for r in rows if (r["env"], r["split"], r["reference"], r["method"]) == (env, split, fam, m)),
+                    None,
+                )
+                if row is None or row.get("median_steady_rmse") is None:
+                    continue
+                ci = row.get("steady_rmse_ci95") or [row["median_steady_rmse"]] * 2
+                xs.append(i - 0.4 + (j + 0.5) * width)
+                ys.append(row["median_steady_rmse"])
+                lo.append(row["median_steady_rmse"] - ci[0])
+                hi.append(ci[1] - row["median_steady_rmse"])
+            if xs:
+                style = _line_style(m)
+                ax.errorbar(
+                    xs, ys, yerr=[lo, hi], fmt="o", ms=4, color=style["color"], lw=style["lw"], label=m, capsize=2
+                )
+        ax.set_yscale("log")
+        ax.set_xticks(range(len(families)), families)
+        ax.set_title(f"{env.split('/')[-1]}, {split}")
+        ax.set_ylabel("median steady RMSE (rad)")
+        ax.grid(True, which="both", axis="y", alpha=0.3)
+    for ax in axes[len(cases) :]:
+        ax.set_visible(False)
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="upper center", ncol=min(len(labels), 8), fontsize=8, bbox_to_anchor=(0.5, 1.0))
+    if title:
+        fig.suptitle(title, y=1.04)
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    return fig
+
+
+def plot_families(path: Path, rows: Sequence[dict[str, Any]], title: str = "") -> Path:
+    """Write :func:`families_figure` to ``path`` (a PNG)."""
+    return _save(families_figure(rows, title), path)

@@ -439,6 +439,13 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         + f"\n\nTraining {t_train:.0f} s, total {wall:.0f} s.\n"
     )
     (out / "summary.md").write_text(text)
+    from tldr_gym.evaluation import report
+
+    for mode in dict.fromkeys(r["sensing"] for r in rows):
+        chosen = [r for r in rows if r["sensing"] == mode and r["scenario"] == "none"]
+        if chosen:
+            title = f"steady tracking error per reference family, {mode} sensing"
+            report.plot_families(out / f"steady_by_family-{mode}.png", chosen, title)
     (out / "summary.json").write_text(
         json.dumps(
             {
