@@ -10,10 +10,14 @@ on one :class:`~tldr_gym.envs.vector.TrackingVectorEnv`; ``mj_step`` writes stor
 ``mujoco.mj_step`` on the episodes' own models, the floor. Each time covers env steps, ``act`` and
 ``observe`` (resets included); rounds go round-robin over the contenders so machine noise hits all
 alike, and the median round counts. ``ratio`` is sequential over batched (the batch's speed-up).
-Learners are the shipped pretrained checkpoints; MAML, ANIL and CoDA run per episode inside a batch
-(their adaptation is not vectorised yet).
+Learners are the shipped pretrained checkpoints (MAML, ANIL, CoDA adapt in batches: their
+``adapt_batch``). No SAC or PPO policy is shipped: ``sac`` and ``ppo`` are trained here with
+:func:`tldr_gym.evaluation.rl.train_rl` for ``--rl-steps`` steps (default 2000) into a temporary
+directory, outside the clock; a policy that little trained tracks badly, but its cost per step is
+the trained one's (the same network).
 
-    python benchmarks/rollout_speed.py --out benchmarks/results/rollout_speed.json
+    python benchmarks/rollout_speed.py --out docs/results/control/rollout_speed.json
+    python benchmarks/rollout_speed.py --methods tldr maml sac --episodes 20 --steps 1000
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -36,15 +41,26 @@ from gymnasium.vector import AutoresetMode
 import tldr_gym
 from tldr_gym import pretrained
 from tldr_gym.evaluation.batched import batched_policy, rollout_batch
-from tldr_gym.evaluation.methods import get_method, make_policy
+from tldr_gym.evaluation.methods import check_methods, get_method, make_policy
+from tldr_gym.evaluation.rl import RL_ALGOS, RLConfig, train_rl
 from tldr_gym.evaluation.rollout import rollout
 
 ENV_IDS = ("tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
-METHODS = ("oracle", "regressor", "tldr")
+METHODS = ("oracle", "regressor", "tldr", "maml", "anil", "coda", "sac")
+#: the RL policies trained here (no SAC or PPO is shipped), outside the clock
+RL_ROOT = Path(tempfile.mkdtemp(prefix="rollout_speed_rl_"))
+RL_STEPS = 2000
 
 
-def checkpoint(method: str, env_id: str) -> Path | None:
-    return pretrained.path(env_id, method) if get_method(method).needs == "checkpoint" else None
+def checkpoint(method: str, env_id: str, rl_steps: int = RL_STEPS) -> Path | None:
+    if get_method(method).needs != "checkpoint":
+        return None
+    if method in RL_ALGOS:
+        path = RL_ROOT / env_id.split("/")[-1] / method
+        if not (path / "config.json").is_file():
+            train_rl(RLConfig(env_id, rl_steps, str(path), algo=method), progress=False)
+        return path
+    return pretrained.path(env_id, method)
 
 
 def vector_env(env_id: str, n: int) -> Any:
@@ -57,9 +73,8 @@ def vector_env(env_id: str, n: int) -> Any:
     )
 
 
-def sequential_runner(env_id: str, method: str, seeds: list[int], steps: int) -> Callable[[], float]:
+def sequential_runner(env_id: str, method: str, seeds: list[int], steps: int, ck: Path | None) -> Callable[[], float]:
     env = gym.make(env_id)
-    ck = checkpoint(method, env_id)
 
     def run() -> float:
         policies = [make_policy(method, env, checkpoint=ck, score_model=True) for _ in seeds]
@@ -71,9 +86,8 @@ def sequential_runner(env_id: str, method: str, seeds: list[int], steps: int) ->
     return run
 
 
-def batched_runner(env_id: str, method: str, seeds: list[int], steps: int) -> Callable[[], float]:
+def batched_runner(env_id: str, method: str, seeds: list[int], steps: int, ck: Path | None) -> Callable[[], float]:
     envs = vector_env(env_id, len(seeds))
-    ck = checkpoint(method, env_id)
 
     def run() -> float:
         policy = batched_policy(method, envs, checkpoint=ck, score_model=True)
@@ -111,7 +125,8 @@ def mj_step_runner(env_id: str, seeds: list[int], steps: int) -> Callable[[], fl
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=list(ENV_IDS))
-    parser.add_argument("--methods", nargs="+", default=list(METHODS))
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), help="benchmark methods (default: %(default)s)")
+    parser.add_argument("--rl-steps", type=int, default=RL_STEPS, help="training steps of the SAC/PPO policies")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per case, N of the batch")
     parser.add_argument("--steps", type=int, default=1000, help="steps per episode")
     parser.add_argument("--rounds", type=int, default=3)
@@ -119,6 +134,12 @@ def main() -> None:
     args = parser.parse_args()
     if min(args.episodes, args.steps, args.rounds) < 1:
         parser.error(f"--episodes, --steps and --rounds must be >= 1, got {args.episodes}, {args.steps}, {args.rounds}")
+    try:
+        args.methods = check_methods(args.methods)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.rl_steps < 1:
+        parser.error(f"--rl-steps must be >= 1, got {args.rl_steps}")
     if args.out is not None and args.out.suffix != ".json":
         parser.error(f"--out must name a .json file, got {str(args.out)!r}")
     warnings.filterwarnings("ignore")
@@ -129,8 +150,9 @@ def main() -> None:
     for env_id in args.envs:
         contenders[env_id, "mj_step"] = mj_step_runner(env_id, seeds, args.steps)
         for method in args.methods:
-            contenders[env_id, f"{method}/sequential"] = sequential_runner(env_id, method, seeds, args.steps)
-            contenders[env_id, f"{method}/batched"] = batched_runner(env_id, method, seeds, args.steps)
+            ck = checkpoint(method, env_id, args.rl_steps)
+            contenders[env_id, f"{method}/sequential"] = sequential_runner(env_id, method, seeds, args.steps, ck)
+            contenders[env_id, f"{method}/batched"] = batched_runner(env_id, method, seeds, args.steps, ck)
     times: dict[tuple[str, str], list[float]] = {key: [] for key in contenders}
     for r in range(args.rounds):
         for key, run in contenders.items():
@@ -176,6 +198,7 @@ def main() -> None:
             "episodes": args.episodes,
             "steps": args.steps,
             "rounds": args.rounds,
+            "rl_steps": args.rl_steps,
             "machine": platform.platform(),
             "processor": platform.processor(),
             "tldr_gym": getattr(tldr_gym, "__version__", None),
