@@ -39,6 +39,71 @@ from tldr_gym.controllers.models import FeatureMap, LinearPredictor
 from tldr_gym.meta.base import Predictor
 
 
+def innovation_inverse(vpv: np.ndarray, innovation: np.ndarray, forgetting: float) -> tuple[np.ndarray, np.ndarray]:
+    """RLS's ``S^-1`` and ``e^T S^-1 e`` for ``S = lambda I + V P V^T``, over a batch.
+
+    ``vpv`` is ``V P V^T`` (B, m, m), ``innovation`` is ``e`` (B, m); returns ``S^-1`` (B, m, m)
+    and ``e^T S^-1 e`` (B,). Closed forms for m = 1 and m = 2 (one or two joint torques, where
+    ``np.linalg``'s per-call overhead would be most of the cost; :func:`_innovation_inverse_one`
+    is the same arithmetic for one episode), ``np.linalg.inv`` otherwise. A singular ``S`` gives
+    inf or NaN (the callers' finiteness checks reject the update) instead of raising.
+    """
+    m = vpv.shape[-1]
+    e = innovation
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        if m == 1:
+            i00 = 1.0 / (vpv[:, 0, 0] + forgetting)
+            return i00[:, None, None], e[:, 0] * (i00 * e[:, 0])
+        if m == 2:
+            a, b = vpv[:, 0, 0] + forgetting, vpv[:, 0, 1]
+            c, d = vpv[:, 1, 0], vpv[:, 1, 1] + forgetting
+            det = a * d - b * c
+            s_inv = np.empty_like(vpv)
+            i00 = s_inv[:, 0, 0] = d / det
+            i01 = s_inv[:, 0, 1] = -b / det
+            i10 = s_inv[:, 1, 0] = -c / det
+            i11 = s_inv[:, 1, 1] = a / det
+            e0, e1 = e[:, 0], e[:, 1]
+            return s_inv, e0 * (i00 * e0 + i01 * e1) + e1 * (i10 * e0 + i11 * e1)
+        s = vpv + forgetting * np.eye(m)
+        try:
+            s_inv = np.linalg.inv(s)
+        except np.linalg.LinAlgError:
+            s_inv = np.full_like(s, np.nan)
+        return s_inv, np.einsum("bi,bij,bj->b", e, s_inv, e)
+
+
+def _innovation_inverse_one(vpv: np.ndarray, innovation: np.ndarray, forgetting: float) -> tuple[np.ndarray, float]:
+    """:func:`innovation_inverse` of one episode: ``vpv`` (m, m), ``innovation`` (m,). For m <= 2
+    in Python floats (the same IEEE operations in the same order, without a dozen NumPy calls on
+    scalars, which cost about 1 us each)."""
+    m = vpv.shape[0]
+    if m == 2:
+        (a, b), (c, d) = vpv.tolist()
+        e0, e1 = innovation.tolist()
+        a, d = a + forgetting, d + forgetting
+        det = a * d - b * c
+        if det == 0.0:
+            det = math.nan  # singular: NaN everywhere, the update is rejected
+        i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
+        nis = e0 * (i00 * e0 + i01 * e1) + e1 * (i10 * e0 + i11 * e1)
+        return np.array([[i00, i01], [i10, i11]]), nis
+    if m == 1:
+        a = float(vpv[0, 0]) + forgetting
+        e0 = float(innovation[0])
+        i00 = 1.0 / a if a != 0.0 else math.nan
+        return np.array([[i00]]), e0 * (i00 * e0)
+    s_inv, nis = innovation_inverse(vpv[None], innovation[None], forgetting)
+    return s_inv[0], float(nis[0])
+
+
+def _features_of(features: FeatureMap, x: np.ndarray) -> np.ndarray:
+    """``features`` at a batch (N, d) or at one point (d,), the point passed as a batch of one: a
+    closed-form regressor evaluated on NumPy scalars rounds its powers differently (by an ulp)
+    than on arrays, and batches of episodes evaluate it on arrays."""
+    return features(x) if x.ndim > 1 else features(x[None])[0]
+
+
 def _check_shots(shots: int) -> int:
     if not (isinstance(shots, (int, np.integer)) and shots >= 1):
         raise ValueError(f"shots = {shots!r} is invalid; valid range is integers >= 1")
@@ -62,6 +127,24 @@ class OnlineModel(ABC):
     def observe(self, x: np.ndarray, y: np.ndarray, info: Mapping[str, Any] | None = None) -> None:
         """Record one transition: input ``x`` (d,) and the torques ``y`` (m,) it took."""
 
+    def predict_unchecked(self, x: np.ndarray) -> np.ndarray:
+        """The current model's torques at finite float64 inputs that the caller built (the
+        controller): (N, m) for ``x`` (N, d), (m,) for one point (d,). The control loop's call: a
+        model may skip re-checking ``x`` and take one point as a vector (cheaper in NumPy)."""
+        if x.ndim == 1:
+            return np.asarray(self.predictor.predict(x[None]), dtype=np.float64).reshape(-1)
+        return np.asarray(self.predictor.predict(x), dtype=np.float64)
+
+    def predict_and_observe(self, x: np.ndarray, y: np.ndarray, info: Mapping[str, Any] | None = None) -> np.ndarray:
+        """The current model's prediction (m,) of the torques ``y`` at ``x`` (d,), made before it
+        learns from them, then :meth:`observe` of the transition: one call, so that a model can
+        evaluate its features of ``x`` once for both (the closed-loop score)."""
+        x = np.asarray(x, dtype=np.float64)
+        with np.errstate(all="ignore"):
+            pred = np.asarray(self.predictor.predict(x[None]), dtype=np.float64).reshape(-1)
+        self.observe(x, y, info)
+        return pred
+
     @property
     def adapted(self) -> bool:
         return False
@@ -82,6 +165,7 @@ class TrueModel(OnlineModel):
     """The true features with the env's current true weights (``info["true_weights"]``)."""
 
     def __init__(self, features: FeatureMap, weights: np.ndarray):
+        self._features = features
         self._initial = np.array(weights, dtype=np.float64)
         self._model = LinearPredictor(features, self._initial)
 
@@ -99,6 +183,16 @@ class TrueModel(OnlineModel):
     def observe(self, x, y, info=None) -> None:
         if info is not None and "true_weights" in info:
             self._model.weights = np.array(info["true_weights"], dtype=np.float64)
+
+    def predict_unchecked(self, x: np.ndarray) -> np.ndarray:
+        return _features_of(self._features, x) @ self._model.weights
+
+    def predict_and_observe(self, x, y, info=None) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        with np.errstate(all="ignore"):
+            pred = self.predict_unchecked(x)
+        self.observe(x, y, info)
+        return pred
 
 
 class LinearRLSModel(OnlineModel):
@@ -126,6 +220,13 @@ class LinearRLSModel(OnlineModel):
     bias
         An optional fixed term ``b(x)`` ((N, d) -> (N, m)) added to ``V(x) w``; the fits see
         ``y - b(x)``.
+    columns
+        Optionally ``V`` and ``b`` in one call: ``[V(x) | b(x)]``, (N, d) -> (N, m, r (+ 1 with
+        ``bias``)) and (d,) -> (m, r (+ 1)) (a learner's
+        :meth:`~tldr_gym.meta.base.TaskLinearLearner.columns`: one forward pass of its network per
+        transition instead of two). It must equal ``features`` and ``bias``; it is called on
+        finite inputs only. Without it, the model calls ``features`` and ``bias`` on one point
+        (d,) as well as on batches.
     """
 
     def __init__(
@@ -138,6 +239,7 @@ class LinearRLSModel(OnlineModel):
         noise_var: float = 1e-4,
         reset_factor: float | None = 100.0,
         bias: Callable[[np.ndarray], np.ndarray] | None = None,
+        columns: FeatureMap | None = None,
     ):
         w0 = np.array(prior_weights, dtype=np.float64).reshape(-1)
         r = w0.shape[0]
@@ -164,6 +266,7 @@ class LinearRLSModel(OnlineModel):
         self._precision_prior = np.linalg.inv(self._p_prior)
         self._max_trace = float(np.trace(self._p_prior))
         self.bias = bias
+        self.columns = columns
         self._model = LinearPredictor(features, w0, bias)
         self.reset()
 
@@ -191,20 +294,61 @@ class LinearRLSModel(OnlineModel):
         self._nis_mean: float | None = None
         self._since_reset = 0
 
+    # -- one point: the control loop's calls -------------------------------------------------
+    def _features_and_bias(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``V(x)`` (..., m, r) and ``b(x)`` (..., m) (None without a bias) at finite inputs
+        ``x`` (..., d): one point (d,) or a batch (N, d)."""
+        if self.columns is not None:
+            cols = self.columns(x)
+            if self.bias is None:
+                return cols, None
+            r = self.prior_weights.shape[0]
+            return cols[..., :r], cols[..., r]
+        v = _features_of(self.features, x)
+        if self.bias is None:
+            return v, None
+        return v, np.asarray(self.bias(x if x.ndim > 1 else x[None]), dtype=np.float64).reshape(v.shape[:-1])
+
+    def predict_unchecked(self, x: np.ndarray) -> np.ndarray:
+        v, b = self._features_and_bias(x)
+        y = v @ self._model.weights
+        return y if b is None else y + b
+
+    def predict_and_observe(self, x, y, info=None) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if not all(map(math.isfinite, x.ravel().tolist() + y.ravel().tolist())):
+            return np.full(y.shape, math.nan)  # no prediction of a transition that is not data
+        with np.errstate(all="ignore"):
+            v, b = self._features_and_bias(x)
+            linear = v @ self._model.weights
+            pred = linear if b is None else linear + b
+        self._learn(x, y if b is None else y - b, v, linear)
+        return pred
+
     def observe(self, x, y, info=None) -> None:
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        if not all(map(math.isfinite, x.ravel().tolist() + y.ravel().tolist())):
             return
-        if self.bias is not None:
-            y = y - np.asarray(self.bias(x[None]), dtype=np.float64).reshape(y.shape)
+        if not self._adapted and self.bias is None:  # collecting: the fit evaluates the features of all shots at once
+            self._learn(x, y, None, None)
+            return
+        v, b = self._features_and_bias(x)
+        self._learn(x, y if b is None else y - b, v, None)
+
+    def _learn(self, x: np.ndarray, y: np.ndarray, v: np.ndarray | None, linear: np.ndarray | None) -> None:
+        """One finite transition: ``y`` without the bias, ``v = V(x)`` and ``linear = V(x) w``
+        when already computed (None: not yet)."""
         if not self._adapted:
             self._xs.append(x)
             self._ys.append(y)
             if len(self._xs) >= self.shots:
                 self._fit(np.stack(self._xs), np.stack(self._ys))
             return
-        self._rls(x, y)
+        if v is None:
+            v = _features_of(self.features, x)
+        self._rls(v, y - (v @ self._model.weights if linear is None else linear))
 
     def _fit(self, xs: np.ndarray, ys: np.ndarray) -> None:
         v = self.features(xs)  # (K, m, r)
@@ -223,36 +367,37 @@ class LinearRLSModel(OnlineModel):
             self._adapted = True
             self.n_updates += 1
 
-    def _rls(self, x: np.ndarray, y: np.ndarray) -> None:
-        v = self.features(x[None])[0]  # (m, r)
-        innovation = y - v @ self._model.weights
+    def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:
+        """One RLS step on ``V(x)`` (m, r) and the innovation ``y - b(x) - V(x) w`` (m,)."""
+        lam = self.forgetting
         p = self._p
         pv = p @ v.T
-        s = self.forgetting * np.eye(v.shape[0]) + v @ pv
-        nis = float(innovation @ np.linalg.solve(s, innovation)) / self.noise_var
+        s_inv, nis = _innovation_inverse_one(v @ pv, innovation, lam)
+        nis /= self.noise_var
         self._since_reset += 1
-        if self.reset_factor is not None and np.isfinite(nis):
+        if self.reset_factor is not None and math.isfinite(nis):
             if (
                 self._nis_mean is not None
                 and self._since_reset > self.shots
                 and nis > self.reset_factor * max(self._nis_mean, float(v.shape[0]))
             ):
-                p = self._p_prior.copy()
+                p = self._p_prior
                 pv = p @ v.T
-                s = self.forgetting * np.eye(v.shape[0]) + v @ pv
+                s_inv, _ = _innovation_inverse_one(v @ pv, innovation, lam)
                 self.n_resets += 1
                 self._since_reset = 0
             else:
                 self._nis_mean = nis if self._nis_mean is None else 0.98 * self._nis_mean + 0.02 * nis
-        k = np.linalg.solve(s, pv.T).T
+        k = pv @ s_inv  # P V^T S^-1 (r, m)
         w = self._model.weights + k @ innovation
-        p = (p - k @ pv.T) / self.forgetting
-        p = 0.5 * (p + p.T)
-        tr = np.trace(p)
+        p = p - k @ pv.T
+        p = p + p.T  # symmetric against round-off, scaled by 1/2 with the forgetting's 1/lambda
+        p *= 0.5 / lam
+        tr = p.trace()
         if tr > self._max_trace:
             p *= self._max_trace / tr
-        if np.all(np.isfinite(w)) and np.all(np.isfinite(p)):
-            self._model.weights = w
+        if np.isfinite(w).all() and np.isfinite(p).all():
+            self._model.assign_weights(w)
             self._p = p
             self.n_updates += 1
 

@@ -19,7 +19,8 @@ from tldr_gym.meta.base import MetaLearner, TaskLinearLearner
 def tldr_model(learner: TaskLinearLearner, shots: int, forgetting: float = DEFAULTS.forgetting) -> LinearRLSModel:
     """TLDR's online model: its NumPy features ``learner.features``, the prior (mean training
     weights, their covariance and the learner's noise variance), least squares after ``shots``
-    transitions, then RLS with forgetting."""
+    transitions, then RLS with forgetting. Per transition the model evaluates the features and
+    the bias together (``learner.columns``: one forward pass of TLDR's network)."""
     prior = learner.prior()
     return LinearRLSModel(
         learner.features,
@@ -29,6 +30,7 @@ def tldr_model(learner: TaskLinearLearner, shots: int, forgetting: float = DEFAU
         forgetting=forgetting,
         noise_var=max(float(learner.noise_var), 1e-8),
         bias=learner.bias_feature,
+        columns=learner.columns,
     )
 
 

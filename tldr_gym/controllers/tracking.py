@@ -76,6 +76,11 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def _wrap_float(a: float) -> float:
+    """:func:`_wrap` of one float (Python's ``%`` is NumPy's ``remainder``, bit for bit)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
 def default_pd_gains(system: DynamicalSystem, gains: Gains, joints: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """PD gains in torque units (N m/rad, N m s/rad): the error-dynamics gains scaled by the
     diagonal of the nominal mass matrix at ``q = 0``."""
@@ -149,6 +154,7 @@ class TrackingController:
         spec.check(self)
         self.law = law
         self._law = spec
+        self._all_actuated = self.actuated == tuple(range(self.n_dof))
         self.gains = gains if gains is not None else design_gains(len(self.tracked), bandwidth)
         if self.gains.n_joints != len(self.tracked):
             raise ValueError(f"gains are for {self.gains.n_joints} joints, {len(self.tracked)} are tracked")
@@ -171,11 +177,19 @@ class TrackingController:
         self.steps = 0
         self._a1 = 0.0
 
-    def observe(self, info: Mapping[str, Any]) -> None:
-        """Feed the transition of the last env step (its ``info``) to the online model."""
+    def observe(self, info: Mapping[str, Any], predict: bool = False) -> np.ndarray | None:
+        """Feed the transition of the last env step (its ``info``) to the online model.
+
+        With ``predict``, return the model's prediction (m,) of the step's joint torques made
+        before it learns from them (the closed-loop score; the model evaluates its features once
+        for both), or None when the step is not fed (no model, or a diverged step)."""
         # a diverged step's transition (a huge or NaN acceleration) is not data
-        if self.model is not None and "model_input" in info and not info.get("diverged", False):
-            self.model.observe(info["model_input"], info["joint_torque"], info)
+        if self.model is None or "model_input" not in info or info.get("diverged", False):
+            return None
+        if predict:
+            return self.model.predict_and_observe(info["model_input"], info["joint_torque"], info)
+        self.model.observe(info["model_input"], info["joint_torque"], info)
+        return None
 
     # -- control ---------------------------------------------------------------------------
     def act(self, q: np.ndarray, qd: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -189,22 +203,9 @@ class TrackingController:
         k = len(self.tracked)
         if ref.shape != (3, k):
             raise ValueError(f"reference must have shape (3, {k}), got {ref.shape}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(ref))):
+        if not (np.isfinite(q).all() and np.isfinite(qd).all() and np.isfinite(ref).all()):
             raise ValueError("state and reference must be finite")
-        self.steps += 1
-        tr = list(self.tracked)
-        err = _wrap(ref[0] - q[tr])
-        # semi-implicit Euler advances q with the end-of-step velocity: track the velocity
-        # reference half a step back, so the sampled loop follows q_ref to O(dt^3) per step
-        derr = ref[1] - (0.5 * self.sample_time) * ref[2] - qd[tr]
-        if not self._law.needs_model:
-            return self._clip(self.pd_kp * err + self.pd_kd * derr)
-        v = ref[2] + self.gains.kd * derr + self.gains.kp * err
-        tau = self._law.torque(self, q, qd, v)
-        if tau is None or not np.all(np.isfinite(tau)):
-            self.fallbacks += 1
-            tau = self.pd_kp * err + self.pd_kd * derr
-        return self._clip(tau)
+        return self._act(q.tolist(), qd.tolist(), ref.tolist())
 
     def act_observation(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`act` from an env observation ``(cos q, sin q, q', q_ref, q'_ref, q''_ref)``."""
@@ -212,27 +213,59 @@ class TrackingController:
         n, k = self.n_dof, len(self.tracked)
         if obs.shape != (3 * n + 3 * k,):
             raise ValueError(f"observation must have shape ({3 * n + 3 * k},), got {obs.shape}")
-        q = np.arctan2(obs[n : 2 * n], obs[:n])
-        return self.act(q, obs[2 * n : 3 * n], obs[3 * n :].reshape(3, k))
+        values = obs.tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError("state and reference must be finite")
+        q = np.arctan2(obs[n : 2 * n], obs[:n]).tolist()  # NumPy's arctan2 is not always math.atan2's
+        ref = values[3 * n :]
+        return self._act(q, values[2 * n : 3 * n], [ref[:k], ref[k : 2 * k], ref[2 * k :]])
 
     __call__ = act_observation
 
+    def _act(self, q: list[float], qd: list[float], ref: list[list[float]]) -> np.ndarray:
+        """:meth:`act` on checked Python floats. The chains have one or two joints: float
+        arithmetic beats a NumPy call (~1 us) per operation, with the same IEEE results."""
+        self.steps += 1
+        tracked = self.tracked
+        err = [_wrap_float(r - q[j]) for r, j in zip(ref[0], tracked)]
+        # semi-implicit Euler advances q with the end-of-step velocity: track the velocity
+        # reference half a step back, so the sampled loop follows q_ref to O(dt^3) per step
+        half_dt = 0.5 * self.sample_time
+        derr = [rv - half_dt * ra - qd[j] for rv, ra, j in zip(ref[1], ref[2], tracked)]
+        pd = [kp * e + kd * de for kp, kd, e, de in zip(self.pd_kp.tolist(), self.pd_kd.tolist(), err, derr)]
+        if not self._law.needs_model:
+            return self._clip_floats(pd)
+        kp, kd = self.gains.kp.tolist(), self.gains.kd.tolist()
+        v = [ra + g_d * de + g_p * e for ra, g_p, g_d, e, de in zip(ref[2], kp, kd, err, derr)]
+        tau = self._law.torque(self, np.array(q), np.array(qd), np.array(v))
+        torques = None if tau is None else np.asarray(tau, dtype=np.float64).tolist()
+        if torques is None or not all(map(math.isfinite, torques)):
+            self.fallbacks += 1
+            torques = pd
+        return self._clip_floats(torques)
+
     def _clip(self, tau: np.ndarray) -> np.ndarray:
         return np.clip(tau, -self.limits, self.limits)
+
+    def _clip_floats(self, tau: list[float]) -> np.ndarray:
+        """:meth:`_clip` of the actuated joints' torques as floats: min/max are ``np.clip``'s."""
+        limits = self.limits.tolist()
+        if len(tau) != len(limits):
+            raise ValueError(f"the law must give {len(limits)} actuated torques, got {len(tau)}")
+        return np.array([min(max(u, -lim), lim) for u, lim in zip(tau, limits)])
 
     def _inputs(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         return np.concatenate([np.sin(q), np.cos(q), qd, qdd], axis=-1)
 
     def _computed_torque(self, q, qd, v) -> np.ndarray | None:
         with np.errstate(all="ignore"):
-            y = self.model.predictor.predict(self._inputs(q, qd, v)[None])  # type: ignore[union-attr]
-        y = np.asarray(y, dtype=np.float64).reshape(-1)
-        if y.shape[0] != self.n_dof:
+            y = self.model.predict_unchecked(self._inputs(q, qd, v))  # type: ignore[union-attr]
+        if y.shape != (self.n_dof,):
             raise ValueError(f"the model must predict {self.n_dof} joint torques, got shape {y.shape}")
-        return y[list(self.actuated)]
+        return y if self._all_actuated else y[list(self.actuated)]
 
     def _pfl(self, q, qd, v) -> np.ndarray | None:
-        predict = self.model.predictor.predict  # type: ignore[union-attr]
+        predict = self.model.predict_unchecked  # type: ignore[union-attr]
         v2 = float(v[0])
         sq, cq = np.sin(q), np.cos(q)
         head = np.concatenate([sq, cq, qd])

@@ -34,7 +34,13 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel
+from tldr_gym.controllers.adaptation import (
+    FixedModel,
+    LinearRLSModel,
+    OnlineModel,
+    TrueModel,
+    innovation_inverse,
+)
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.evaluation.policy import ControllerPolicy, Policy
@@ -90,6 +96,21 @@ class BatchedModel:
     def observe(self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]) -> None:
         pass
 
+    def predict_and_observe(
+        self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]
+    ) -> np.ndarray:
+        """Each episode's prediction (n, m) of ``y`` at ``x`` (n, d) by its model before it learns
+        (NaN outside ``mask``), then :meth:`observe`: one call, so that a model can evaluate its
+        features once for both (the closed-loop score)."""
+        x = np.asarray(x, dtype=np.float64)
+        pred = np.full(np.shape(y), np.nan)
+        idx = np.flatnonzero(mask)
+        if idx.size:
+            with np.errstate(all="ignore"):
+                pred[idx] = np.asarray(self.predict(x[idx], idx), dtype=np.float64).reshape(idx.size, -1)
+        self.observe(x, y, mask, infos)
+        return pred
+
     @property
     def adapted(self) -> np.ndarray:
         """(n,) bool: whether each episode's model has adapted."""
@@ -99,6 +120,11 @@ class BatchedModel:
 def _linear(features: Callable[[np.ndarray], np.ndarray], weights: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``V(x) w`` row by row: features (B, m, r) of ``x`` (B, d), weights (B, r) -> (B, m)."""
     return (features(x) @ weights[:, :, None])[:, :, 0]
+
+
+def _all_rows(rows: np.ndarray, n: int) -> bool:
+    """Whether ``rows`` is every episode in order (the common call: no gather needed)."""
+    return rows.shape[0] == n and (n == 0 or (int(rows[0]) == 0 and int(rows[-1]) == n - 1))
 
 
 class BatchedFixedModel(BatchedModel):
@@ -128,11 +154,15 @@ class BatchedTrueModel(BatchedModel):
             self.weights = np.tile(self._initial, (self.n, 1))
 
     def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        return _linear(self.features, self.weights[rows], x)
+        return _linear(self.features, self.weights if _all_rows(rows, self.n) else self.weights[rows], x)
 
     def observe(self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]) -> None:
         if "true_weights" in infos:
-            self.weights[mask] = np.asarray(infos["true_weights"], dtype=np.float64)[mask]
+            weights = np.asarray(infos["true_weights"], dtype=np.float64)
+            if mask.all():
+                self.weights[...] = weights
+            else:
+                self.weights[mask] = weights[mask]
 
 
 class BatchedLinearRLS(BatchedModel):
@@ -141,13 +171,16 @@ class BatchedLinearRLS(BatchedModel):
     The same maths per episode: the regularised least-squares fit once an episode has ``shots``
     finite transitions (batched ``np.linalg.solve`` over the episodes due), then RLS with
     forgetting, the trace bound and covariance resetting on the normalised-innovation test, as
-    batched linear algebra with per-episode masks. Built from a per-episode model, so both
-    share one prior."""
+    batched linear algebra with per-episode masks (the 2 x 2 innovation covariances inverted in
+    closed form, :func:`~tldr_gym.controllers.adaptation.innovation_inverse`). Built from a
+    per-episode model, so both share one prior; its ``columns`` (a learner's features and bias
+    in one pass) serve the control loop's calls."""
 
     def __init__(self, model: LinearRLSModel, n: int):
         self.n = n
         self.features = model.features
         self.bias = model.bias
+        self.columns = model.columns
         self.shots = model.shots
         self.forgetting = model.forgetting
         self.noise_var = model.noise_var
@@ -183,29 +216,93 @@ class BatchedLinearRLS(BatchedModel):
         self._since_reset = np.zeros(n, dtype=np.int64)
         assert self._p.shape == (n, r, r)
 
+    def _features_and_bias(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``V(x)`` (B, m, r) and ``b(x)`` (B, m) (None without a bias) at finite inputs ``x``
+        (B, d), in one pass when the model has ``columns``."""
+        if self.columns is not None:
+            cols = self.columns(x)
+            if self.bias is None:
+                return cols, None
+            r = self.prior_weights.shape[0]
+            return cols[..., :r], cols[..., r]
+        return self.features(x), (None if self.bias is None else np.asarray(self.bias(x), dtype=np.float64))
+
     def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        y = _linear(self.features, self.weights[rows], x)
-        if self.bias is not None:
-            y = y + self.bias(x)
-        return y
+        v, b = self._features_and_bias(np.asarray(x, dtype=np.float64))
+        y = (v @ (self.weights if _all_rows(rows, self.n) else self.weights[rows])[:, :, None])[:, :, 0]
+        return y if b is None else y + b
 
     def observe(self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]) -> None:
-        x = np.asarray(x, dtype=np.float64)
-        y = np.array(y, dtype=np.float64)
-        valid = mask & np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
-        if not valid.any():
+        x, y, rows = self._valid_rows(x, y, mask)
+        if rows is not None and not rows.size:
             return
-        if self.bias is not None:
-            y[valid] -= self.bias(x[valid])
-        collect = np.flatnonzero(valid & ~self._adapted)
-        update = np.flatnonzero(valid & self._adapted)
-        if collect.size:
-            self._record(collect, x[collect], y[collect])
+        xr, yr = (x, y) if rows is None else (x[rows], y[rows])
+        idx = np.arange(self.n) if rows is None else rows
+        if self.bias is None and not self._adapted[idx].any():  # collecting: the fit evaluates all shots at once
+            self._learn(rows, xr, yr, None, None)
+            return
+        v, b = self._features_and_bias(xr)
+        self._learn(rows, xr, yr if b is None else yr - b, v, None)
+
+    def predict_and_observe(
+        self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]
+    ) -> np.ndarray:
+        """:meth:`BatchedModel.predict_and_observe` with one evaluation of the features and the
+        bias for both (rows outside ``mask`` or not finite: NaN)."""
+        x, y, rows = self._valid_rows(x, y, mask)
+        pred = np.full(y.shape, np.nan)
+        if rows is not None and not rows.size:
+            return pred
+        xr, yr = (x, y) if rows is None else (x[rows], y[rows])
+        with np.errstate(all="ignore"):
+            v, b = self._features_and_bias(xr)
+            linear = (v @ (self.weights if rows is None else self.weights[rows])[:, :, None])[:, :, 0]
+            pred_rows = linear if b is None else linear + b
+        if rows is None:
+            pred = pred_rows
+        else:
+            pred[rows] = pred_rows
+        self._learn(rows, xr, yr if b is None else yr - b, v, linear)
+        return pred
+
+    @staticmethod
+    def _valid_rows(x: Any, y: Any, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``x``, ``y`` as float64 and the episodes with a finite transition in ``mask`` (None:
+        every episode, the common step, which then needs no gather)."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        valid = mask & np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
+        return x, y, (None if valid.all() else np.flatnonzero(valid))
+
+    def _learn(
+        self,
+        rows: np.ndarray | None,
+        x: np.ndarray,
+        y: np.ndarray,
+        v: np.ndarray | None,
+        linear: np.ndarray | None,
+    ) -> None:
+        """The finite transitions of the episodes ``rows`` (None: all, in order): inputs ``x``,
+        bias-free torques ``y``, and when already computed ``v = V(x)`` and ``linear = V(x) w``
+        (None otherwise; ``v`` is needed once an episode has adapted)."""
+        idx = np.arange(self.n) if rows is None else rows
+        every = rows is None
+        adapted = self._adapted[idx]  # before this step's fits: an episode fitted now updates from the next
+        if not adapted.all():
+            collect = idx[~adapted]
+            self._record(collect, x[~adapted], y[~adapted])
             due = collect[self._count[collect] >= self.shots]
             if due.size:
                 self._fit(due)
-        if update.size:
-            self._rls(update, x[update], y[update])
+            if not adapted.any():
+                return
+            idx, y, every = idx[adapted], y[adapted], False
+            v = None if v is None else v[adapted]
+            linear = None if linear is None else linear[adapted]
+        assert v is not None
+        if linear is None:
+            linear = (v @ (self.weights if every else self.weights[idx])[:, :, None])[:, :, 0]
+        self._rls(idx, v, y - linear, every)
 
     def _record(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
         if self._xs is None or self._ys is None:
@@ -251,47 +348,49 @@ class BatchedLinearRLS(BatchedModel):
             self._adapted[done] = True
             self.n_updates[done] += 1
 
-    def _rls(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
+    def _rls(self, idx: np.ndarray, v: np.ndarray, innovation: np.ndarray, every: bool) -> None:
+        """One RLS step of the episodes ``idx`` (every episode, in order, when ``every``): their
+        features ``v`` (B, m, r) and innovations ``y - b(x) - V(x) w`` (B, m)."""
         lam = self.forgetting
-        v = self.features(x)  # (B, m, r)
         m = v.shape[1]
         vt = _mT(v)
-        w = self.weights[idx]
-        innovation = y - (v @ w[:, :, None])[:, :, 0]
-        p = self._p[idx]
+        p = self._p if every else self._p[idx]
         pv = p @ vt
-        eye = lam * np.eye(m)
-        s = eye + v @ pv
-        nis = (innovation[:, None, :] @ np.linalg.solve(s, innovation[:, :, None]))[:, 0, 0] / self.noise_var
-        self._since_reset[idx] += 1
+        s_inv, nis = innovation_inverse(v @ pv, innovation, lam)
+        nis = nis / self.noise_var
+        since_reset = self._since_reset[idx] + 1
         if self.reset_factor is not None:
             finite = np.isfinite(nis)
             has_mean = self._has_mean[idx]
             mean = self._nis_mean[idx]
             reset = (
-                finite
-                & has_mean
-                & (self._since_reset[idx] > self.shots)
-                & (nis > self.reset_factor * np.maximum(mean, float(m)))
+                finite & has_mean & (since_reset > self.shots) & (nis > self.reset_factor * np.maximum(mean, float(m)))
             )
             if reset.any():
+                p = p.copy()  # the episodes' own covariances are replaced below, not overwritten here
                 p[reset] = self._p_prior
                 pv[reset] = p[reset] @ vt[reset]
-                s[reset] = eye + v[reset] @ pv[reset]
+                s_inv[reset] = innovation_inverse(v[reset] @ pv[reset], innovation[reset], lam)[0]
                 self.n_resets[idx[reset]] += 1
-                self._since_reset[idx[reset]] = 0
+                since_reset[reset] = 0
             grow = finite & ~reset
             self._nis_mean[idx[grow]] = np.where(has_mean[grow], 0.98 * mean[grow] + 0.02 * nis[grow], nis[grow])
             self._has_mean[idx[grow]] = True
-        k = _mT(np.linalg.solve(s, _mT(pv)))  # (B, r, m)
-        w_new = w + (k @ innovation[:, :, None])[:, :, 0]
-        p = (p - k @ _mT(pv)) / lam
-        p = 0.5 * (p + _mT(p))
+        self._since_reset[idx] = since_reset
+        k = pv @ s_inv  # P V^T S^-1 (B, r, m)
+        w_new = (self.weights if every else self.weights[idx]) + (k @ innovation[:, :, None])[:, :, 0]
+        p = p - k @ _mT(pv)
+        p = p + _mT(p)  # symmetric against round-off, scaled by 1/2 with the forgetting's 1/lambda
+        p *= 0.5 / lam
         tr = np.trace(p, axis1=1, axis2=2)
         over = tr > self._max_trace
         if over.any():
             p[over] *= (self._max_trace / tr[over])[:, None, None]
         ok = np.isfinite(w_new).all(axis=1) & np.isfinite(p).all(axis=(1, 2))
+        if every and ok.all():
+            self.weights, self._p = w_new, p
+            self.n_updates += 1
+            return
         done = idx[ok]
         self.weights[done] = w_new[ok]
         self._p[done] = p[ok]
@@ -341,6 +440,8 @@ class BatchedTrackingController:
         self.sample_time = controller.sample_time
         self.obs_dim = 3 * self.n_dof + 3 * len(self.tracked)
         self._rows = np.arange(self.n)
+        self._tracks_all = self.tracked == list(range(self.n_dof))  # no gathers on the fully actuated arm
+        self._actuates_all = self.actuated == list(range(self.n_dof))
         self.reset({})
 
     @classmethod
@@ -353,12 +454,19 @@ class BatchedTrackingController:
         self.fallbacks = np.zeros(self.n, dtype=np.int64)
         self._a1 = np.zeros(self.n)
 
-    def observe(self, infos: Mapping[str, Any]) -> None:
-        """Feed each episode's last transition to its model (a diverged step's is not data)."""
+    def observe(self, infos: Mapping[str, Any], predict: bool = False) -> np.ndarray | None:
+        """Feed each episode's last transition to its model (a diverged step's is not data).
+
+        With ``predict``, return each episode's prediction (n, m) of the step's joint torques
+        made before its model learns from them (the closed-loop score; the model evaluates its
+        features once for both; NaN for the episodes not fed), or None without a model."""
         if self.model is None or "model_input" not in infos:
-            return
+            return None
         mask = _row_mask(infos, "model_input", self.n) & ~np.asarray(infos.get("diverged", False), dtype=bool)
+        if predict:
+            return self.model.predict_and_observe(infos["model_input"], infos["joint_torque"], mask, infos)
         self.model.observe(infos["model_input"], infos["joint_torque"], mask, infos)
+        return None
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Torques (n, n_actions) for observations (n, obs_dim) ``(cos q, sin q, q', reference)``."""
@@ -373,8 +481,9 @@ class BatchedTrackingController:
         q = np.arctan2(obs[:, n : 2 * n], obs[:, :n])
         qd = obs[:, 2 * n : 3 * n]
         ref = obs[:, 3 * n :].reshape(self.n, 3, k)
-        err = _wrap(ref[:, 0] - q[:, self.tracked])
-        derr = ref[:, 1] - (0.5 * self.sample_time) * ref[:, 2] - qd[:, self.tracked]
+        q_tracked, qd_tracked = (q, qd) if self._tracks_all else (q[:, self.tracked], qd[:, self.tracked])
+        err = _wrap(ref[:, 0] - q_tracked)
+        derr = ref[:, 1] - (0.5 * self.sample_time) * ref[:, 2] - qd_tracked
         pd = self.pd_kp * err + self.pd_kd * derr
         if self.model is None:
             return self._clip(pd)
@@ -389,7 +498,8 @@ class BatchedTrackingController:
     __call__ = act
 
     def _clip(self, tau: np.ndarray) -> np.ndarray:
-        return np.clip(tau, -self.limits, self.limits)
+        # np.clip's values, through its two ufuncs directly (np.clip's wrapper costs a few us)
+        return np.minimum(np.maximum(tau, -self.limits), self.limits)
 
     def _predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         assert self.model is not None
@@ -400,7 +510,7 @@ class BatchedTrackingController:
         y = self._predict(np.concatenate([np.sin(q), np.cos(q), qd, v], axis=-1), self._rows)
         if y.shape != (self.n, self.n_dof):
             raise ValueError(f"the model must predict {self.n_dof} joint torques per episode, got shape {y.shape}")
-        return y[:, self.actuated]
+        return y if self._actuates_all else y[:, self.actuated]
 
     def _pfl(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Row 1 solved for the shoulder acceleration by Newton steps on a finite-difference slope,
@@ -501,18 +611,27 @@ class BatchedControllerPolicy:
         return self.controller.act(obs)
 
     def observe(self, infos: Mapping[str, Any]) -> None:
-        model = self.controller.model
-        if self.score_from is not None and model is not None and self._step >= self.score_from:
-            mask = _row_mask(infos, "joint_torque", self.n) & ~np.asarray(infos.get("diverged", False), dtype=bool)
-            idx = np.flatnonzero(mask)
-            if idx.size:
-                y = np.asarray(infos["joint_torque"], dtype=np.float64)[idx]
-                with np.errstate(all="ignore"):
-                    pred = np.asarray(model.predict(np.asarray(infos["model_input"])[idx], idx), dtype=np.float64)
-                    self._sq_error[idx] += np.sum((pred.reshape(y.shape) - y) ** 2, axis=1)
-                self._sq_torque[idx] += np.sum(y**2, axis=1)
+        scoring = self.score_from is not None and self.controller.model is not None and self._step >= self.score_from
         self._step += 1
-        self.controller.observe(infos)
+        if not scoring:
+            self.controller.observe(infos)
+            return
+        # the predictions before the models learn from the step, with the features of that one
+        # evaluation; a diverged step is not scored (nor learnt from)
+        pred = self.controller.observe(infos, predict=True)
+        mask = _row_mask(infos, "joint_torque", self.n) & ~np.asarray(infos.get("diverged", False), dtype=bool)
+        if pred is None or not mask.any():
+            return
+        y = np.asarray(infos["joint_torque"], dtype=np.float64)
+        with np.errstate(all="ignore"):
+            sq_error = np.sum((pred.reshape(y.shape) - y) ** 2, axis=1)
+        sq_torque = np.sum(y**2, axis=1)
+        if mask.all():
+            self._sq_error += sq_error
+            self._sq_torque += sq_torque
+        else:
+            self._sq_error[mask] += sq_error[mask]
+            self._sq_torque[mask] += sq_torque[mask]
 
     def diagnostics(self) -> list[dict[str, Any]]:
         model = self.controller.model
@@ -709,8 +828,9 @@ def rollout_batch(
     by_step: dict[int, list[Event]] = {}
     for e in events:
         by_step.setdefault(e.step, []).append(e)
-    lists: dict[str, list[np.ndarray]] = {name: [] for name in record}
-    rewards: list[np.ndarray] = []
+    # the records of every step, allocated at the first step's info (its shapes and dtypes)
+    recorded: dict[str, np.ndarray] = {}
+    all_rewards = np.zeros((int(max_steps), num))
     diverged = np.zeros(num, dtype=bool)
     steps = np.full(num, int(max_steps), dtype=np.int64)
     running = np.ones(num, dtype=bool)
@@ -725,9 +845,12 @@ def rollout_batch(
             action = np.where(running[:, None], action, zeros)  # ended sub-envs run on, ignored
         obs, reward, terminated, truncated, info = vector_env.step(action)
         policy.observe(info)
-        for name, values in lists.items():
-            values.append(np.array(info[name]))
-        rewards.append(np.asarray(reward, dtype=np.float64))
+        for name in record:
+            if name not in recorded:
+                first = np.asarray(info[name])
+                recorded[name] = np.zeros((int(max_steps), *first.shape), dtype=first.dtype)
+            recorded[name][t] = info[name]
+        all_rewards[t] = reward
         stopped = np.asarray(terminated) | np.asarray(truncated)
         ended = running & stopped
         diverged |= running & np.asarray(info["diverged"], dtype=bool)
@@ -742,14 +865,12 @@ def rollout_batch(
         if stopped.any():  # restart what stopped (rows already ended included), so the batch can step on
             obs, _ = vector_env.reset(options={"reset_mask": stopped})
     final = policy.diagnostics()
-    stacked = {name: np.stack(values) for name, values in lists.items()}
-    all_rewards = np.stack(rewards)
     return [
         BatchedEpisode(
             seed=seeds[i],
             params=params[i],
-            records={name: values[: steps[i], i] for name, values in stacked.items()},
-            rewards=all_rewards[: steps[i], i],
+            records={name: values[: steps[i], i].copy() for name, values in recorded.items()},
+            rewards=all_rewards[: steps[i], i].copy(),
             diverged=bool(diverged[i]),
             steps=int(steps[i]),
             diagnostics=diagnostics[i] or final[i],

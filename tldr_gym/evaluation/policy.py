@@ -78,20 +78,18 @@ class ControllerPolicy(BasePolicy):
         return self.controller.act_observation(obs)
 
     def observe(self, info: Mapping[str, Any]) -> None:
-        model = self.controller.model
-        if (
-            self.score_from is not None
-            and model is not None
-            and self._step >= self.score_from
-            and not info.get("diverged", False)
-        ):
-            y = np.asarray(info["joint_torque"], dtype=np.float64)
-            with np.errstate(all="ignore"):
-                pred = np.asarray(model.predictor.predict(np.asarray(info["model_input"])[None]), dtype=np.float64)
-            self._sq_error += float(np.sum((pred.reshape(-1) - y) ** 2))
-            self._sq_torque += float(np.sum(y**2))
+        scoring = self.score_from is not None and self._step >= self.score_from
         self._step += 1
-        self.controller.observe(info)
+        if not scoring:
+            self.controller.observe(info)
+            return
+        # the prediction before the model learns from the step, with the features of that one
+        # evaluation (the controller skips a diverged step, which is not scored either)
+        pred = self.controller.observe(info, predict=True)
+        if pred is not None:  # sums of one or two squares: Python floats, NumPy's arithmetic
+            y = np.asarray(info["joint_torque"], dtype=np.float64).tolist()
+            self._sq_error += sum((p - t) * (p - t) for p, t in zip(pred.reshape(-1).tolist(), y))
+            self._sq_torque += sum(t * t for t in y)
 
     def diagnostics(self) -> dict[str, Any]:
         model = self.controller.model

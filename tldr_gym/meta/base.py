@@ -257,6 +257,17 @@ class TaskLinearLearner(MetaLearner):
         """The task-independent term ``b``: (N, d) -> (N, m), or None when the model has none."""
         return None
 
+    def columns(self, x: np.ndarray) -> np.ndarray:
+        """``V(x)`` with ``b(x)`` as one more column when the model has a bias: (N, m, r (+ 1)) for
+        finite inputs ``x`` (N, d), or (m, r (+ 1)) for one point (d,), in one call.
+
+        What an online model evaluates once per transition for both the features and the bias.
+        This default calls :meth:`features` and :attr:`bias_feature`; a learner whose network
+        computes both in one pass overrides it (TLDR, without re-checking ``x``)."""
+        v = self.features(x)
+        bias = self.bias_feature
+        return v if bias is None else np.concatenate([v, np.asarray(bias(x))[..., None]], axis=-1)
+
     @abstractmethod
     def prior(self) -> LinearPredictor:
         """The weights' prior as a predictor."""

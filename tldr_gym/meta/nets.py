@@ -63,11 +63,12 @@ def _torch_act(name: str):
 
 
 def _np_act(name: str):
+    """The activation as a NumPy ufunc call ``f(z, out=...)``."""
     if name == "tanh":
         return np.tanh
     if name == "relu":
-        return lambda z: np.maximum(z, 0.0)
-    return lambda z: np.logaddexp(0.0, z)
+        return lambda z, out=None: np.maximum(z, 0.0, out=out)
+    return lambda z, out=None: np.logaddexp(0.0, z, out=out)
 
 
 def mlp_forward(
@@ -114,14 +115,24 @@ class NumpyMLP:
         self._act = _np_act(activation)
         self.input_mean = np.asarray(as_np(input_mean), np.float64).copy()
         self.inv_std = 1.0 / np.asarray(as_np(input_std), np.float64)
+        self._hidden = tuple(zip(self.weights[:-1], self.biases[:-1]))
+        self._out_weight, self._out_bias = self.weights[-1], self.biases[-1]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
+        """The output (N, output_dim) for inputs ``x`` (N, d), or (output_dim,) for one point (d,).
+
+        One point is best passed as a (d,) vector: NumPy's vector-matrix ``dot`` costs about half
+        of the (1, d) matrix product, with the same result bit for bit (a control loop's call).
+        """
         h = (x - self.input_mean) * self.inv_std
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = h @ w + b
-            if i < last:
-                h = self._act(h)
+        product = np.dot if h.ndim == 1 else np.matmul
+        act = self._act
+        for w, b in self._hidden:
+            h = product(h, w)
+            h += b  # in place: the same sums, one temporary fewer
+            h = act(h, out=h)
+        h = product(h, self._out_weight)
+        h += self._out_bias
         return h
 
 

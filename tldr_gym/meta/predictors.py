@@ -71,8 +71,14 @@ class LinearPredictor(Predictor):
     @weights.setter
     def weights(self, value: np.ndarray) -> None:
         w = np.array(value, dtype=np.float64).reshape(-1)
-        if not np.all(np.isfinite(w)):
+        if not np.isfinite(w).all():
             raise ValueError(f"weights must be finite, got {w}")
+        self._weights = w
+
+    def assign_weights(self, w: np.ndarray) -> None:
+        """Take ``w`` as the weights as it is, without a copy or a check: for an online estimator
+        that built the finite (r,) float64 vector itself and hands it over (a 1 kHz control loop;
+        the :attr:`weights` setter copies and checks)."""
         self._weights = w
 
     def _batch(self, x: np.ndarray) -> tuple[np.ndarray, bool]:

@@ -88,6 +88,13 @@ class TLDR(TaskLinearLearner):
         b = self._bias_np(xb)
         return b[0] if single else b
 
+    def columns(self, x: np.ndarray) -> np.ndarray:
+        """``V(x)`` and, with ``affine``, the bias ``v0(x)`` as its last column, (N, m, r (+ 1)) for
+        x (N, d) or (m, r (+ 1)) for one point (d,): one forward pass of the network for both.
+        ``x`` must be finite float64 of the right width; it is not re-checked (the control loop
+        checks its inputs once)."""
+        return self.net.numpy_columns(x)
+
     def features_torch(self, x: torch.Tensor) -> torch.Tensor:
         """``V(x)`` as a differentiable torch tensor (..., m, r)."""
         return self.net.torch_columns(x)[..., : self.rank]

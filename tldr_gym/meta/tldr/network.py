@@ -71,13 +71,13 @@ class FeatureNetwork:
 
     # -- columns -----------------------------------------------------------------------------------
     def combine(self, out, accelerations):
-        """``G_0 + sum_j a_j G_j`` from the network's output (n, blocks * w) and the standardised
-        accelerations (n, k): (n, w). Works on torch tensors and NumPy arrays alike;
+        """``G_0 + sum_j a_j G_j`` from the network's output (..., blocks * w) and the standardised
+        accelerations (..., k): (..., w). Works on torch tensors and NumPy arrays alike;
         :meth:`columns_t` is the same sum features-major."""
         if self.config.acceleration_inputs == 0:
             return out
-        out = out.reshape(out.shape[0], self.blocks, -1)
-        return out[:, 0] + (accelerations[:, :, None] * out[:, 1:]).sum(1)
+        out = out.reshape(*out.shape[:-1], self.blocks, -1)
+        return out[..., 0, :] + (accelerations[..., :, None] * out[..., 1:, :]).sum(-2)
 
     def torch_columns(self, x: torch.Tensor) -> torch.Tensor:
         """The columns (..., m, c) of ``V`` (and the bias) at raw inputs ``x`` (..., d), in torch."""
@@ -107,14 +107,15 @@ class FeatureNetwork:
         return self._np
 
     def numpy_columns(self, x: np.ndarray) -> np.ndarray:
-        """The columns (N, m, c) at raw inputs ``x`` (N, d), in NumPy float64 (unchecked)."""
+        """The columns (N, m, c) at raw inputs ``x`` (N, d), or (m, c) at one point (d,), in NumPy
+        float64 (unchecked). One point costs about half as a (d,) vector as a (1, d) batch."""
         d = self.net_inputs
-        out = self._numpy_net()(x[:, :d])
+        out = self._numpy_net()(x[..., :d])
         if self.config.acceleration_inputs:
             assert self._np_accel is not None  # set beside _np
             mean, inv_std = self._np_accel
-            out = self.combine(out, (x[:, d:] - mean) * inv_std)
-        return (out * self.output_scale).reshape(x.shape[0], self.n_outputs, self.n_columns())
+            out = self.combine(out, (x[..., d:] - mean) * inv_std)
+        return (out * self.output_scale).reshape(*x.shape[:-1], self.n_outputs, self.n_columns())
 
     def head_square_norm(self) -> torch.Tensor:
         """The squared norm of the last layer's rows that produce the r feature columns."""
