@@ -85,14 +85,16 @@ def test_batch_equals_episodes_one_at_a_time(env_id, method):
     assert all(b.steps == STEPS and not b.diverged for b in batch)
 
 
-def test_gradient_learner_runs_per_episode_and_matches():
+def test_a_method_with_no_batched_form_runs_per_episode_and_matches():
+    """Random torques (one seeded generator per episode) run as one policy per sub-env; the
+    gradient learners and SB3 policies are batched (tests/test_batched_learned.py)."""
     env_id = "tldr_gym/Pendulum-v0"
-    ck = checkpoint("maml", env_id)
     envs = make_vec(env_id, 2)
-    policy = batched_policy("maml", envs, checkpoint=ck, score_model=True)
+    policy = batched_policy("random", envs, seed=list(SEEDS[:2]))
     assert isinstance(policy, PerEpisodePolicies)
     batch = rollout_batch(envs, policy, SEEDS[:2], max_steps=120)
-    singles = run_singles(env_id, lambda env: make_policy("maml", env, checkpoint=ck, score_model=True), SEEDS[:2], 120)
+    seeds = iter(SEEDS[:2])
+    singles = run_singles(env_id, lambda env: make_policy("random", env, seed=next(seeds)), SEEDS[:2], 120)
     assert_equivalent(batch, singles)
 
 

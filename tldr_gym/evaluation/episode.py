@@ -294,12 +294,14 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
 
     Two fields differ in how they are measured: ``wall_time`` is the batch's wall time divided by
     its size; ``warnings`` / ``first_warning`` count each episode's own RuntimeWarnings when the
-    batch runs one policy per episode (MAML, ANIL, CoDA, SAC, ...: each policy's calls are
-    recorded apart), but a warning raised by the vectorised maths or the vector env (which cannot
+    batch runs one policy per episode (each policy's calls are recorded apart) and each episode's
+    own adaptation warnings of a batched gradient learner (MAML, ANIL, CoDA record them per
+    episode), but any other warning raised by the vectorised maths or the vector env (which cannot
     tell which episode raised it) is counted for every episode of the batch."""
     import torch
 
     from tldr_gym.evaluation.batched import PerEpisodePolicies, batched_policy, rollout_batch
+    from tldr_gym.evaluation.batched_learned import BatchedGradientModel
 
     if not jobs:
         return []
@@ -328,6 +330,9 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
     if isinstance(policy, PerEpisodePolicies):
         own = [_WarningsPerEpisode(p) for p in policy.policies]
         policy.policies = own  # type: ignore[assignment]
+    gradient = getattr(getattr(policy, "controller", None), "model", None)
+    if isinstance(gradient, BatchedGradientModel):
+        gradient.raise_warnings = False  # it records each episode's adaptation warnings itself
     if realistic:
         policy = _measured(policy, first, envs, batched=True)
     n_steps = int(base.max_episode_steps or 1000)
@@ -338,9 +343,13 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
         episodes = rollout_batch(envs, policy, [j.seed for j in jobs], max_steps=n_steps, events=events)
     wall = (time.perf_counter() - t0) / len(jobs)
     dt = base.envs[0].unwrapped.dt
+
+    def messages(i: int) -> list[str]:
+        if own:
+            return own[i].messages
+        return list(gradient.messages[i]) if isinstance(gradient, BatchedGradientModel) else []
+
     return [
-        episode_result(
-            job, ep, ep.diagnostics, (own[i].messages if own else []) + runtime_warnings, wall, n_steps, dt, change_at
-        )
+        episode_result(job, ep, ep.diagnostics, messages(i) + runtime_warnings, wall, n_steps, dt, change_at)
         for i, (job, ep) in enumerate(zip(jobs, episodes))
     ]
