@@ -232,17 +232,20 @@ class TrackingController:
         # reference half a step back, so the sampled loop follows q_ref to O(dt^3) per step
         half_dt = 0.5 * self.sample_time
         derr = [rv - half_dt * ra - qd[j] for rv, ra, j in zip(ref[1], ref[2], tracked)]
-        pd = [kp * e + kd * de for kp, kd, e, de in zip(self.pd_kp.tolist(), self.pd_kd.tolist(), err, derr)]
         if not self._law.needs_model:
-            return self._clip_floats(pd)
+            return self._clip_floats(self._pd_floats(err, derr))
         kp, kd = self.gains.kp.tolist(), self.gains.kd.tolist()
         v = [ra + g_d * de + g_p * e for ra, g_p, g_d, e, de in zip(ref[2], kp, kd, err, derr)]
         tau = self._law.torque(self, np.array(q), np.array(qd), np.array(v))
         torques = None if tau is None else np.asarray(tau, dtype=np.float64).tolist()
         if torques is None or not all(map(math.isfinite, torques)):
             self.fallbacks += 1
-            torques = pd
+            torques = self._pd_floats(err, derr)
         return self._clip_floats(torques)
+
+    def _pd_floats(self, err: list[float], derr: list[float]) -> list[float]:
+        """The PD law's torques ``kp e + kd e'`` on floats."""
+        return [kp * e + kd * de for kp, kd, e, de in zip(self.pd_kp.tolist(), self.pd_kd.tolist(), err, derr)]
 
     def _clip(self, tau: np.ndarray) -> np.ndarray:
         return np.clip(tau, -self.limits, self.limits)

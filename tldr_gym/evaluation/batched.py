@@ -358,11 +358,11 @@ class BatchedLinearRLS(BatchedModel):
         pv = p @ vt
         s_inv, nis = innovation_inverse(v @ pv, innovation, lam)
         nis = nis / self.noise_var
-        since_reset = self._since_reset[idx] + 1
+        since_reset = (self._since_reset if every else self._since_reset[idx]) + 1
         if self.reset_factor is not None:
             finite = np.isfinite(nis)
-            has_mean = self._has_mean[idx]
-            mean = self._nis_mean[idx]
+            has_mean = self._has_mean if every else self._has_mean[idx]
+            mean = self._nis_mean if every else self._nis_mean[idx]
             reset = (
                 finite & has_mean & (since_reset > self.shots) & (nis > self.reset_factor * np.maximum(mean, float(m)))
             )
@@ -374,9 +374,16 @@ class BatchedLinearRLS(BatchedModel):
                 self.n_resets[idx[reset]] += 1
                 since_reset[reset] = 0
             grow = finite & ~reset
-            self._nis_mean[idx[grow]] = np.where(has_mean[grow], 0.98 * mean[grow] + 0.02 * nis[grow], nis[grow])
-            self._has_mean[idx[grow]] = True
-        self._since_reset[idx] = since_reset
+            running_mean = np.where(has_mean, 0.98 * mean + 0.02 * nis, nis)
+            if every and grow.all():
+                self._nis_mean, self._has_mean = running_mean, np.ones(self.n, dtype=bool)
+            else:
+                self._nis_mean[idx[grow]] = running_mean[grow]
+                self._has_mean[idx[grow]] = True
+        if every:
+            self._since_reset = since_reset
+        else:
+            self._since_reset[idx] = since_reset
         k = pv @ s_inv  # P V^T S^-1 (B, r, m)
         w_new = (self.weights if every else self.weights[idx]) + (k @ innovation[:, :, None])[:, :, 0]
         p = p - k @ _mT(pv)

@@ -109,13 +109,16 @@ class FeatureNetwork:
     def numpy_columns(self, x: np.ndarray) -> np.ndarray:
         """The columns (N, m, c) at raw inputs ``x`` (N, d), or (m, c) at one point (d,), in NumPy
         float64 (unchecked). One point costs about half as a (d,) vector as a (1, d) batch."""
-        d = self.net_inputs
-        out = self._numpy_net()(x[..., :d])
+        net = self._numpy_net()
         if self.config.acceleration_inputs:
+            d = self.net_inputs
             assert self._np_accel is not None  # set beside _np
             mean, inv_std = self._np_accel
-            out = self.combine(out, (x[..., d:] - mean) * inv_std)
-        return (out * self.output_scale).reshape(*x.shape[:-1], self.n_outputs, self.n_columns())
+            out = self.combine(net(x[..., :d]), (x[..., d:] - mean) * inv_std)
+        else:
+            out = net(x)
+        out *= self.output_scale  # in place: the network's output is a fresh array
+        return out.reshape(*x.shape[:-1], self.n_outputs, self.n_columns())
 
     def head_square_norm(self) -> torch.Tensor:
         """The squared norm of the last layer's rows that produce the r feature columns."""
