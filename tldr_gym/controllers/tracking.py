@@ -278,8 +278,8 @@ class TrackingController:
             x[:, :6] = head
             x[:, 6] = a1s
             x[:, 7] = v2
-            with np.errstate(all="ignore"):
-                y = np.asarray(predict(x), dtype=np.float64)
+            with np.errstate(all="ignore"):  # one row as a vector: the model's cheaper one-point call
+                y = np.asarray(predict(x[0] if len(a1s) == 1 else x), dtype=np.float64).reshape(len(a1s), -1)
             if y.shape != (len(a1s), 2):
                 raise ValueError(f"PFL needs a model of both rows (N, 2), got shape {y.shape}")
             return y
