@@ -141,3 +141,32 @@ def test_realistic_evaluation_batched_equals_one_at_a_time_and_scores_on_the_tru
     # the oracle's model is the true one: on the true transitions its torque error is round-off,
     # though it tracks worse than in ideal sensing (actuator gain errors, noisy feedback)
     assert all(r["torque_error"] < 1e-12 and r["steady_rmse"] > 1e-3 for r in oracle)
+
+
+def test_realistic_sensing_floors_the_least_squares_models_noise_variance():
+    from tldr_gym.defaults import DEFAULTS
+    from tldr_gym.evaluation.methods import make_policy
+
+    env = gym.make("tldr_gym/TwoLinkArm-v0")
+    for method, kwargs in (("regressor", {}), ("tldr", {"checkpoints": "pretrained"})):
+        ideal = make_policy(method, env, **kwargs).controller.model
+        real = make_policy(method, env, noise_var=DEFAULTS.realistic_noise_var, **kwargs).controller.model
+        assert ideal.noise_var < 1e-3 and real.noise_var == DEFAULTS.realistic_noise_var == 1.0
+
+
+def test_the_friction_oracle_is_the_true_model_of_an_env_with_friction(tmp_path):
+    doc = evaluate(
+        EvaluateConfig(
+            env_id="tldr_gym/TwoLinkArm-v0",
+            methods=["oracle", "nominal"],
+            out=str(tmp_path),
+            episodes=2,
+            scenario="friction",
+            progress=False,
+            n_jobs=1,
+        )
+    )
+    rows = {s["method"]: s for s in doc["summary"]}
+    assert rows["oracle"]["median_torque_error"] < 1e-12  # the friction law is part of its model
+    assert rows["oracle"]["median_steady_rmse"] < 5e-5 < rows["nominal"]["median_steady_rmse"]
+    assert "friction" in doc["table"]

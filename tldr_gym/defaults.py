@@ -28,6 +28,11 @@ class ControlDefaults:
     """... on the latest max(window, K) transitions"""
     seed: int = 0
     """seed of training data, learners and RL policies"""
+    realistic_noise_var: float = 1.0
+    """the least-squares models' (the true regressor's, TLDR's) torque-noise variance in realistic
+    sensing (N^2 m^2): the order of the label errors the default sensor model makes (5% gain errors
+    and 0.5% actuator noise on torques of a few N m, estimated accelerations with 0.17 rad/s^2 of
+    noise through inertias of order 1 kg m^2); ideal sensing keeps each model's own"""
 
 
 DEFAULTS = ControlDefaults()

@@ -161,10 +161,37 @@ class FixedModel(OnlineModel):
         return self._predictor
 
 
-class TrueModel(OnlineModel):
-    """The true features with the env's current true weights (``info["true_weights"]``)."""
+def true_weights_of(info: Mapping[str, Any], friction: bool = False) -> np.ndarray:
+    """The true weights an ``info`` reports (single or batched), followed by the episode's Coulomb
+    coefficients (``info["friction"]``) when ``friction``: the weights of :func:`with_friction`'s
+    features."""
+    w = np.asarray(info["true_weights"], dtype=np.float64)
+    return np.concatenate([w, np.asarray(info["friction"], dtype=np.float64)], axis=-1) if friction else w
 
-    def __init__(self, features: FeatureMap, weights: np.ndarray):
+
+def with_friction(features: FeatureMap, n_dof: int) -> FeatureMap:
+    """``features`` and, per joint, the column of the smooth Coulomb law: ``tanh(q'_j / v_s)`` in
+    row ``j`` (:func:`~tldr_gym.envs.scenarios.friction_torque`); with the coefficients as their
+    weights, the actuator torques of an env with friction (``joint_torque = V* w* - friction_torque``)."""
+    from tldr_gym.envs.scenarios import FRICTION_VELOCITY
+
+    eye = np.eye(n_dof)
+
+    def columns(x: np.ndarray) -> np.ndarray:
+        v = features(x)
+        qd = np.asarray(x, dtype=np.float64)[..., 2 * n_dof : 3 * n_dof]
+        return np.concatenate([v, np.tanh(qd / FRICTION_VELOCITY)[..., None, :] * eye], axis=-1)
+
+    return columns
+
+
+class TrueModel(OnlineModel):
+    """The true features with the env's current true weights (``info["true_weights"]``); with
+    ``friction``, the features :func:`with_friction` and the weights :func:`true_weights_of`
+    (the true model of an env with Coulomb friction)."""
+
+    def __init__(self, features: FeatureMap, weights: np.ndarray, friction: bool = False):
+        self.friction = friction
         self._features = features
         self._initial = np.array(weights, dtype=np.float64)
         self._model = LinearPredictor(features, self._initial)
@@ -176,13 +203,13 @@ class TrueModel(OnlineModel):
     def reset(self, info: Mapping[str, Any] | None = None) -> None:
         """The episode's true weights from the reset ``info`` (the initial ones without it)."""
         if info is not None and "true_weights" in info:
-            self._model.weights = np.array(info["true_weights"], dtype=np.float64)
+            self._model.weights = true_weights_of(info, self.friction)
         else:
             self._model.weights = self._initial.copy()
 
     def observe(self, x, y, info=None) -> None:
         if info is not None and "true_weights" in info:
-            self._model.weights = np.array(info["true_weights"], dtype=np.float64)
+            self._model.weights = true_weights_of(info, self.friction)
 
     def predict_unchecked(self, x: np.ndarray) -> np.ndarray:
         return _features_of(self._features, x) @ self._model.weights

@@ -1,7 +1,7 @@
 """Controllers of the classical methods for a tldr-gym env, and the shared helpers.
 
 - ``oracle``: computed torque / PFL with the true model (the env's true weights, followed
-  through a mid-episode parameter change);
+  through a mid-episode parameter change; in an env with friction, its friction law too);
 - ``nominal``: the true features at the training-mean parameters, never adapted;
 - ``pd``: PD alone;
 - ``regressor``: classical adaptive computed torque: the true regressor ``V*`` with the nominal
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel
+from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel, with_friction
 from tldr_gym.controllers.models import LinearPredictor
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
@@ -50,10 +50,12 @@ def classical_controller(
     shots: int | None = None,
     forgetting: float = DEFAULTS.forgetting,
     bandwidth: float = DEFAULTS.bandwidth,
+    noise_var: float | None = None,
 ) -> TrackingController:
     """The controller of one of :data:`CLASSICAL_METHODS` for ``env`` (reset it with the env's
     reset ``info`` before each episode: the oracle reads the episode's true weights there and
-    follows them through every step's ``info``). ``shots`` defaults to K = r."""
+    follows them through every step's ``info``). ``shots`` defaults to K = r; ``noise_var``: the
+    regressor's torque-noise variance (default 1e-4, the simulator's exact transitions)."""
     base = unwrapped(env)
     system = base.system
     if method not in CLASSICAL_METHODS:
@@ -64,7 +66,11 @@ def classical_controller(
     model: OnlineModel
     if method == "oracle":
         w = base.true_weights if base.true_weights is not None else nominal_w
-        model = TrueModel(system.features, w)
+        if getattr(base, "friction_range", None) is not None:  # the true model includes the friction law
+            coef = getattr(base, "friction_coef", np.zeros(system.n_dof))
+            model = TrueModel(with_friction(system.features, system.n_dof), np.concatenate([w, coef]), friction=True)
+        else:
+            model = TrueModel(system.features, w)
     elif method == "nominal":
         model = FixedModel(LinearPredictor(system.features, nominal_w))
     else:
@@ -75,5 +81,6 @@ def classical_controller(
             cov,
             shots if shots is not None else default_shots(system.rank),
             forgetting=forgetting,
+            noise_var=max(1e-4, noise_var or 0.0),
         )
     return make_controller(env, model, bandwidth)

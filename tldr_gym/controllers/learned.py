@@ -16,11 +16,14 @@ from tldr_gym.defaults import DEFAULTS, default_shots
 from tldr_gym.meta.base import MetaLearner, TaskLinearLearner
 
 
-def tldr_model(learner: TaskLinearLearner, shots: int, forgetting: float = DEFAULTS.forgetting) -> LinearRLSModel:
+def tldr_model(
+    learner: TaskLinearLearner, shots: int, forgetting: float = DEFAULTS.forgetting, noise_var: float | None = None
+) -> LinearRLSModel:
     """TLDR's online model: its NumPy features ``learner.features``, the prior (mean training
-    weights, their covariance and the learner's noise variance), least squares after ``shots``
-    transitions, then RLS with forgetting. Per transition the model evaluates the features and
-    the bias together (``learner.columns``: one forward pass of TLDR's network)."""
+    weights, their covariance and the learner's noise variance, or ``noise_var`` if larger: the
+    sensors' noise), least squares after ``shots`` transitions, then RLS with forgetting. Per
+    transition the model evaluates the features and the bias together (``learner.columns``: one
+    forward pass of TLDR's network)."""
     prior = learner.prior()
     return LinearRLSModel(
         learner.features,
@@ -28,7 +31,7 @@ def tldr_model(learner: TaskLinearLearner, shots: int, forgetting: float = DEFAU
         prior.covariance,
         shots,
         forgetting=forgetting,
-        noise_var=max(float(learner.noise_var), 1e-8),
+        noise_var=max(float(learner.noise_var), 1e-8, noise_var or 0.0),
         bias=learner.bias_feature,
         columns=learner.columns,
     )
@@ -45,11 +48,14 @@ def gradient_model(
     )
 
 
-def online_model(learner: MetaLearner, shots: int, forgetting: float = DEFAULTS.forgetting) -> OnlineModel:
+def online_model(
+    learner: MetaLearner, shots: int, forgetting: float = DEFAULTS.forgetting, noise_var: float | None = None
+) -> OnlineModel:
     """A task-linear learner (:class:`~tldr_gym.meta.base.TaskLinearLearner`: TLDR) gets least
-    squares + RLS on its features; any other its own gradient steps."""
+    squares + RLS on its features (``noise_var``: a floor on its noise variance); any other its own
+    gradient steps."""
     if isinstance(learner, TaskLinearLearner):
-        return tldr_model(learner, shots, forgetting)
+        return tldr_model(learner, shots, forgetting, noise_var)
     return gradient_model(learner, shots)
 
 

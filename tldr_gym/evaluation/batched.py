@@ -40,6 +40,7 @@ from tldr_gym.controllers.adaptation import (
     OnlineModel,
     TrueModel,
     innovation_inverse,
+    true_weights_of,
 )
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
@@ -139,17 +140,21 @@ class BatchedFixedModel(BatchedModel):
 
 
 class BatchedTrueModel(BatchedModel):
-    """The oracle: the true features with each episode's current ``info["true_weights"]``."""
+    """The oracle: the true features with each episode's current ``info["true_weights"]`` (with
+    ``friction``, and its Coulomb coefficients: :class:`~tldr_gym.controllers.adaptation.TrueModel`)."""
 
-    def __init__(self, features: Callable[[np.ndarray], np.ndarray], weights: np.ndarray, n: int):
+    def __init__(
+        self, features: Callable[[np.ndarray], np.ndarray], weights: np.ndarray, n: int, friction: bool = False
+    ):
         self.features = features
         self.n = n
+        self.friction = friction
         self._initial = np.array(weights, dtype=np.float64).reshape(-1)
         self.weights = np.tile(self._initial, (n, 1))
 
     def reset(self, infos: Mapping[str, Any]) -> None:
         if "true_weights" in infos:
-            self.weights = np.array(infos["true_weights"], dtype=np.float64).reshape(self.n, -1)
+            self.weights = true_weights_of(infos, self.friction).reshape(self.n, -1).copy()
         else:
             self.weights = np.tile(self._initial, (self.n, 1))
 
@@ -158,7 +163,7 @@ class BatchedTrueModel(BatchedModel):
 
     def observe(self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]) -> None:
         if "true_weights" in infos:
-            weights = np.asarray(infos["true_weights"], dtype=np.float64)
+            weights = true_weights_of(infos, self.friction)
             if mask.all():
                 self.weights[...] = weights
             else:
@@ -412,7 +417,7 @@ def batched_model(model: OnlineModel | None, n: int) -> BatchedModel | None:
     if isinstance(model, TrueModel):
         predictor = model.predictor
         assert isinstance(predictor, Predictor)
-        return BatchedTrueModel(predictor.features, model._initial, n)  # type: ignore[attr-defined]
+        return BatchedTrueModel(predictor.features, model._initial, n, model.friction)  # type: ignore[attr-defined]
     if isinstance(model, FixedModel):
         return BatchedFixedModel(model.predictor, n)
     if isinstance(model, LinearRLSModel):
@@ -668,8 +673,8 @@ def _row(infos: Mapping[str, Any], i: int) -> dict[str, Any]:
 
 class PerEpisodePolicies:
     """The per-episode fallback: one :class:`~tldr_gym.evaluation.policy.Policy` per sub-env,
-    driven in a Python loop (MAML, ANIL and CoDA, whose adaptation is not vectorised yet; SAC, PPO,
-    random)."""
+    driven in a Python loop: the random policy (a seeded generator per episode) and any method with
+    no batched form (a user's own)."""
 
     def __init__(self, policies: Sequence[Policy]):
         self.policies = list(policies)
@@ -702,6 +707,7 @@ def batched_policy(
     checkpoint: str | Path | None = None,
     seed: int | Sequence[int] = 0,
     score_model: bool = False,
+    noise_var: float | None = None,
 ) -> BatchedPolicy:
     """The batched policy of ``method`` for a :class:`~tldr_gym.envs.vector.TrackingVectorEnv`.
 
@@ -735,6 +741,7 @@ def batched_policy(
             checkpoint=checkpoint,
             seed=seeds[i],
             score_model=score_model,
+            noise_var=noise_var,
         )
 
     first = build(0)

@@ -167,6 +167,7 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
         checkpoint=job.checkpoint,
         seed=job.seed,
         score_model=not realistic,  # in realistic sensing the wrapper scores on the ground truth
+        noise_var=DEFAULTS.realistic_noise_var if realistic else None,
     )
     if realistic:
         policy = _measured(policy, job, env)
@@ -325,6 +326,7 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
         checkpoint=first.checkpoint,
         seed=[j.seed for j in jobs],
         score_model=not realistic,  # in realistic sensing the wrapper scores on the ground truth
+        noise_var=DEFAULTS.realistic_noise_var if realistic else None,
     )
     own: list[_WarningsPerEpisode] = []
     if isinstance(policy, PerEpisodePolicies):

@@ -75,6 +75,9 @@ class MethodContext:
     score_model: bool = False
     """a model-based policy also scores its model's torque predictions after the K shots
     (``diagnostics()["torque_error"]``)"""
+    noise_var: float | None = None
+    """a floor on the least-squares models' torque-noise variance (realistic sensing's; None: each
+    model's own)"""
 
     @property
     def score_from(self) -> int | None:
@@ -236,7 +239,14 @@ def _classical(method: str) -> Callable[[MethodContext], Policy]:
         from tldr_gym.controllers.baselines import classical_controller
 
         return ControllerPolicy(
-            classical_controller(method, ctx.env, shots=ctx.shots, forgetting=ctx.forgetting, bandwidth=ctx.bandwidth),
+            classical_controller(
+                method,
+                ctx.env,
+                shots=ctx.shots,
+                forgetting=ctx.forgetting,
+                bandwidth=ctx.bandwidth,
+                noise_var=ctx.noise_var,
+            ),
             score_from=ctx.score_from,
         )
 
@@ -312,7 +322,7 @@ def learned_method(name: str) -> MethodSpec:
         assert ctx.checkpoint is not None
         learner = _load_learner(ctx.checkpoint, name, ctx.spec.id)
         return ControllerPolicy(
-            make_controller(ctx.env, online_model(learner, ctx.shots, ctx.forgetting), ctx.bandwidth),
+            make_controller(ctx.env, online_model(learner, ctx.shots, ctx.forgetting, ctx.noise_var), ctx.bandwidth),
             score_from=ctx.score_from,
         )
 
@@ -403,12 +413,14 @@ def make_policy(
     checkpoint: str | Path | None = None,
     seed: int = 0,
     score_model: bool = False,
+    noise_var: float | None = None,
 ) -> Policy:
     """The policy of ``method`` for ``env`` (a registered tldr-gym env, wrapped or not).
 
     Methods that need a checkpoint load ``checkpoint`` (that method's own directory) if given,
     else ``<checkpoints>/<method>``; it is validated against the method and the env first.
-    ``shots`` defaults to K = r.
+    ``shots`` defaults to K = r; ``noise_var`` floors the least-squares models' noise variance
+    (what realistic sensing sets).
     """
     from tldr_gym.defaults import default_shots
 
@@ -416,7 +428,7 @@ def make_policy(
     env_spec = env_spec_of(env)
     path = check_checkpoint(method, env_spec.id, checkpoints, checkpoint)
     k = shots if shots is not None else default_shots(env_spec.rank)
-    ctx = MethodContext(env, env_spec, k, bandwidth, forgetting, path, seed, score_model)
+    ctx = MethodContext(env, env_spec, k, bandwidth, forgetting, path, seed, score_model, noise_var)
     return spec.build(ctx)
 
 
