@@ -64,7 +64,7 @@ class SuiteConfig:
     references: tuple[str, ...] = ("sinusoids", "fast_sinusoids", "min_jerk", "chirp")
     """reference families evaluated on every env and split (the models train on sinusoids only: the
     others are motions never trained on)"""
-    sensing: tuple[str, ...] = ("ideal",)
+    sensing: tuple[str, ...] = ("ideal", "realistic")
     """sensing modes evaluated on every env, split and reference family"""
     scenarios: tuple[str, ...] = ("payload", "friction", "disturbance")
     """scenarios evaluated on TwoLinkArm-v0's test split (sinusoids, ideal sensing); the friction
@@ -116,6 +116,7 @@ class SuiteConfig:
             self.episodes = min(self.episodes, 2)
             self.sweep = self.sweep[:1]
             self.references = self.references[:2]
+            self.sensing = self.sensing[:1]
         return self
 
 
