@@ -116,6 +116,15 @@ def test_training_seeds_are_trained_apart_and_pooled_per_case(tmp_path):
     assert rows["tldr"]["seeds"] == 2 and rows["tldr"]["episodes"] == 4  # 2 episodes x 2 seeds
     assert rows["nominal"]["seeds"] == 1 and rows["nominal"]["episodes"] == 2
     assert (tmp_path / "Pendulum-v0" / "test" / "seed1" / "tracking.json").exists()
+    from tldr_gym.evaluation.suite import Case, pooled
+
+    realistic = {"table": "**t**", "results": []}
+    rows = [{"method": "oracle", "rmse": 1.0, "steady_rmse": 1.0}, {"method": "tldr", "rmse": 0.1, "steady_rmse": 0.1}]
+    # no bug check where the oracle is no floor (noisy sensing): as evaluate does
+    assert (
+        pooled(realistic, rows, ["oracle", "tldr"], 2, Case("e", "test", sensing="realistic"))["below_the_oracle"] == []
+    )
+    assert pooled(realistic, rows, ["oracle", "tldr"], 2, Case("e", "test"))["below_the_oracle"]
     assert "2 training seeds" in (tmp_path / "summary.md").read_text()
 
 

@@ -317,16 +317,20 @@ def evaluate_case(
     )
 
 
-def pooled(doc: dict[str, Any], results: list[dict[str, Any]], methods: list[str], seeds: int) -> dict[str, Any]:
+def pooled(
+    doc: dict[str, Any], results: list[dict[str, Any]], methods: list[str], seeds: int, case: Case
+) -> dict[str, Any]:
     """``doc`` (an evaluate run of the first seed) with its summary, table and oracle check redone
     on ``results``: every seed's episodes of the trained methods (``training_seed``) and the other
-    methods' episodes once."""
+    methods' episodes once. The oracle check, as evaluate's, only where the true model is the
+    floor (ideal sensing, no external disturbance)."""
     from tldr_gym.evaluation import report
 
     summary = report.summarise(results, methods)
     title = doc["table"].split("\n", 1)[0].strip("*") + f", {seeds} training seeds"
     table = report.markdown_table(summary, title)
-    below = report.below_the_oracle(summary)
+    oracle_is_floor = case.sensing == "ideal" and case.scenario != "disturbance"
+    below = report.below_the_oracle(summary) if oracle_is_floor else []
     if below:
         table += "\n\n" + "\n".join(f"> **check**: {line}" for line in below)
     return {**doc, "results": results, "summary": summary, "below_the_oracle": below, "table": table}
@@ -419,7 +423,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
                 where = checkpoint_dir(out, case.env_id, s, cfg.seed, friction)
                 more = evaluate_case(cfg, case, trained, case_dir / f"seed{s}", where, shots)
                 results += [dict(r, training_seed=s) for r in more["results"]]
-            doc = pooled(doc, results, methods, len(seeds))
+            doc = pooled(doc, results, methods, len(seeds), case)
         docs[case.label] = doc["summary"]
         rows.extend(result_rows(case, doc["summary"]))
         if "shots_sweep" in doc:
