@@ -441,7 +441,8 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         + "\n\n".join(tables)
         + "\n\n## Targets\n\n"
         + "\n\n".join(checks)
-        + f"\n\nTraining {t_train:.0f} s, total {wall:.0f} s.\n"
+        + f"\n\nThis run: training {t_train:.0f} s, total {wall:.0f} s (what it reused from earlier runs, checkpoints "
+        "and episodes, is not counted).\n"
     )
     (out / "summary.md").write_text(text)
     from tldr_gym.evaluation import report
