@@ -154,7 +154,8 @@ def test_realistic_sensing_floors_the_least_squares_models_noise_variance():
         assert ideal.noise_var < 1e-3 and real.noise_var == DEFAULTS.realistic_noise_var == 1.0
 
 
-def test_the_friction_oracle_is_the_true_model_of_an_env_with_friction(tmp_path):
+@pytest.mark.parametrize("sensing", ["ideal", "realistic"])
+def test_the_friction_oracle_is_the_true_model_of_an_env_with_friction(tmp_path, sensing):
     doc = evaluate(
         EvaluateConfig(
             env_id="tldr_gym/TwoLinkArm-v0",
@@ -162,11 +163,13 @@ def test_the_friction_oracle_is_the_true_model_of_an_env_with_friction(tmp_path)
             out=str(tmp_path),
             episodes=2,
             scenario="friction",
+            sensing=sensing,
             progress=False,
             n_jobs=1,
         )
     )
     rows = {s["method"]: s for s in doc["summary"]}
     assert rows["oracle"]["median_torque_error"] < 1e-12  # the friction law is part of its model
-    assert rows["oracle"]["median_steady_rmse"] < 5e-5 < rows["nominal"]["median_steady_rmse"]
+    if sensing == "ideal":
+        assert rows["oracle"]["median_steady_rmse"] < 5e-5 < rows["nominal"]["median_steady_rmse"]
     assert "friction" in doc["table"]

@@ -26,7 +26,8 @@ from tldr_gym.controllers.estimation import TransitionEstimator
 from tldr_gym.envs.sensing import measured_info
 
 #: what a ground-truth method (the oracle) may read besides the measurements: the true model
-MODEL_KEYS = ("params", "true_weights")
+#: (its friction coefficients too, in an env with friction)
+MODEL_KEYS = ("params", "true_weights", "friction")
 
 
 def transition_estimator(env: Any) -> TransitionEstimator:
