@@ -175,14 +175,14 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     change_at = n_steps // 2 if job.scenario == "payload" else None
     events = [payload_event(change_at)] if change_at is not None else []
     t0 = time.perf_counter()
-    with _runtime_warnings() as runtime_warnings:
+    with collect_runtime_warnings() as runtime_warnings:
         ep = rollout(env, policy, seed=job.seed, max_steps=n_steps, events=events)
     wall = time.perf_counter() - t0
     return episode_result(job, ep, policy.diagnostics(), runtime_warnings, wall, n_steps, env.unwrapped.dt, change_at)
 
 
 @contextlib.contextmanager
-def _runtime_warnings() -> Iterator[list[str]]:
+def collect_runtime_warnings() -> Iterator[list[str]]:
     """Collect the RuntimeWarnings raised inside (an adaptation that fell back), so they are
     counted per episode rather than printed per step; other warnings pass on."""
     messages: list[str] = []
@@ -270,7 +270,7 @@ class _WarningsPerEpisode:
         self.messages: list[str] = []
 
     def _call(self, name: str, *args: Any) -> Any:
-        with _runtime_warnings() as messages:
+        with collect_runtime_warnings() as messages:
             out = getattr(self.policy, name)(*args)
         self.messages.extend(messages)
         return out
@@ -341,7 +341,7 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
     change_at = n_steps // 2 if first.scenario == "payload" else None
     events = [payload_event(change_at)] if change_at is not None else []
     t0 = time.perf_counter()
-    with _runtime_warnings() as runtime_warnings:  # counted per batch (see above)
+    with collect_runtime_warnings() as runtime_warnings:  # counted per batch (see above)
         episodes = rollout_batch(envs, policy, [j.seed for j in jobs], max_steps=n_steps, events=events)
     wall = (time.perf_counter() - t0) / len(jobs)
     dt = base.envs[0].unwrapped.dt

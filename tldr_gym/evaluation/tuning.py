@@ -45,7 +45,6 @@ import json
 import math
 import os
 import time
-import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -270,20 +269,6 @@ class TrialDiverged(RuntimeError):
     """Training or validation gave a non-finite model or score."""
 
 
-@contextlib.contextmanager
-def _counted_runtime_warnings() -> Iterator[list[str]]:
-    """Collect the RuntimeWarnings raised inside (adaptations that fell back) instead of printing
-    one per step; other warnings pass on."""
-    messages: list[str] = []
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", RuntimeWarning)
-        yield messages
-    messages.extend(str(w.message) for w in caught if issubclass(w.category, RuntimeWarning))
-    for w in caught:
-        if not issubclass(w.category, RuntimeWarning):
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-
-
 def train_learner(spec: Mapping[str, Any], tasks: Sequence[Any]) -> tuple[Any, float]:
     """Meta-train the learner of training spec ``spec`` on ``tasks`` (what
     :func:`~tldr_gym.evaluation.training.train_for_env` does, without saving); the learner and
@@ -314,13 +299,14 @@ def _closed_loop(
 ) -> dict[str, Any]:
     """The steady RMSE (rad) of a fresh ``controller()`` on each episode ``seeds`` of ``env``, the
     number of diverged episodes and of RuntimeWarnings (adaptations that fell back)."""
+    from tldr_gym.evaluation.episode import collect_runtime_warnings
     from tldr_gym.evaluation.methods import episode_metrics
     from tldr_gym.evaluation.policy import ControllerPolicy
     from tldr_gym.evaluation.rollout import rollout
 
     n_steps = _episode_length(env, max_steps)
     rmse, diverged = [], 0
-    with _counted_runtime_warnings() as messages:
+    with collect_runtime_warnings() as messages:
         for s in seeds:
             ep = rollout(env, ControllerPolicy(controller()), seed=s, max_steps=n_steps)
             m = episode_metrics(ep["tracking_error"], ep["applied_torque"], shots, n_steps, env.unwrapped.dt)
