@@ -86,6 +86,20 @@ class EpisodeJob:
             d.pop("sensing")  # the key of an ideal-sensing episode is the one it had before sensing modes
         return d
 
+    def policy_kwargs(self) -> dict[str, Any]:
+        """The arguments of :func:`~tldr_gym.evaluation.methods.make_policy` (and of
+        :func:`~tldr_gym.evaluation.batched.batched_policy`) this episode's policy is built with,
+        besides its method, env, shots and seed. In realistic sensing the least-squares models
+        assume the sensors' noise, and the wrapper of :func:`_measured` scores on the ground truth."""
+        realistic = self.sensing != "ideal"
+        return {
+            "bandwidth": self.bandwidth,
+            "forgetting": self.forgetting,
+            "checkpoint": self.checkpoint,
+            "score_model": not realistic,
+            "noise_var": DEFAULTS.realistic_noise_var if realistic else None,
+        }
+
     def env_kwargs(self) -> dict[str, Any]:
         """The arguments of the env (or vector env) this episode runs in."""
         kwargs: dict[str, Any] = {
@@ -157,19 +171,8 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
         plugins.install()
     torch.set_num_threads(1)
     env = _env(job.env_id, _frozen(job.env_kwargs()))
-    realistic = job.sensing != "ideal"
-    policy = make_policy(
-        job.method,
-        env,
-        job.shots,
-        bandwidth=job.bandwidth,
-        forgetting=job.forgetting,
-        checkpoint=job.checkpoint,
-        seed=job.seed,
-        score_model=not realistic,  # in realistic sensing the wrapper scores on the ground truth
-        noise_var=DEFAULTS.realistic_noise_var if realistic else None,
-    )
-    if realistic:
+    policy = make_policy(job.method, env, job.shots, seed=job.seed, **job.policy_kwargs())
+    if job.sensing != "ideal":
         policy = _measured(policy, job, env)
     n_steps = env.spec.max_episode_steps if env.spec and env.spec.max_episode_steps else 1000
     change_at = n_steps // 2 if job.scenario == "payload" else None
@@ -316,18 +319,7 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
     torch.set_num_threads(1)
     envs = _vector_env(first.env_id, len(jobs), _frozen(first.env_kwargs()))
     base = envs.unwrapped
-    realistic = first.sensing != "ideal"
-    policy: Any = batched_policy(
-        first.method,
-        envs,
-        first.shots,
-        bandwidth=first.bandwidth,
-        forgetting=first.forgetting,
-        checkpoint=first.checkpoint,
-        seed=[j.seed for j in jobs],
-        score_model=not realistic,  # in realistic sensing the wrapper scores on the ground truth
-        noise_var=DEFAULTS.realistic_noise_var if realistic else None,
-    )
+    policy: Any = batched_policy(first.method, envs, first.shots, seed=[j.seed for j in jobs], **first.policy_kwargs())
     own: list[_WarningsPerEpisode] = []
     if isinstance(policy, PerEpisodePolicies):
         own = [_WarningsPerEpisode(p) for p in policy.policies]
@@ -335,7 +327,7 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
     gradient = getattr(getattr(policy, "controller", None), "model", None)
     if isinstance(gradient, BatchedGradientModel):
         gradient.raise_warnings = False  # it records each episode's adaptation warnings itself
-    if realistic:
+    if first.sensing != "ideal":
         policy = _measured(policy, first, envs, batched=True)
     n_steps = int(base.max_episode_steps or 1000)
     change_at = n_steps // 2 if first.scenario == "payload" else None
