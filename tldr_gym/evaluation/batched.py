@@ -186,6 +186,9 @@ class BatchedLinearRLS(BatchedModel):
         self.features = model.features
         self.bias = model.bias
         self.columns = model.columns
+        # V(x) (B, m, r) and b(x) (B, m) at finite inputs (B, d): the per-episode model's own
+        # evaluation (one pass through ``columns`` when it has them) serves the batch as it is
+        self._features_and_bias = model._features_and_bias
         self.shots = model.shots
         self.forgetting = model.forgetting
         self.noise_var = model.noise_var
@@ -220,17 +223,6 @@ class BatchedLinearRLS(BatchedModel):
         self._has_mean = np.zeros(n, dtype=bool)
         self._since_reset = np.zeros(n, dtype=np.int64)
         assert self._p.shape == (n, r, r)
-
-    def _features_and_bias(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """``V(x)`` (B, m, r) and ``b(x)`` (B, m) (None without a bias) at finite inputs ``x``
-        (B, d), in one pass when the model has ``columns``."""
-        if self.columns is not None:
-            cols = self.columns(x)
-            if self.bias is None:
-                return cols, None
-            r = self.prior_weights.shape[0]
-            return cols[..., :r], cols[..., r]
-        return self.features(x), (None if self.bias is None else np.asarray(self.bias(x), dtype=np.float64))
 
     def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         v, b = self._features_and_bias(np.asarray(x, dtype=np.float64))
