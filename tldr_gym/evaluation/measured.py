@@ -99,8 +99,11 @@ class MeasuredPolicy:
         self.ground_truth = ground_truth
         self._score_from = score_from
         self._score = _Score(1, score_from)
+        self._predict = self._find_predict()
 
-    def _predict(self) -> Any:
+    def _find_predict(self) -> Any:
+        """``predict(x, rows)`` of the policy's model (None without one): looked up once, the
+        model's current predictor read at each call."""
         model = getattr(getattr(self.policy, "controller", None), "model", None)
         if model is None:
             return None
@@ -117,7 +120,7 @@ class MeasuredPolicy:
     def observe(self, info: Mapping[str, Any]) -> None:
         diverged = bool(info.get("diverged", False))
         rows = np.zeros(0, dtype=np.int64) if diverged else np.zeros(1, dtype=np.int64)
-        self._score.add(self._predict(), info, rows)
+        self._score.add(self._predict, info, rows)
         seen = _policy_info(info, self.ground_truth)
         q, qd = _measured_state(info)
         transition = self.estimator.update(q, qd, np.asarray(info["commanded_torque"], dtype=np.float64))
@@ -128,7 +131,7 @@ class MeasuredPolicy:
     def diagnostics(self) -> dict[str, Any]:
         out = dict(self.policy.diagnostics())
         out.pop("torque_error", None)
-        if self._score_from is not None and self._predict() is not None:
+        if self._score_from is not None and self._predict is not None:
             out["torque_error"] = self._score.value(0)
         return out
 
@@ -146,8 +149,11 @@ class MeasuredBatchedPolicy:
         self.ground_truth = ground_truth
         self._score_from = score_from
         self._score = _Score(self.n, score_from)
+        self._predict = self._find_predict()
 
-    def _predict(self) -> Any:
+    def _find_predict(self) -> Any:
+        """``predict(x, rows)`` of the policy's model (None without one): looked up once, the
+        model's current predictor read at each call."""
         model = getattr(getattr(self.policy, "controller", None), "model", None)
         if model is not None:  # a batched model: row b of x with episode rows[b]'s model
             return model.predict
@@ -174,7 +180,7 @@ class MeasuredBatchedPolicy:
 
     def observe(self, infos: Mapping[str, Any]) -> None:
         diverged = np.asarray(infos.get("diverged", np.zeros(self.n, dtype=bool)), dtype=bool).reshape(self.n)
-        self._score.add(self._predict(), infos, np.flatnonzero(~diverged))
+        self._score.add(self._predict, infos, np.flatnonzero(~diverged))
         seen = _policy_info(infos, self.ground_truth)
         q, qd = _measured_state(infos)
         transition = self.estimator.update(q, qd, np.asarray(infos["commanded_torque"], dtype=np.float64))
@@ -185,7 +191,7 @@ class MeasuredBatchedPolicy:
 
     def diagnostics(self) -> list[dict[str, Any]]:
         out = [dict(d) for d in self.policy.diagnostics()]
-        scored = self._score_from is not None and self._predict() is not None
+        scored = self._score_from is not None and self._predict is not None
         for i, d in enumerate(out):
             d.pop("torque_error", None)
             if scored:
