@@ -321,8 +321,10 @@ def test_observations_and_info_arrays_share_no_memory():
     o3, *_ = envs.step(np.zeros((2, 2)))
     arrays = [o1, o2, o3] + [v for info in (info1, info2) for v in info.values()]
     for i, a in enumerate(arrays):
-        for b in arrays[i + 1 :]:
-            assert not np.shares_memory(a, b)
+        for b in arrays[i + 1 :]:  # only read-only arrays (the every-row masks) may be shared
+            assert not np.shares_memory(a, b) or not (a.flags.writeable or b.flags.writeable)
+    with pytest.raises(ValueError, match="read-only"):
+        info2["_qacc"][0] = False
     o2[:] = np.nan  # a caller's write changes nothing inside
     assert np.isfinite(envs.step(np.zeros((2, 2)))[0]).all()
 

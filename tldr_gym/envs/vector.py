@@ -210,7 +210,9 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._tracked_qv: slice | list[int] = tracked + [n + j for j in tracked]
         if self._tracked_qv == list(range(2 * n)):
             self._tracked_qv = slice(None)
+        # the every-row mask of a step's info keys: one read-only array shared by all of them
         self._all = np.ones(self.num_envs, dtype=bool)
+        self._all.flags.writeable = False
         # |q| < inf and |q'| < the float after max_velocity: the divergence test in one comparison
         self._bounds = np.array([np.inf] * n + [np.nextafter(first.max_velocity, np.inf)] * n)
         self._rows = np.arange(self.num_envs)
@@ -474,25 +476,25 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             every = self._all
             info = {
                 "params": self._params.copy(),
-                "_params": every.copy(),
+                "_params": every,
                 "true_weights": self._weights.copy(),
-                "_true_weights": every.copy(),
+                "_true_weights": every,
                 "reference": ref,
-                "_reference": every.copy(),
+                "_reference": every,
                 "time": times,
-                "_time": every.copy(),
+                "_time": every,
                 "diverged": diverged,
-                "_diverged": every.copy(),
+                "_diverged": every,
                 "qacc": qacc,
-                "_qacc": every.copy(),
+                "_qacc": every,
                 "applied_torque": applied,
-                "_applied_torque": every.copy(),
+                "_applied_torque": every,
                 "joint_torque": joint_torque,
-                "_joint_torque": every.copy(),
+                "_joint_torque": every,
                 "model_input": model_input,
-                "_model_input": every.copy(),
+                "_model_input": every,
                 "tracking_error": err,
-                "_tracking_error": every.copy(),
+                "_tracking_error": every,
             }
             if self._scenario:
                 info |= self._info({**scenario_common, **scenario_step}, None)
@@ -640,7 +642,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         info: dict[str, Any] = {}
         for key, value in values.items():
             if mask is None:
-                info[key], info[f"_{key}"] = value, self._all.copy()
+                info[key], info[f"_{key}"] = value, self._all
             else:
                 info[key], info[f"_{key}"] = _masked(value, mask), mask.copy()
         return info

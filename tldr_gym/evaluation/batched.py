@@ -69,7 +69,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def _mT(a: np.ndarray) -> np.ndarray:
-    return np.swapaxes(a, -1, -2)
+    return a.swapaxes(-1, -2)
 
 
 def _row_mask(infos: Mapping[str, Any], key: str, n: int) -> np.ndarray:
@@ -386,7 +386,7 @@ class BatchedLinearRLS(BatchedModel):
         p = p - k @ _mT(pv)
         p = p + _mT(p)  # symmetric against round-off, scaled by 1/2 with the forgetting's 1/lambda
         p *= 0.5 / lam
-        tr = np.trace(p, axis1=1, axis2=2)
+        tr = p.trace(axis1=1, axis2=2)
         over = tr > self._max_trace
         if over.any():
             p[over] *= (self._max_trace / tr[over])[:, None, None]
@@ -628,8 +628,8 @@ class BatchedControllerPolicy:
             return
         y = np.asarray(infos["joint_torque"], dtype=np.float64)
         with np.errstate(all="ignore"):
-            sq_error = np.sum((pred.reshape(y.shape) - y) ** 2, axis=1)
-        sq_torque = np.sum(y**2, axis=1)
+            sq_error = ((pred.reshape(y.shape) - y) ** 2).sum(axis=1)
+        sq_torque = (y**2).sum(axis=1)
         if mask.all():
             self._sq_error += sq_error
             self._sq_torque += sq_torque
