@@ -168,6 +168,7 @@ def test_rollout_checks_its_numbers(argv, message, capsys):
     "argv, message",
     [
         (["identify", "--system", "dipole", "--shots", "0"], "--shots = 0 is invalid"),
+        (["identify", "--system", "acrobot", "--known-tasks", "2"], "needs at least r = 3 known tasks"),
         (["fewshot", "--system", "dipole", "--shots", "0"], "shots [0] are invalid"),
         (["fewshot", "--system", "dipole", "--draws", "0"], "--draws = 0 is invalid"),
         (["train", "--system", "dipole", "--method", "tldr", "--seed", "-1"], "--seed = -1 is invalid"),

@@ -55,12 +55,18 @@ def test_identification_on_the_pendulum_improves_with_training():
     errors = []
     for steps in (20, 1500):
         learner = make_learner("tldr", 4, 1, 3, steps=steps, hidden=(16, 16)).meta_train(train)
-        errors.append(identify(learner, system, train, x))
+        errors.append(identify(learner, system, train, x, known_tasks="all"))
     assert errors[1].feature_error < errors[0].feature_error
     assert errors[1].parameter_error < errors[0].parameter_error
     assert errors[1].parameter_error < 0.05
+    # the paper's s = r: P interpolates the r known tasks, the other six are held out
+    at_r = identify(learner, system, train, x, seed=1)
+    assert at_r.n_known == 3 and at_r.parameter_error_known < 1e-9
+    assert at_r.parameter_error_unknown is not None and at_r.parameter_error_unknown < 0.1
+    assert errors[1].known == tuple(range(9)) and errors[1].parameter_error_unknown is None
     test = grid_tasks("pendulum", "test", n_tasks=1, n_points=50, seed=5)[0]
-    w = identify_task(learner, errors[1].P, test.x, test.y)
+    w = identify_task(learner, errors[1], test.x, test.y)
+    np.testing.assert_allclose(w, identify_task(learner, errors[1].P, test.x, test.y))
     named = physical_parameters(system, w)
     assert set(named) >= {"inertia_pivot", "m_g_com", "damping"}
     assert abs(named["m_g_com"] - test.true_weights[1]) / test.true_weights[1] < 0.05
@@ -169,4 +175,9 @@ def test_cli_train_fewshot_identify(tmp_path):
     ident = json.loads((tmp_path / "id" / "identification.json").read_text())
     assert {"feature_error", "parameter_error", "curve"} <= set(ident)
     assert [c["step"] for c in ident["curve"]][:3] == [20, 40, 60]
+    # s = r (the paper's setting) heads the report, all nine tasks beside it
+    assert ident["known_tasks"] == "r" and len(ident["known"]) == 2
+    assert {k: v["known_tasks"] for k, v in ident["by_known_tasks"].items()} == {"r": 2, "all": 9}
+    assert ident["feature_error"] == ident["by_known_tasks"]["r"]["feature_error"]
+    assert {"feature_error_s_r", "parameter_error_s_all"} <= set(ident["curve"][0])
     assert (tmp_path / "id" / "identification.png").is_file()

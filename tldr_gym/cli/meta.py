@@ -72,13 +72,48 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=fewshot)
 
     p = sub.add_parser(
-        "identify", help="feature and parameter identification errors across training (the paper's Figure 3)"
+        "identify",
+        help="feature and parameter identification (the paper's Section 4): --system S, errors across "
+        "training (its Figure 3); --env ID, on the env's model (a shipped or given checkpoint)",
     )
-    _common(p)
-    p.add_argument("--every", type=int, default=250, help="evaluate every this many training steps")
-    p.add_argument("--shots", type=int, default=10, help="shots per test task for identifying new tasks")
+    _common(p, system_required=False)
     p.add_argument(
-        "--set", nargs="*", default=[], metavar="FIELD=JSON", help="TLDR config overrides, e.g. --set lbfgs_steps=0"
+        "--env",
+        default=None,
+        choices=env_ids(),
+        metavar="ID",
+        help=f"identify the task-linear model of this env instead: {', '.join(env_ids())}",
+    )
+    p.add_argument(
+        "--known-tasks",
+        nargs="+",
+        default=None,
+        metavar="S",
+        help="training tasks whose true weights fit P, each setting reported, the first the headline: "
+        "r (the paper's s = r), all, or a count >= r (drawn with --seed); default: r all",
+    )
+    p.add_argument("--every", type=int, default=250, help="--system: evaluate every this many training steps")
+    p.add_argument(
+        "--shots",
+        type=int,
+        default=None,
+        help="shots per test task for identifying new tasks (default: 10 with --system, 100 transitions with --env)",
+    )
+    p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=JSON",
+        help="--system: TLDR config overrides, e.g. --set lbfgs_steps=0",
+    )
+    p.add_argument(
+        "--method", default="tldr", help="--env: the task-linear learner whose model is identified (default tldr)"
+    )
+    p.add_argument("--checkpoint", default=None, help="--env: a checkpoint directory (default: the shipped model)")
+    p.add_argument("--draws", type=int, default=20, help="--env: draws of the known tasks for every s below all")
+    p.add_argument("--test-tasks", type=int, default=20, help="--env: held-out tasks the parameters are read on")
+    p.add_argument(
+        "--data", default=None, help="--env: cache of the regenerated training data (default: a temporary file)"
     )
     p.set_defaults(func=identify)
 
@@ -194,7 +229,30 @@ def fewshot(args) -> int:
     return 0
 
 
+def _known_tasks(values: list[str] | None) -> tuple[int | str, ...] | None:
+    if values is None:
+        return None
+    out: list[int | str] = []
+    for v in values:
+        if v in ("r", "all"):
+            out.append(v)
+        elif v.isdigit():
+            out.append(int(v))
+        else:
+            raise ValueError(f"--known-tasks {v!r} is invalid; valid values are r, all or a count >= r")
+    return tuple(out)
+
+
 def identify(args) -> int:
+    if (args.env is None) == (args.system is None):
+        raise ValueError("give exactly one of --system S (the paper's Figure 3) and --env ID (the env's model)")
+    known = _known_tasks(args.known_tasks)
+    if args.env is not None:
+        return identify_env(args, known)
+    for name in ("method", "checkpoint", "data"):
+        default = "tldr" if name == "method" else None
+        if getattr(args, name) != default:
+            raise ValueError(f"--{name} applies to --env; --system trains its own TLDR")
     _setup(args)
     from tldr_gym.meta.experiments import IdentifyConfig, run_identify, summary_lines
 
@@ -204,12 +262,47 @@ def identify(args) -> int:
         system=args.system,
         seed=args.seed,
         every=args.every,
-        shots=args.shots,
+        shots=10 if args.shots is None else args.shots,
         steps=args.steps,
         overrides=_overrides(args.set),
+        **({} if known is None else {"known_tasks": known}),
     )
     payload = run_identify(cfg, args.out, progress=not args.no_progress)
     print("\n".join(summary_lines(ident=payload)))
+    print(f"wrote {args.out}/identification.json, identification.csv, identification.png")
+    return 0
+
+
+def identify_env(args, known: tuple[int | str, ...] | None) -> int:
+    if args.set or args.steps is not None:
+        raise ValueError("--set and --steps apply to --system; --env identifies a trained model")
+    from tldr_gym.evaluation.identification import EnvIdentifyConfig, check_config, run_env_identify
+
+    cfg = EnvIdentifyConfig(
+        env_id=args.env,
+        method=args.method,
+        checkpoint=args.checkpoint,
+        draws=args.draws,
+        seed=args.seed,
+        test_tasks=args.test_tasks,
+        shots=100 if args.shots is None else args.shots,
+    )
+    if known is not None:
+        cfg.known_tasks = known
+    check_config(cfg)  # before any work or output
+    _setup(args)
+    payload = run_env_identify(cfg, args.out, data_path=args.data, progress=not args.no_progress)
+    for label, res in payload["settings"].items():
+        errs = ", ".join(f"{n} {v['median']:.1e}" for n, v in res["test_relative_error_median"].items())
+        print(
+            f"{payload['env_id']} {payload['method']} s = {label} ({res['known_tasks']} tasks, {res['draws']} draws): "
+            f"feature error {res['feature_error']['median']:.2e}; parameters: {errs}"
+        )
+    t = payload["target"]
+    print(
+        f"target: base parameters' relative error <= {t['relative_error']:g} from s = {t['setting']}: "
+        f"measured {t['measured']:.2e}, {'met' if t['met'] else 'NOT met'}"
+    )
     print(f"wrote {args.out}/identification.json, identification.csv, identification.png")
     return 0
 

@@ -306,13 +306,23 @@ class IdentifyConfig:
     """override TLDR's Adam steps (None: the preset)"""
     overrides: dict[str, Any] = field(default_factory=dict)
     """TLDR config overrides on top of its system preset (then ``IDENTIFY_PRESETS``)"""
+    known_tasks: tuple[int | str, ...] = ("r", "all")
+    """how many training tasks' true weights fit P, each reported: "r" (the paper's s = r), "all"
+    or a count >= r; the first is the headline. The s tasks are drawn with ``seed``
+    (:func:`tldr_gym.meta.identify.choose_known_tasks`)"""
+
+
+def _known_label(known: int | str) -> str:
+    return str(known)
 
 
 def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False) -> dict[str, Any]:
-    """Feature and parameter identification errors across training (the paper's Figure 3)."""
+    """Feature and parameter identification errors across training (the paper's Figure 3), with
+    ``P`` fitted from each of ``config.known_tasks`` (s = r, the paper's setting, and all nine)."""
     from tldr_gym.meta.identify import (
         identify,
         identify_task,
+        known_task_count,
         physical_parameters,
         relative_error,
     )
@@ -323,19 +333,34 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
         value = getattr(config, name)
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= 1")
+    train = grid_tasks(system_name, "train", seed=config.seed)
+    known_settings = tuple(config.known_tasks)
+    if not known_settings:
+        raise ValueError("known_tasks is empty; give at least one of 'r', 'all' or a count >= r")
+    for known in known_settings:
+        known_task_count(known, len(train), system.rank)  # refuse before any training
+    labels = [_known_label(k) for k in known_settings]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    train = grid_tasks(system_name, "train", seed=config.seed)
     test = grid_tasks(system_name, "test", seed=config.seed + 1)
     x_eval = np.concatenate([t.x for t in train])  # the training grid (inputs of all training tasks)
     x_test = np.concatenate([t.x for t in test])
     curve: list[dict[str, float]] = []
 
+    def identify_all(learner, x):
+        return {
+            label: identify(learner, system, train, x, known, seed=config.seed)
+            for label, known in zip(labels, known_settings)
+        }
+
     def callback(step, learner):
-        ident = identify(learner, system, train, x_eval)
-        curve.append(
-            {"step": int(step), "feature_error": ident.feature_error, "parameter_error": ident.parameter_error}
-        )
+        row: dict[str, float] = {"step": int(step)}
+        for i, (label, ident) in enumerate(identify_all(learner, x_eval).items()):
+            if i == 0:
+                row["feature_error"], row["parameter_error"] = ident.feature_error, ident.parameter_error
+            row[f"feature_error_s_{label}"] = ident.feature_error
+            row[f"parameter_error_s_{label}"] = ident.parameter_error
+        curve.append(row)
 
     cfg = learner_config(
         system_name, "tldr", {**IDENTIFY_PRESETS.get(system_name, {}), **config.overrides}, config.steps
@@ -346,51 +371,75 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
     learner.meta_train(train, progress=progress, callback=callback, callback_every=config.every)
     seconds = time.perf_counter() - t0
     learner.save(out / "checkpoints" / "tldr", metadata={"system": system_name})
-    ident = identify(learner, system, train, x_eval)
-    rng = np.random.default_rng(config.seed + 2)
-    test_rows = []
-    for task in test:
-        idx = draw_shots(rng, task.x.shape[0], config.shots)
-        w_hat = identify_task(learner, ident.P, task.x[idx], task.y[idx])
-        assert task.true_weights is not None  # grid tasks know their true weights
-        test_rows.append(
-            {
-                "true": physical_parameters(system, task.true_weights),
-                "identified": physical_parameters(system, w_hat),
-                "relative_error": relative_error(w_hat, task.true_weights),
-            }
-        )
-    # diagnostics: the error of each estimated feature, and how strongly the training tasks
-    # excite each direction of the weights (the feature error along a direction with a small
-    # singular value of W* is the fit error amplified by about s_max / s)
-    V_true = system.features(x_eval)
-    V_est = learner.features(x_eval) @ np.linalg.pinv(ident.P)
-    per_feature = {name: relative_error(V_est[..., j], V_true[..., j]) for j, name in enumerate(system.weight_names)}
+    idents = identify_all(learner, x_eval)
+    on_test_inputs = identify_all(learner, x_test)
+    by_known: dict[str, dict[str, Any]] = {}
+    test_rows_by_known: dict[str, list[dict[str, Any]]] = {}
+    for label, ident in idents.items():
+        rng = np.random.default_rng(config.seed + 2)  # the same shots for every setting
+        rows = []
+        for task in test:
+            idx = draw_shots(rng, task.x.shape[0], config.shots)
+            w_hat = identify_task(learner, ident, task.x[idx], task.y[idx])
+            assert task.true_weights is not None  # grid tasks know their true weights
+            rows.append(
+                {
+                    "true": physical_parameters(system, task.true_weights),
+                    "identified": physical_parameters(system, w_hat),
+                    "relative_error": relative_error(w_hat, task.true_weights),
+                }
+            )
+        test_rows_by_known[label] = rows
+        by_known[label] = {
+            "known_tasks": ident.n_known,
+            "known": list(ident.known),
+            "feature_error": ident.feature_error,
+            "feature_error_test_inputs": on_test_inputs[label].feature_error,
+            "feature_error_per_feature": dict(zip(system.weight_names, ident.feature_error_per_feature)),
+            "parameter_error": ident.parameter_error,
+            "parameter_error_unknown": ident.parameter_error_unknown,
+            "test_parameter_error_median": float(np.median([r["relative_error"] for r in rows])),
+            "P": ident.P.tolist(),
+            "condition_number": ident.condition_number,
+        }
+    head = labels[0]
+    ident = idents[head]
+    # diagnostics: how strongly the training tasks excite each direction of the weights (the
+    # feature error along a direction with a small singular value of W* is the fit error
+    # amplified by about s_max / s)
     W_star = np.stack([cast(np.ndarray, t.true_weights) for t in train])  # grid tasks know them
     _, sv, weak = np.linalg.svd(W_star)
     payload = {
         "system": system_name,
         "rank": system.rank,
-        "feature_error_per_feature": per_feature,
+        "known_tasks": head,
+        "known": list(ident.known),
+        "feature_error_per_feature": by_known[head]["feature_error_per_feature"],
         "true_weight_singular_values": sv.tolist(),
         "weakest_weight_direction": weak[-1].tolist(),
         "final_train_relative_mse": learner.history[-1]["relative_mse"],
         "weight_names": list(system.weight_names),
         "feature_error": ident.feature_error,
-        "feature_error_test_inputs": identify(learner, system, train, x_test).feature_error,
+        "feature_error_test_inputs": by_known[head]["feature_error_test_inputs"],
         "parameter_error": ident.parameter_error,
-        "test_parameter_error_median": float(np.median([r["relative_error"] for r in test_rows])),
+        "parameter_error_unknown": ident.parameter_error_unknown,
+        "test_parameter_error_median": by_known[head]["test_parameter_error_median"],
         "P": ident.P.tolist(),
         "condition_number": ident.condition_number,
+        "by_known_tasks": by_known,
         "curve": curve,
-        "test_tasks": test_rows,
+        "test_tasks": test_rows_by_known[head],
         "train_seconds": seconds,
         "identify_config": config_to_dict(config),
         "learner_config": config_to_dict(learner.config),
         "definitions": {
+            "known_tasks": "s, the training tasks whose true weights fit P (drawn with the seed; "
+            "'r': s = r, the paper's setting); the top-level figures are those of the first setting, "
+            "by_known_tasks holds every setting",
             "feature_error": "|V(x) P^-1 - V*(x)|_F / |V*(x)|_F over the training grid",
             "feature_error_test_inputs": "the same over the test tasks' inputs (extrapolation for the dipole)",
-            "parameter_error": "|W P^T - W*|_F / |W*|_F over the training tasks",
+            "parameter_error": "|W P^T - W*|_F / |W*|_F over all the training tasks (known or not)",
+            "parameter_error_unknown": "the same over the training tasks not used to fit P (None: s = all)",
             "test_parameter_error_median": "median over test tasks of |P w - w*| / |w*|, "
             f"w adapted from {config.shots} shots",
         },
@@ -405,8 +454,21 @@ def plot_identification(payload: dict[str, Any], path: Path) -> None:
     plt = _plt()
     steps = [c["step"] for c in payload["curve"]]
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    ax.plot(steps, [c["feature_error"] for c in payload["curve"]], label="feature error")
-    ax.plot(steps, [c["parameter_error"] for c in payload["curve"]], label="parameter error")
+    labels = list(payload.get("by_known_tasks", {})) or [None]
+    for i, label in enumerate(labels):
+        suffix = "" if label is None else f"_s_{label}"
+        s = "" if label is None else f", s = {label} ({payload['by_known_tasks'][label]['known_tasks']})"
+        ls = "-" if i == 0 else "--"
+        ax.plot(
+            steps, [c[f"feature_error{suffix}"] for c in payload["curve"]], ls, color="C0", label=f"feature error{s}"
+        )
+        ax.plot(
+            steps,
+            [c[f"parameter_error{suffix}"] for c in payload["curve"]],
+            ls,
+            color="C1",
+            label=f"parameter error{s}",
+        )
     adam = payload["learner_config"]["steps"]
     if payload["learner_config"].get("lbfgs_steps", 0):
         ax.axvline(adam, color="gray", ls=":", lw=1, label="Adam -> L-BFGS")
@@ -433,10 +495,14 @@ def summary_lines(fewshot: dict[str, Any] | None = None, ident: dict[str, Any] |
             vals = {r["shots"]: r["median"] for r in fewshot["results"] if r["method"] == m}
             lines.append(f"  {m:<6} " + " ".join(f"{vals[s]:9.2e}" for s in shots))
     if ident is not None:
-        lines.append(
-            f"{ident['system']}: feature error {ident['feature_error']:.2e}, parameter error "
-            f"{ident['parameter_error']:.2e}, test-task parameter error {ident['test_parameter_error_median']:.2e}"
-        )
+        settings = ident.get("by_known_tasks") or {"all": ident}
+        for label, row in settings.items():
+            s = row.get("known_tasks", "all")
+            lines.append(
+                f"{ident['system']} (P from s = {label}: {s} known tasks): feature error {row['feature_error']:.2e}, "
+                f"parameter error {row['parameter_error']:.2e}, test-task parameter error "
+                f"{row['test_parameter_error_median']:.2e}"
+            )
     return lines
 
 
@@ -463,6 +529,14 @@ def reproduce_paper(
             "feature_error": ident["feature_error"],
             "parameter_error": ident["parameter_error"],
             "test_parameter_error_median": ident["test_parameter_error_median"],
+            "known_tasks": ident["known_tasks"],
+            "identification_by_known_tasks": {
+                label: {
+                    key: row[key]
+                    for key in ("known_tasks", "feature_error", "parameter_error", "test_parameter_error_median")
+                }
+                for label, row in ident["by_known_tasks"].items()
+            },
             "seconds": time.perf_counter() - t0,
         }
         lines += summary_lines(few, ident)
