@@ -13,10 +13,10 @@ from test_batched_policies import _blow_up_heavy_ones, make_vec, run_singles
 from tldr_gym import pretrained
 from tldr_gym.controllers.learned import gradient_model
 from tldr_gym.evaluation.batched import BatchedControllerPolicy, PerEpisodePolicies, batched_policy, rollout_batch
-from tldr_gym.evaluation.batched_learned import BatchedGradientModel, BatchedRLPolicy
+from tldr_gym.evaluation.batched_learned import BatchedGradientModel, BatchedHistoryRLPolicy
 from tldr_gym.evaluation.methods import make_policy
-from tldr_gym.evaluation.policy import RLPolicy
 from tldr_gym.evaluation.rl import RLConfig, load_policy, train_rl
+from tldr_gym.evaluation.rl_obs import HistoryRLPolicy
 from tldr_gym.evaluation.rollout import rollout
 from tldr_gym.meta import checkpoint_info, load
 
@@ -31,9 +31,10 @@ STEPS = 300  # the first adaptation (K = r) and two readaptations (every 100 tra
 #: The pendulum's support products are small enough for torch's batched matrix product to take
 #: another kernel than the per-episode one, so the float32 adapted parameters differ by an ulp
 #: (measured worst 8.2e-8 rad, 4.3e-7 N m, torque error 1.3e-6 relative); SB3 predicts a batch
-#: with another float32 kernel than one row (measured worst 3.1e-7 rad, 7.6e-6 N m).
+#: with another float32 kernel than one row, and the SAC baseline feeds that round-off back through
+#: the transitions of its observation (measured worst 8.1e-6 rad, 6.2e-4 N m over 300 steps).
 TOL = {ARM: (1e-9, 1e-9, 1e-6), ACROBOT: (1e-9, 1e-9, 1e-6), PENDULUM: (1e-6, 5e-6, 1e-5)}
-SB3_TOL = (2e-6, 5e-5, 1e-5)
+SB3_TOL = (2e-5, 2e-3, 1e-4)
 
 
 def assert_equivalent(batch, singles, tol):
@@ -224,19 +225,19 @@ def sac_checkpoints(tmp_path_factory):
 @pytest.mark.parametrize("env_id", [ARM, ACROBOT])
 def test_sac_batch_equals_episodes_one_at_a_time(env_id, sac_checkpoints):
     policy, batch, singles = run_both(env_id, "sac", sac_checkpoints[env_id])
-    assert isinstance(policy, BatchedRLPolicy)
+    assert isinstance(policy, BatchedHistoryRLPolicy)
     assert_equivalent(batch, singles, SB3_TOL)
 
 
 def test_sac_non_finite_action_is_zero_torque_for_that_episode_alone(sac_checkpoints):
     env = gym.make(ARM)
-    model = load_policy(sac_checkpoints[ARM], env)
+    model, interface = load_policy(sac_checkpoints[ARM], env)
     limits = np.asarray(env.unwrapped.torque_limits)
-    batched = BatchedRLPolicy(model, limits, 3)
+    batched = BatchedHistoryRLPolicy(model, interface, env, 3)
     obs = np.stack([env.reset(seed=s)[0] for s in range(3)])
     obs[1, 0] = np.nan  # SB3 turns it into a NaN action (once torch stops refusing a NaN mean)
     batched.reset({})
-    alone = [RLPolicy(model, limits) for _ in range(3)]
+    alone = [HistoryRLPolicy(model, interface, env) for _ in range(3)]
     validate = torch.distributions.Distribution._validate_args
     torch.distributions.Distribution.set_default_validate_args(False)
     try:

@@ -56,11 +56,38 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     )
     add_field(p, R, "env_id", "--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
     add_field(p, R, "algo")
+    add_field(p, R, "residual", action="store_true")
     add_field(p, R, "steps", type=int, required=True)
     add_field(p, R, "out", required=True, help="output directory (policy.safetensors, config.json)")
     add_field(p, R, "seed")
+    add_field(p, R, "history")
+    add_field(p, R, "action_fraction", type=float)
     add_field(p, R, "episode_steps")
+    add_field(p, R, "reward_scale", type=float)
+    add_field(p, R, "eval_every", type=int)
+    add_field(p, R, "eval_episodes")
+    add_field(p, R, "patience", type=int)
+    add_field(p, R, "plateau_tol")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=train_rl_command)
+
+    p = sub.add_parser(
+        "import-rl",
+        help="convert your own stable-baselines3 .zip into a tldr-gym RL checkpoint (safetensors + JSON); "
+        "the .zip is unpickled, so only with --trust-pickle",
+    )
+    p.add_argument("zip", help="the stable-baselines3 .zip (trained on tldr_gym.evaluation.rl_obs.RLObservation)")
+    add_field(p, R, "env_id", "--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
+    p.add_argument("--method", default="sac", help="sac, sac-residual, ppo or ppo-residual (default sac)")
+    add_field(p, R, "history")
+    add_field(p, R, "action_fraction", type=float)
+    add_field(p, R, "out", required=True, help="output directory (policy.safetensors, config.json)")
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="the .zip is yours or from someone you trust: loading it runs cloudpickle, which can run code",
+    )
+    p.set_defaults(func=import_rl_command)
 
     S = SuiteConfig
     p = sub.add_parser(
@@ -69,6 +96,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "out")
     add_field(p, S, "episodes")
     add_field(p, S, "rl_steps", type=int)
+    add_field(p, S, "retrain_rl", action="store_true")
     add_field(p, S, "quick", action="store_true")
     add_field(p, S, "n_jobs", "--jobs")
     add_field(p, S, "shots_per_rank")
@@ -98,11 +126,28 @@ def train_rl_command(args: argparse.Namespace) -> int:
     from tldr_gym.cli.options import config_kwargs
     from tldr_gym.evaluation.rl import RLConfig, train_rl
 
-    meta = train_rl(RLConfig(**config_kwargs(args, RLConfig)))
+    meta = train_rl(RLConfig(**config_kwargs(args, RLConfig)), progress=not args.no_progress)
+    best = meta["selected_median_steady_rmse"]
     print(
-        f"trained {args.algo} on {args.env_id} for {args.steps} steps in {meta['wall_time']:.1f} s "
-        f"({meta['steps_per_second']:.0f} steps/s); wrote {args.out}/policy.safetensors"
+        f"trained {meta['method']} on {args.env_id} for {meta['steps_trained']} steps ({meta['stopped']}) in "
+        f"{meta['wall_time']:.1f} s ({meta['steps_per_second']:.0f} steps/s)"
+        + (
+            f"; best median validation steady RMSE {best:.3e} at step {meta['selected_step']}"
+            if best is not None
+            else ""
+        )
+        + f"; wrote {args.out}/policy.safetensors"
     )
+    return 0
+
+
+def import_rl_command(args: argparse.Namespace) -> int:
+    from tldr_gym.evaluation.rl import import_sb3_zip
+
+    out = import_sb3_zip(
+        args.zip, args.out, args.env_id, args.method, args.history, args.action_fraction, trust_pickle=args.trust_pickle
+    )
+    print(f"wrote {out}/policy.safetensors and {out}/config.json")
     return 0
 
 

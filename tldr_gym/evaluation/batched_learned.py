@@ -12,6 +12,9 @@ ANIL, CoDA, SAC and PPO run per episode:
   episodes' networks predict in one NumPy pass over stacked weights.
 - :class:`BatchedRLPolicy`: :class:`~tldr_gym.evaluation.policy.RLPolicy` for ``n`` episodes,
   the whole batch in one ``predict`` call, non-finite actions counted per episode.
+- :class:`BatchedHistoryRLPolicy`: :class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` (the
+  SAC/PPO baselines with their history observation, residual or not) for ``n`` episodes: the
+  histories and nominal torques batched, one ``predict`` call per step.
 - :func:`batched_learned_policy`: the batched form of a per-episode policy of these methods
   (what :func:`~tldr_gym.evaluation.batched.batched_policy` asks for).
 
@@ -38,7 +41,7 @@ from tldr_gym.evaluation.batched import (
 from tldr_gym.evaluation.policy import ControllerPolicy, RLPolicy
 from tldr_gym.meta.gradient_common import NetworkBatch, NetworkPredictor
 
-__all__ = ["BatchedGradientModel", "BatchedRLPolicy", "batched_learned_policy"]
+__all__ = ["BatchedGradientModel", "BatchedHistoryRLPolicy", "BatchedRLPolicy", "batched_learned_policy"]
 
 
 def _check_count(name: str, value: Any) -> int:
@@ -209,10 +212,55 @@ def batched_learned_policy(policy: Any, n: int) -> BatchedPolicy | None:
     :class:`~tldr_gym.evaluation.policy.ControllerPolicy` whose model is a
     :class:`~tldr_gym.controllers.adaptation.GradientModel` of MAML, ANIL or CoDA) or of an
     :class:`~tldr_gym.evaluation.policy.RLPolicy`; None for any other policy."""
+    from tldr_gym.evaluation.rl_obs import HistoryRLPolicy
+
     if type(policy) is RLPolicy:
         return BatchedRLPolicy(policy.model, policy.limits, n)
+    if type(policy) is HistoryRLPolicy:
+        return BatchedHistoryRLPolicy(policy.model, policy.interface, policy.env, n)
     if isinstance(policy, ControllerPolicy) and isinstance(policy.controller.model, GradientModel):
         model = BatchedGradientModel.from_model(policy.controller.model, n)
         if model is not None:
             return BatchedControllerPolicy(BatchedTrackingController(policy.controller, model, n), policy.score_from)
     return None
+
+
+class BatchedHistoryRLPolicy:
+    """:class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` for ``n`` episodes: the histories
+    and the nominal torques of the batch as one
+    :class:`~tldr_gym.evaluation.rl_obs.RLInterfaceState`, one
+    ``model.predict(features, deterministic=True)`` per step."""
+
+    def __init__(self, model: Any, interface: Any, env: Any, n: int):
+        from tldr_gym.evaluation.rl_obs import RLInterfaceState
+
+        self.model = model
+        self.interface = interface
+        self.n = _check_count("n", n)
+        self.state = RLInterfaceState(interface, env, self.n)
+        self._last: np.ndarray | None = None
+
+    def reset(self, infos: Mapping[str, Any]) -> None:
+        self._last = None
+        self.state.fallbacks = np.zeros(self.n, dtype=np.int64)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape != (self.n, self.state.env_obs_dim):
+            raise ValueError(
+                f"observations must have shape {(self.n, self.state.env_obs_dim)} (one row per sub-env), "
+                f"got {obs.shape}"
+            )
+        if self._last is None:
+            self.state.start(obs)
+        else:
+            self.state.advance(obs, self._last)
+        action, _ = self.model.predict(self.state.features(obs), deterministic=True)
+        self._last = self.state.torque(action, obs)
+        return self._last.copy()
+
+    def observe(self, infos: Mapping[str, Any]) -> None:
+        pass
+
+    def diagnostics(self) -> list[dict[str, Any]]:
+        return [{"fallbacks": int(f), "adapted": False} for f in self.state.fallbacks]

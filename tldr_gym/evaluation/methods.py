@@ -1,20 +1,23 @@
 """The benchmark methods' registry: every method is a name, what it needs and how its policy is built.
 
-=============== ============== =====================================================================
-method          needs          policy
-=============== ============== =====================================================================
-``oracle``      ground truth   computed torque / PFL with the true model (the episode's true weights)
-``nominal``     nothing        the true features at the training-mean parameters, never adapted
-``pd``          nothing        PD alone
-``regressor``   nothing        true regressor ``V*`` + least squares after K shots + RLS with forgetting
-``tldr``        checkpoint     learned NumPy features ``V(x; theta)``, prior = mean training weights,
-                               least squares after K shots + RLS with forgetting
-``maml``        checkpoint     meta-initialisation, gradient steps after K shots (and every 100 steps)
-``anil``        checkpoint     as MAML, head-only steps
-``coda``        checkpoint     mean context, context gradient steps after K shots
-``sac``/``ppo`` checkpoint     a stable-baselines3 policy trained by ``tldr-gym train-rl``
-``random``      nothing        uniform random torques (a floor, not in the suite)
-=============== ============== =====================================================================
+================== ============== =====================================================================
+method             needs          policy
+================== ============== =====================================================================
+``oracle``         ground truth   computed torque / PFL with the true model (the episode's true weights)
+``nominal``        nothing        the true features at the training-mean parameters, never adapted
+``pd``             nothing        PD alone
+``regressor``      nothing        true regressor ``V*`` + least squares after K shots + RLS with forgetting
+``tldr``           checkpoint     learned NumPy features ``V(x; theta)``, prior = mean training weights,
+                                  least squares after K shots + RLS with forgetting
+``maml``           checkpoint     meta-initialisation, gradient steps after K shots (and every 100 steps)
+``anil``           checkpoint     as MAML, head-only steps
+``coda``           checkpoint     mean context, context gradient steps after K shots
+``sac``/``ppo``    checkpoint     a stable-baselines3 policy trained by ``tldr-gym train-rl``: it sees the
+                                  reference and its last 8 transitions (states, accelerations, torques)
+``sac-residual``   checkpoint     the same observation; the nominal computed torque plus a correction
+``ppo-residual``                  bounded by 5 % of the torque limit (:mod:`tldr_gym.evaluation.rl_obs`)
+``random``         nothing        uniform random torques (a floor, not in the suite)
+================== ============== =====================================================================
 
 Every registered meta-learner (:func:`tldr_gym.meta.registry.learner_names`) is a method of the
 same name: a task-linear learner (:class:`tldr_gym.meta.base.TaskLinearLearner`) is adapted by
@@ -35,7 +38,7 @@ import numpy as np
 
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.envs import TrackingEnvSpec, env_spec_of
-from tldr_gym.evaluation.policy import BasePolicy, ControllerPolicy, Policy, RandomPolicy, RLPolicy
+from tldr_gym.evaluation.policy import BasePolicy, ControllerPolicy, Policy, RandomPolicy
 
 __all__ = [
     "BasePolicy",
@@ -338,31 +341,36 @@ def learned_method(name: str) -> MethodSpec:
     )
 
 
-def _rl(algo: str) -> MethodSpec:
+def _rl(method: str) -> MethodSpec:
     def build(ctx: MethodContext) -> Policy:
         from tldr_gym.evaluation.rl import load_policy
+        from tldr_gym.evaluation.rl_obs import HistoryRLPolicy
 
         assert ctx.checkpoint is not None
-        return RLPolicy(load_policy(ctx.checkpoint, ctx.env), np.asarray(ctx.spec.torque_limits))
+        model, interface = load_policy(ctx.checkpoint, ctx.env, method)
+        return HistoryRLPolicy(model, interface, ctx.env)
 
     def check(path: Path, spec: TrackingEnvSpec) -> None:
         from tldr_gym.evaluation.rl import check_rl_checkpoint
 
-        check_rl_checkpoint(path, algo, spec.id)
+        check_rl_checkpoint(path, method, spec.id)
 
+    algo, _, residual = method.partition("-")
+    what = "a bounded correction of the nominal computed torque" if residual else "the torque"
     return MethodSpec(
-        algo,
+        method,
         build,
         needs="checkpoint",
         group="rl",
-        description=f"a stable-baselines3 {algo.upper()} policy (tldr-gym train-rl)",
+        description=f"a stable-baselines3 {algo.upper()} policy (tldr-gym train-rl) seeing the reference and "
+        f"its last transitions; its action is {what}",
         check_checkpoint=check,
         checkpoint_files=("config.json", "policy.safetensors"),
     )
 
 
-register_method(_rl("sac"))
-register_method(_rl("ppo"))
+for _method in ("sac", "sac-residual", "ppo", "ppo-residual"):
+    register_method(_rl(_method))
 register_method(
     MethodSpec(
         "random",

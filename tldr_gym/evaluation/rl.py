@@ -1,28 +1,49 @@
 """stable-baselines3 baselines trained with domain randomisation over the training split.
 
+Two policies per algorithm (:mod:`tldr_gym.evaluation.rl_obs` says what they see and do):
+
+- ``sac`` / ``ppo``: the history policy. Its observation is the env's (the state and the
+  reference) plus the last ``H`` transitions (states, finite-difference accelerations, torques),
+  what an adaptive controller gets; its action is the torque.
+- ``sac-residual`` / ``ppo-residual``: the same observation; its action is a bounded correction
+  (5 % of the torque limit) added to the nominal computed torque.
+
 Every training episode draws new physical parameters and a new reference from the env's
-``train`` split (the env's own seeded reset), so the policy must track across the whole
-training box without seeing the parameters. Training episodes are truncated at
-``episode_steps`` (shorter than the 1000-step evaluation episodes: more resets, more
-parameter draws per step budget).
+``train`` split (the env's own seeded reset), so the policy must track across the whole training
+box without being told the parameters. Training episodes are truncated at ``episode_steps``.
+With ``eval_every`` set, training is scored every ``eval_every`` steps on the validation
+episodes (the train split's seeds ``300000 + i``, the convention of
+:mod:`tldr_gym.evaluation.tuning`; 1000-step episodes, as the benchmark's): the median steady
+RMSE of the deterministic policy, the learning curve (``learning_curve.csv``/``.png``). It stops
+at the step budget or when the curve has flattened (``patience`` evaluations without a
+``plateau_tol`` relative improvement of the best), and keeps the policy of its best evaluation.
 
 The checkpoint is plain data: the policy's weights in ``DIR/policy.safetensors`` and
-``DIR/config.json`` (the algorithm, the env, the policy's constructor arguments and the
-checksum of the weights). Loading rebuilds the policy from them; nothing is unpickled, so a
-crafted file cannot run code (stable-baselines3's own ``.zip`` files pickle their entries and
-are not read here).
+``DIR/config.json`` (the method, the algorithm, the env, the interface, the policy's spaces and
+constructor arguments, the training config and the checksum of the weights). Loading rebuilds
+the policy from them and loads the weights; nothing is unpickled, so a crafted file cannot run
+code. A stable-baselines3 ``.zip`` runs ``cloudpickle.loads`` on load: it is never read by the
+benchmark; :func:`import_sb3_zip` (``tldr-gym import-rl --trust-pickle``) converts a user's own
+``.zip`` into this format, and refuses unless told that the file is trusted.
 """
 
 from __future__ import annotations
 
+import copy
+import csv
 import hashlib
 import json
+import math
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
+import numpy as np
+
 from tldr_gym.defaults import DEFAULTS
+from tldr_gym.evaluation.rl_obs import RLInterface
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
@@ -30,9 +51,26 @@ if TYPE_CHECKING:
     from stable_baselines3.sac.policies import SACPolicy
 
 RL_ALGOS = ("sac", "ppo")
-RL_FORMAT = "tldr-gym-rl/1"
+#: the benchmark methods of the RL baselines: algorithm, then "-residual" for the residual policy
+RL_METHODS = ("sac", "sac-residual", "ppo", "ppo-residual")
+RL_FORMAT = "tldr-gym-rl/2"
 WEIGHTS_FILE = "policy.safetensors"
 CONFIG_FILE = "config.json"
+CURVE_FILE = "learning_curve.csv"
+#: episode i of the validation set uses the train split's seed VALIDATION_SEED + i (as tuning's)
+VALIDATION_SEED = 300_000
+
+
+def method_name(algo: str, residual: bool) -> str:
+    return f"{algo}-residual" if residual else algo
+
+
+def split_method(method: str) -> tuple[str, bool]:
+    """``(algo, residual)`` of an RL method's name."""
+    if method not in RL_METHODS:
+        raise ValueError(f"unknown RL method {method!r}; valid RL methods are {', '.join(RL_METHODS)}")
+    algo, _, rest = method.partition("-")
+    return algo, rest == "residual"
 
 
 @dataclass
@@ -42,98 +80,335 @@ class RLConfig:
     env_id: str
     """a registered env id"""
     steps: int
-    """environment steps of training"""
+    """environment steps of training (the budget)"""
     out: str
     """output directory"""
     algo: str = "sac"
     """"sac" or "ppo\""""
+    residual: bool = False
+    """train the residual policy (a bounded correction of the nominal computed torque)"""
+    history: int = 8
+    """transitions of history in the policy's observation"""
+    action_fraction: float | None = None
+    """the action's range as a fraction of the torque limit (None: 0.05 residual, 0.5 otherwise)"""
     seed: int = DEFAULTS.seed
     """seed of the policy initialisation and of the env's parameter draws"""
-    episode_steps: int = 200
+    episode_steps: int = 500
     """training episodes are truncated after this many steps"""
+    reward_scale: float | None = None
+    """the env's reward times this in training (None: 100 residual, 10 otherwise: its per-step
+    tracking cost is ~1e-3 at the nominal controller's error)"""
+    net_arch: tuple[int, ...] = (128, 128)
+    """hidden layers of the actor and of each critic"""
+    gamma: float = 0.98
+    """discount factor"""
     n_envs: int = 4
-    """parallel envs for PPO (SyncVectorEnv-style DummyVecEnv); SAC uses one"""
+    """parallel envs for PPO (DummyVecEnv); SAC uses one"""
     learning_starts: int = 1000
     """SAC: random steps before the first update"""
+    eval_every: int | None = None
+    """score the policy on the validation episodes every this many steps (None: never; the
+    final policy is saved)"""
+    eval_episodes: int = 8
+    """validation episodes per evaluation (train split, seeds 300000 + i)"""
+    patience: int | None = 5
+    """stop when the last this many evaluations improved the best by less than plateau_tol
+    (None: train the whole budget)"""
+    plateau_tol: float = 0.05
+    """relative improvement of the best validation score that counts as progress"""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """free-form notes saved with the config"""
+
+    @property
+    def method(self) -> str:
+        return method_name(self.algo, self.residual)
+
+    def interface(self) -> RLInterface:
+        base = RLInterface.default(self.residual, self.history)
+        if self.action_fraction is None:
+            return base
+        return RLInterface(self.history, self.residual, self.action_fraction, base.acc_scale)
+
+    def scale(self) -> float:
+        return self.reward_scale if self.reward_scale is not None else (100.0 if self.residual else 10.0)
+
+    def check(self) -> RLConfig:
+        from tldr_gym.envs import env_class
+
+        env_class(self.env_id)
+        if self.algo not in RL_ALGOS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; valid algorithms are {', '.join(RL_ALGOS)}")
+        for name, low in (("steps", 1), ("episode_steps", 1), ("n_envs", 1), ("eval_episodes", 1)):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+                raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= {low}")
+        for name in ("eval_every", "patience"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= 1 or None")
+        if not (0 < self.gamma <= 1):
+            raise ValueError(f"gamma = {self.gamma!r} is invalid; valid range is (0, 1]")
+        if not (math.isfinite(self.scale()) and self.scale() > 0):
+            raise ValueError(f"reward_scale = {self.reward_scale!r} is invalid; valid range is (0, inf) or None")
+        if not (self.net_arch and all(isinstance(w, int) and w >= 1 for w in self.net_arch)):
+            raise ValueError(f"net_arch = {self.net_arch!r} is invalid; valid are non-empty tuples of integers >= 1")
+        self.interface()  # validates history and action_fraction
+        return self
 
 
-def _make_env(env_id: str, episode_steps: int):
+def make_env(
+    env_id: str, interface: RLInterface, episode_steps: int | None = None, reward_scale: float = 1.0, **kwargs: Any
+) -> Any:
+    """``env_id`` as the RL policy sees it (train split unless ``split`` is given)."""
     import gymnasium as gym
-    from stable_baselines3.common.monitor import Monitor
 
     import tldr_gym  # noqa: F401
+    from tldr_gym.evaluation.rl_obs import RLObservation
 
-    def thunk():
-        return Monitor(gym.make(env_id, split="train", max_episode_steps=episode_steps))
+    kwargs.setdefault("split", "train")
+    if episode_steps is not None:
+        kwargs["max_episode_steps"] = episode_steps
+    return RLObservation(gym.make(env_id, **kwargs), interface, reward_scale)
 
-    return thunk
+
+def validation_seeds(episodes: int) -> list[int]:
+    return [VALIDATION_SEED + i for i in range(episodes)]
 
 
-def train_rl(cfg: RLConfig, progress: bool = True) -> dict[str, Any]:
-    """Train and save; returns the config with the wall time."""
+def validation_scores(policy: Any, interface: RLInterface, env_id: str, seeds: Sequence[int]) -> list[float]:
+    """The steady RMSE (rad) of the deterministic ``policy`` (a stable-baselines3 policy over
+    ``interface``) on the train split's episodes ``seeds``, run in one batch as the benchmark runs
+    them."""
+    import gymnasium as gym
+    from gymnasium.vector import AutoresetMode
+
+    from tldr_gym.envs import env_spec
+    from tldr_gym.evaluation.batched import rollout_batch
+    from tldr_gym.evaluation.batched_learned import BatchedHistoryRLPolicy
+    from tldr_gym.evaluation.methods import episode_metrics
+
+    n_steps = env_spec(env_id).max_episode_steps
+    envs = gym.make_vec(
+        env_id,
+        len(seeds),
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=AutoresetMode.DISABLED,
+        max_episode_steps=n_steps,
+        split="train",
+    )
+    try:
+        batch = BatchedHistoryRLPolicy(policy, interface, envs, len(seeds))
+        episodes = rollout_batch(envs, batch, list(seeds), max_steps=n_steps)
+        dt = float(envs.unwrapped.envs[0].unwrapped.dt)  # type: ignore[attr-defined]
+    finally:
+        envs.close()
+    return [
+        episode_metrics(ep["tracking_error"], ep["applied_torque"], 0, n_steps, dt)["steady_rmse"] for ep in episodes
+    ]
+
+
+def plot_curve(
+    path: Path, rows: Sequence[dict[str, Any]], title: str, baselines: dict[str, float] | None = None
+) -> Path:
+    """The learning curve: median validation steady RMSE against environment steps."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 3.6))
+    ax = fig.add_subplot()
+    ax.plot([r["steps"] for r in rows], [r["median_steady_rmse"] for r in rows], "o-", ms=3, label="policy")
+    for i, (name, value) in enumerate((baselines or {}).items()):
+        ax.axhline(value, ls="--", color=f"C{i + 1}", lw=1, label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("median validation steady RMSE (rad)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def _build_model(cfg: RLConfig, venv: Any) -> BaseAlgorithm:
     import stable_baselines3 as sb3
-    import torch
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv
-    from tqdm.auto import tqdm
 
-    from tldr_gym.envs import env_class
-
-    env_class(cfg.env_id)
-    from tldr_gym.evaluation.harness import check_output_dir
-
-    check_output_dir(cfg.out)
-    if cfg.algo not in RL_ALGOS:
-        raise ValueError(f"unknown algorithm {cfg.algo!r}; valid algorithms are {', '.join(RL_ALGOS)}")
-    if not (isinstance(cfg.steps, int) and cfg.steps >= 1):
-        raise ValueError(f"steps = {cfg.steps!r} is invalid; valid range is integers >= 1")
-    torch.set_num_threads(1)
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    n_envs = cfg.n_envs if cfg.algo == "ppo" else 1
-    venv = DummyVecEnv([_make_env(cfg.env_id, cfg.episode_steps) for _ in range(n_envs)])
-    venv.seed(cfg.seed)
-    model: BaseAlgorithm
+    policy_kwargs = {"net_arch": list(cfg.net_arch)}
     if cfg.algo == "sac":
-        model = sb3.SAC(
+        return sb3.SAC(
             "MlpPolicy",
             venv,
             seed=cfg.seed,
             device="cpu",
             verbose=0,
+            gamma=cfg.gamma,
+            buffer_size=max(cfg.steps, 1),
             learning_starts=min(cfg.learning_starts, max(cfg.steps // 2, 1)),
+            policy_kwargs=policy_kwargs,
         )
-    else:
-        n_steps = max(16, min(512, cfg.steps // n_envs) // 16 * 16)  # n_steps * n_envs divisible by 64
-        model = sb3.PPO("MlpPolicy", venv, seed=cfg.seed, device="cpu", verbose=0, n_steps=n_steps, batch_size=64)
+    n_steps = max(16, min(512, cfg.steps // cfg.n_envs) // 16 * 16)  # n_steps * n_envs divisible by 64
+    return sb3.PPO(
+        "MlpPolicy",
+        venv,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+        gamma=cfg.gamma,
+        n_steps=n_steps,
+        batch_size=64,
+        policy_kwargs=policy_kwargs,
+    )
 
-    class Bar(BaseCallback):
-        def __init__(self):
+
+def train_rl(cfg: RLConfig, progress: bool = True) -> dict[str, Any]:
+    """Train (to the budget or the plateau) and save; returns the training record (wall time,
+    steps, the learning curve)."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    from tqdm.auto import tqdm
+
+    from tldr_gym.evaluation.harness import check_output_dir
+
+    cfg.check()
+    check_output_dir(cfg.out)
+    torch.set_num_threads(1)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    interface = cfg.interface()
+    n_envs = cfg.n_envs if cfg.algo == "ppo" else 1
+
+    def thunk() -> Any:
+        return Monitor(make_env(cfg.env_id, interface, cfg.episode_steps, cfg.scale()))
+
+    venv = DummyVecEnv([thunk for _ in range(n_envs)])
+    venv.seed(cfg.seed)
+    model = _build_model(cfg, venv)
+    seeds = validation_seeds(cfg.eval_episodes)
+    curve: list[dict[str, Any]] = []
+    best: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    eval_time = 0.0
+
+    def evaluate_now(steps: int) -> bool:
+        """Score the current policy; False when the curve has flattened."""
+        nonlocal eval_time
+        t = time.perf_counter()
+        scores = validation_scores(model.policy, interface, cfg.env_id, seeds)
+        model.policy.set_training_mode(False)
+        eval_time += time.perf_counter() - t
+        median = float(np.median(scores))
+        curve.append(
+            {
+                "steps": steps,
+                "wall_time": time.perf_counter() - t0,
+                "median_steady_rmse": median,
+                "mean_steady_rmse": float(np.mean(scores)),
+            }
+        )
+        write_curve(out, curve, f"{cfg.method} on {cfg.env_id}", plot=False)  # progress, readable mid-run
+        if not best or median < best["median_steady_rmse"]:
+            best.update(
+                steps=steps,
+                median_steady_rmse=median,
+                state=copy.deepcopy(model.policy.state_dict()),
+            )
+        if cfg.patience is None or len(curve) <= cfg.patience:
+            return True
+        before = min(r["median_steady_rmse"] for r in curve[: -cfg.patience])
+        recent = min(r["median_steady_rmse"] for r in curve[-cfg.patience :])
+        return recent < (1 - cfg.plateau_tol) * before
+
+    class Loop(BaseCallback):
+        def __init__(self) -> None:
             super().__init__()
             self.bar = tqdm(
-                total=cfg.steps, desc=f"train-rl {cfg.algo} {cfg.env_id}", disable=not progress, leave=False
+                total=cfg.steps, desc=f"train-rl {cfg.method} {cfg.env_id}", disable=not progress, leave=False
             )
+            self.next_eval = cfg.eval_every
+            self.stopped_at: int | None = None
 
         def _on_step(self) -> bool:
             self.bar.update(self.training_env.num_envs)
+            if self.next_eval is not None and self.num_timesteps >= self.next_eval:
+                self.next_eval += cfg.eval_every or 0
+                if not evaluate_now(self.num_timesteps):
+                    self.stopped_at = self.num_timesteps
+                    return False
             return True
 
         def _on_training_end(self) -> None:
             self.bar.close()
 
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=cfg.steps, callback=Bar())
+    loop = Loop()
+    if cfg.eval_every is not None:
+        evaluate_now(0)
+    model.learn(total_timesteps=cfg.steps, callback=loop)
     wall = time.perf_counter() - t0
-    meta = {**asdict(cfg), "wall_time": wall, "steps_per_second": cfg.steps / wall}
-    save_policy(model, out, cfg.env_id, cfg.algo, meta)
+    trained = int(model.num_timesteps)
+    if cfg.eval_every is not None and (not curve or curve[-1]["steps"] != trained):
+        evaluate_now(trained)
+    if best:
+        model.policy.load_state_dict(best["state"])
+    meta: dict[str, Any] = {
+        **asdict(cfg),
+        "net_arch": list(cfg.net_arch),
+        "method": cfg.method,
+        "reward_scale_used": cfg.scale(),
+        "steps_trained": trained,
+        "stopped": "plateau" if loop.stopped_at is not None else "budget",
+        "selected_step": best.get("steps", trained),
+        "selected_median_steady_rmse": best.get("median_steady_rmse"),
+        "wall_time": wall,
+        "eval_wall_time": eval_time,
+        "steps_per_second": trained / max(wall - eval_time, 1e-9),
+        "validation_seeds": seeds if cfg.eval_every is not None else [],
+    }
+    save_policy(model, out, cfg.env_id, cfg.method, interface, meta)
+    if curve:
+        write_curve(out, curve, f"{cfg.method} on {cfg.env_id}")
+    meta["curve"] = curve
     venv.close()
     return meta
 
 
-def save_policy(model: Any, directory: Path, env_id: str, algo: str, info: dict[str, Any]) -> Path:
+def write_curve(
+    out: Path,
+    curve: Sequence[dict[str, Any]],
+    title: str,
+    baselines: dict[str, float] | None = None,
+    plot: bool = True,
+) -> None:
+    """``out/learning_curve.csv`` (and ``.png``)."""
+    with open(out / CURVE_FILE, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(curve[0]))
+        writer.writeheader()
+        writer.writerows(curve)
+    if plot:
+        plot_curve(out / "learning_curve.png", curve, title, baselines)
+
+
+def _space_json(space: Any) -> dict[str, Any]:
+    low, high = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
+    return {
+        "shape": list(space.shape),
+        "dtype": str(np.dtype(space.dtype)),
+        "low": [None if not np.isfinite(v) else float(v) for v in low.ravel()],
+        "high": [None if not np.isfinite(v) else float(v) for v in high.ravel()],
+    }
+
+
+def save_policy(
+    model: Any, directory: Path, env_id: str, method: str, interface: RLInterface, info: dict[str, Any]
+) -> Path:
     """``DIR/policy.safetensors`` (the policy's weights) and ``DIR/config.json``."""
     from safetensors.torch import save_file
 
+    algo, residual = split_method(method)
+    if residual != interface.residual:
+        raise ValueError(f"method {method!r} and interface residual = {interface.residual} disagree")
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
     kwargs = dict(model.policy_kwargs)
     try:
         json.dumps(kwargs)
@@ -143,8 +418,12 @@ def save_policy(model: Any, directory: Path, env_id: str, algo: str, info: dict[
     save_file(tensors, str(directory / WEIGHTS_FILE), metadata={"format": RL_FORMAT})
     header = {
         "format": RL_FORMAT,
-        "method": algo,
+        "method": method,
+        "algo": algo,
         "env_id": env_id,
+        "interface": interface.to_json(),
+        "observation_space": _space_json(model.policy.observation_space),
+        "action_space": _space_json(model.policy.action_space),
         "policy_kwargs": kwargs,
         "weights_sha256": hashlib.sha256((directory / WEIGHTS_FILE).read_bytes()).hexdigest(),
         "training": info,
@@ -154,6 +433,11 @@ def save_policy(model: Any, directory: Path, env_id: str, algo: str, info: dict[
 
 
 def _header(path: Path) -> dict[str, Any]:
+    if path.is_file() and path.suffix == ".zip":
+        raise ValueError(
+            f"{path} is a stable-baselines3 .zip: loading it unpickles its entries, which can run code; it is not "
+            f"read. Convert a file you trust with tldr-gym import-rl --trust-pickle, or retrain with tldr-gym train-rl"
+        )
     cfg = path / CONFIG_FILE
     try:
         header = json.loads(cfg.read_text())
@@ -166,14 +450,33 @@ def _header(path: Path) -> dict[str, Any]:
     return header
 
 
-def check_rl_checkpoint(path: str | Path, algo: str, env_id: str) -> dict[str, Any]:
-    """The checkpoint's header, validated: its algorithm, its env and the checksum of its weights."""
+def check_rl_checkpoint(path: str | Path, method: str, env_id: str) -> dict[str, Any]:
+    """The checkpoint's header, validated: its method, its env, its interface and spaces against
+    the env's, and the checksum of its weights."""
+    import gymnasium as gym
+
+    import tldr_gym  # noqa: F401
+
     path = Path(path)
     header = _header(path)
-    if header.get("method") != algo:
-        raise ValueError(f"checkpoint {path} holds method {header.get('method')!r}, asked for {algo!r}")
+    if header.get("method") != method:
+        raise ValueError(f"checkpoint {path} holds method {header.get('method')!r}, asked for {method!r}")
     if header.get("env_id") != env_id:
         raise ValueError(f"checkpoint {path} was trained on env {header.get('env_id')!r}, asked for {env_id!r}")
+    interface = RLInterface.from_json(header.get("interface"))
+    if interface.residual != split_method(method)[1]:
+        raise ValueError(f"checkpoint {path}: its interface (residual = {interface.residual}) is not {method!r}'s")
+    env = gym.make(env_id)
+    try:
+        obs_space, act_space = interface.spaces(env)
+    finally:
+        env.close()
+    for name, space in (("observation_space", obs_space), ("action_space", act_space)):
+        if header.get(name) != _space_json(space):
+            raise ValueError(
+                f"checkpoint {path}: its {name} {header.get(name)} is not what {env_id} gives with its interface "
+                f"{interface} ({_space_json(space)})"
+            )
     weights = path / WEIGHTS_FILE
     if not weights.is_file():
         raise ValueError(f"RL checkpoint {path}: {WEIGHTS_FILE} is missing")
@@ -182,23 +485,79 @@ def check_rl_checkpoint(path: str | Path, algo: str, env_id: str) -> dict[str, A
     return header
 
 
-def load_policy(path: str | Path, env: Any) -> Any:
-    """The stable-baselines3 policy saved in ``path``, rebuilt for ``env``'s spaces (no pickle)."""
+def load_policy(path: str | Path, env: Any, method: str | None = None) -> tuple[Any, RLInterface]:
+    """The stable-baselines3 policy saved in ``path`` rebuilt for ``env`` (no pickle), and its
+    interface. Validated first (:func:`check_rl_checkpoint`) against ``method`` (default: the
+    checkpoint's own) and ``env``'s id."""
     import stable_baselines3 as sb3
     from safetensors.torch import load_file
 
+    from tldr_gym.envs import env_spec_of
+
     path = Path(path)
     header = _header(path)
-    algo = header.get("method")
-    if algo not in RL_ALGOS:
-        raise ValueError(f"RL checkpoint {path} holds unknown algorithm {algo!r}; valid algorithms are {RL_ALGOS}")
+    method = method if method is not None else str(header.get("method"))
+    header = check_rl_checkpoint(path, method, env_spec_of(env).id)
+    algo, _ = split_method(method)
+    interface = RLInterface.from_json(header["interface"])
+    obs_space, act_space = interface.spaces(env)
     algos: dict[str, type[BaseAlgorithm]] = {"sac": sb3.SAC, "ppo": sb3.PPO}
     # policy_aliases is typed type[BasePolicy]; MlpPolicy is SAC's or PPO's policy, built with an lr_schedule
     cls = cast("type[SACPolicy] | type[ActorCriticPolicy]", algos[algo].policy_aliases["MlpPolicy"])
-    policy = cls(env.observation_space, env.action_space, lambda _: 0.0, **header.get("policy_kwargs", {}))
+    kwargs = header.get("policy_kwargs", {})
+    if not isinstance(kwargs, dict) or not all(isinstance(k, str) for k in kwargs):
+        raise ValueError(f"RL checkpoint {path}: policy_kwargs {kwargs!r} is not a mapping")
     try:
+        policy = cls(obs_space, act_space, lambda _: 0.0, **kwargs)
         policy.load_state_dict(load_file(str(path / WEIGHTS_FILE)))
-    except (RuntimeError, OSError, ValueError) as exc:
+    except (RuntimeError, OSError, ValueError, TypeError) as exc:
         raise ValueError(f"RL checkpoint {path}: the weights do not fit the policy ({exc})") from None
     policy.set_training_mode(False)
-    return policy
+    return policy, interface
+
+
+def import_sb3_zip(
+    zip_path: str | Path,
+    out: str | Path,
+    env_id: str,
+    method: str = "sac",
+    history: int = 8,
+    action_fraction: float | None = None,
+    trust_pickle: bool = False,
+) -> Path:
+    """Convert a user's own stable-baselines3 ``.zip`` (a policy trained on
+    :class:`~tldr_gym.evaluation.rl_obs.RLObservation` of ``env_id`` with this interface) into a
+    checkpoint of this package (safetensors + JSON) in ``out``.
+
+    Loading a ``.zip`` runs ``cloudpickle.loads`` on its entries: a crafted file runs code. It is
+    refused unless ``trust_pickle`` is True (the file is yours, or from someone you trust); the
+    checkpoint written then never needs pickle again."""
+    zip_path = Path(zip_path)
+    if not trust_pickle:
+        raise ValueError(
+            f"{zip_path}: a stable-baselines3 .zip is unpickled on load, which can run code; it is refused. "
+            "Pass trust_pickle=True (tldr-gym import-rl --trust-pickle) only for a file you trust"
+        )
+    import gymnasium as gym
+    import stable_baselines3 as sb3
+
+    import tldr_gym  # noqa: F401
+
+    algo, residual = split_method(method)
+    base = RLInterface.default(residual, history)
+    interface = base if action_fraction is None else RLInterface(history, residual, action_fraction, base.acc_scale)
+    algos: dict[str, type[BaseAlgorithm]] = {"sac": sb3.SAC, "ppo": sb3.PPO}
+    model = algos[algo].load(str(zip_path), device="cpu")
+    env = gym.make(env_id)
+    try:
+        obs_space, act_space = interface.spaces(env)
+    finally:
+        env.close()
+    if model.policy.observation_space.shape != obs_space.shape or model.policy.action_space.shape != act_space.shape:
+        raise ValueError(
+            f"{zip_path}: its policy's spaces {model.policy.observation_space.shape} -> "
+            f"{model.policy.action_space.shape} are not {env_id}'s with interface {interface} "
+            f"({obs_space.shape} -> {act_space.shape})"
+        )
+    model.policy.observation_space, model.policy.action_space = obs_space, act_space
+    return save_policy(model, Path(out), env_id, method, interface, {"imported_from": str(zip_path)})

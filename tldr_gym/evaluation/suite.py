@@ -2,8 +2,10 @@
 
 For each env (Pendulum-v0, TwoLinkArm-v0, Acrobot-v0) it collects seeded closed-loop rollouts of
 the training split (plus their off-manifold copies), meta-trains TLDR, MAML and CoDA with the
-env's presets (:mod:`tldr_gym.evaluation.training`: exactly what ``tldr-gym train --env`` trains)
-and trains SAC, each skipped when a checkpoint of the same spec exists; then it evaluates every
+env's presets (:mod:`tldr_gym.evaluation.training`: exactly what ``tldr-gym train --env`` trains),
+each skipped when a checkpoint of the same spec exists; the RL baselines are the policies shipped
+in the package (``--retrain-rl``, or one not shipped: trained for ``rl_steps``, skipped likewise),
+one training seed's, not pooled over ``--seeds``; then it evaluates every
 method on the test and ood splits at K = r shots, a shots sweep and a payload scenario, prints the
 summary tables and checks the targets. Everything lands under ``out``; a rerun reuses finished
 checkpoints and episodes.
@@ -43,7 +45,9 @@ class SuiteConfig:
     episodes: int = 20
     """episodes per method and case"""
     rl_steps: int | None = None
-    """SAC training steps per env (None: 4000; quick: 64)"""
+    """training steps per env of each RL baseline with retrain_rl (None: 4000; quick: 64)"""
+    retrain_rl: bool = False
+    """train the RL baselines (rl_steps each) instead of evaluating the policies shipped in the package"""
     bandwidth: float = DEFAULTS.bandwidth
     """error-dynamics bandwidth (rad/s)"""
     n_jobs: int = 2
@@ -124,14 +128,18 @@ def env_name(env_id: str) -> str:
     return env_id.split("/")[-1]
 
 
-def train_sac(env_id: str, steps: int, seed: int, directory: str) -> dict[str, Any]:
-    from tldr_gym.evaluation.rl import RLConfig, train_rl
+def train_sac(env_id: str, steps: int, seed: int, directory: str, method: str = "sac") -> dict[str, Any]:
+    """Train the RL baseline ``method`` (``sac``, ``sac-residual``, ...) into ``directory``."""
+    from tldr_gym.evaluation.rl import RLConfig, split_method, train_rl
 
-    meta = train_rl(RLConfig(env_id, steps, directory, algo="sac", seed=seed), progress=False)
-    return {"env_id": env_id, "method": "sac", "wall_time": meta["wall_time"]}
+    algo, residual = split_method(method)
+    meta = train_rl(RLConfig(env_id, steps, directory, algo=algo, residual=residual, seed=seed), progress=False)
+    return {"env_id": env_id, "method": method, "wall_time": meta["wall_time"]}
 
 
-def _sac_done(directory: Path, env_id: str, steps: int, seed: int) -> bool:
+def _sac_done(directory: Path, env_id: str, steps: int, seed: int, method: str = "sac") -> bool:
+    from tldr_gym.evaluation.rl import RL_FORMAT
+
     try:
         cfg = json.loads((directory / "config.json").read_text())
     except (OSError, ValueError):
@@ -139,10 +147,36 @@ def _sac_done(directory: Path, env_id: str, steps: int, seed: int) -> bool:
     training = cfg.get("training", {}) if isinstance(cfg, dict) else {}
     return (
         (directory / "policy.safetensors").is_file()
+        and cfg.get("format") == RL_FORMAT
+        and cfg.get("method") == method
         and cfg.get("env_id") == env_id
         and training.get("steps") == steps
         and training.get("seed") == seed
     )
+
+
+def use_shipped_rl(cfg: SuiteConfig, out: Path) -> set[tuple[str, str]]:
+    """Without ``retrain_rl``: the (env, method) of the suite's RL baselines shipped in the package,
+    each copied to its env's checkpoint folder (the first seed's). The others are trained, as with
+    ``retrain_rl``."""
+    import shutil
+
+    from tldr_gym import pretrained
+    from tldr_gym.evaluation.methods import get_method
+
+    if cfg.retrain_rl:
+        return set()
+    available = set(pretrained.available())
+    shipped = set()
+    for env_id in cfg.envs:
+        for m in [m for m in cfg.methods if get_method(m).group == "rl" and (env_id, m) in available]:
+            source = pretrained.path(env_id, m)
+            target = checkpoint_dir(out, env_id, cfg.seed, cfg.seed) / m
+            target.mkdir(parents=True, exist_ok=True)
+            for name in ("config.json", "policy.safetensors"):
+                shutil.copyfile(source / name, target / name)
+            shipped.add((env_id, m))
+    return shipped
 
 
 def check_targets(summary: list[dict[str, Any]], shots: int) -> list[str]:
@@ -221,9 +255,13 @@ class Case:
 
 
 SCENARIO_ENV = "tldr_gym/TwoLinkArm-v0"
-#: methods left out of a scenario: PD and SAC under the payload (they have no model to adapt), SAC
-#: under friction and the disturbance (its policy trained without them)
-SCENARIO_EXCLUDES = {"payload": ("pd", "sac"), "friction": ("sac",), "disturbance": ("sac",)}
+#: methods left out of a scenario: PD and SAC under the payload (they have no model to adapt), the
+#: SAC baselines under friction and the disturbance (their policies trained without them)
+SCENARIO_EXCLUDES = {
+    "payload": ("pd", "sac"),
+    "friction": ("sac", "sac-residual"),
+    "disturbance": ("sac", "sac-residual"),
+}
 
 
 def suite_cases(cfg: SuiteConfig) -> list[Case]:
@@ -374,6 +412,10 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
             for e, f in variants
         ):
             print(f"  data for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
+    shipped_rl = use_shipped_rl(cfg, out)
+    if shipped_rl:
+        names = ", ".join(f"{env_name(e)}/{m}" for e, m in sorted(shipped_rl))
+        print(f"benchmark: RL baselines shipped in the package (--retrain-rl to train them): {names}", flush=True)
     jobs = []
     assert cfg.rl_steps is not None  # set by the config's __post_init__
     for s in seeds:
@@ -384,8 +426,9 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
                 spec = training_spec(env_id, m, cfg.quick, s, friction=friction)
                 if trained_spec(ck / m) != spec:
                     jobs.append(delayed(train_for_env)(spec, str(ck / m), data))
-            if friction is None and "sac" in cfg.methods and not _sac_done(ck / "sac", env_id, cfg.rl_steps, s):
-                jobs.append(delayed(train_sac)(env_id, cfg.rl_steps, s, str(ck / "sac")))
+            for m in [m for m in cfg.methods if get_method(m).group == "rl" and (env_id, m) not in shipped_rl]:
+                if friction is None and not _sac_done(ck / m, env_id, cfg.rl_steps, s, m):
+                    jobs.append(delayed(train_sac)(env_id, cfg.rl_steps, s, str(ck / m), m))
     print(f"benchmark: {len(jobs)} training job(s) to run", flush=True)
     timings = []
     if jobs:
@@ -415,7 +458,8 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         doc = evaluate_case(
             cfg, case, methods, case_dir, checkpoint_dir(out, case.env_id, cfg.seed, cfg.seed, friction), shots, sweep
         )
-        trained = [m for m in methods if get_method(m).needs == "checkpoint"]
+        # the shipped RL policies are one training seed's: not pooled over seeds
+        trained = [m for m in methods if get_method(m).needs == "checkpoint" and (case.env_id, m) not in shipped_rl]
         if len(seeds) > 1 and trained:
             # the other training seeds' models on the same episodes, pooled with the first seed's
             results = [dict(r, training_seed=cfg.seed) if r["method"] in trained else r for r in doc["results"]]
