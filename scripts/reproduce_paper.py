@@ -3,6 +3,16 @@
     .venv/bin/python scripts/reproduce_paper.py [--out docs/results] [--systems dipole acrobot]
 
 Same as ``tldr-gym paper``. About 10 minutes on 2 shared cores (one torch thread).
+
+Figure 3 (``<system>/identification.*``) fits ``P`` from s = r known training tasks (the paper's
+setting; drawn with ``--seed``) and, for comparison, from all nine. One system alone:
+
+    .venv/bin/tldr-gym identify --system dipole --known-tasks r all --out docs/results/dipole
+
+Identification on the envs' shipped models (``docs/results/identification/``):
+
+    .venv/bin/tldr-gym identify --env tldr_gym/TwoLinkArm-v0 --known-tasks r all \
+        --out docs/results/identification/TwoLinkArm-v0
 """
 
 import sys
