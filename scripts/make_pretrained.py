@@ -23,10 +23,10 @@ import tldr_gym  # noqa: F401
 from tldr_gym import pretrained
 from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.evaluation.data import collect_training_data
-from tldr_gym.evaluation.training import train_for_env, trained_spec, training_spec
+from tldr_gym.evaluation.training import data_file, train_for_env, trained_spec, training_spec
 
 ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
-METHODS = ("tldr", "maml", "anil", "coda")
+METHODS = ("tldr", "tldr-rb", "maml", "anil", "coda")
 #: episodes of the test split each checkpoint is measured on (index.json; the slow test reruns them)
 EPISODES = 3
 
@@ -43,7 +43,10 @@ def main() -> None:
     specs = {(e, m): training_spec(e, m) for e in args.envs for m in args.methods}
     data = {e: work / "data" / f"{e.split('/')[-1]}.npz" for e in args.envs}
     Parallel(n_jobs=args.jobs)(
-        delayed(collect_training_data)(specs[(e, args.methods[0])]["data"], str(data[e])) for e in args.envs
+        delayed(collect_training_data)(
+            specs[(e, args.methods[0])]["data"], str(data_file(data[e], specs[(e, args.methods[0])]["data"]))
+        )
+        for e in args.envs
     )
     todo = [(e, m) for (e, m), s in specs.items() if trained_spec(work / e.split("/")[-1] / m) != s]
     for r in Parallel(n_jobs=args.jobs, return_as="generator_unordered")(

@@ -9,6 +9,8 @@ import pytest
 from tldr_gym.meta import LinearPredictor, learner_names, make_learner
 from tldr_gym.meta.data import grid_tasks
 
+# tldr-rb reads a chain's (sin q, cos q, q', q''), not these toy inputs: tests/test_structured_tldr.py
+GENERIC = tuple(m for m in learner_names() if m != "tldr-rb")
 TINY = {
     "tldr": {"steps": 200},
     "maml": {"steps": 20, "inner_steps": 2, "adapt_steps": 10},
@@ -31,7 +33,7 @@ def pendulum():
 @pytest.fixture(scope="module")
 def trained(pendulum):
     train, _ = pendulum
-    return {m: make_learner(m, 4, 1, 3, **TINY[m]).meta_train(train) for m in learner_names()}
+    return {m: make_learner(m, 4, 1, 3, **TINY[m]).meta_train(train) for m in GENERIC}
 
 
 @pytest.mark.parametrize("method", ["maml", "anil"])
@@ -52,7 +54,7 @@ def test_diverging_inner_steps_keep_the_best_finite_parameters(pendulum, method,
     assert pred.support_loss <= support_mse(learner.prior(), x, y) / learner.output_scale**2 * (1 + 1e-6)
 
 
-@pytest.mark.parametrize("method", learner_names())
+@pytest.mark.parametrize("method", GENERIC)
 def test_adaptation_is_finite_and_no_worse_than_the_prior_on_its_support(trained, pendulum, method):
     learner = trained[method]
     rng = np.random.default_rng(0)
@@ -69,7 +71,7 @@ def test_adaptation_is_finite_and_no_worse_than_the_prior_on_its_support(trained
             assert isinstance(pred.fell_back, bool) and np.isfinite(pred.support_loss)
 
 
-@pytest.mark.parametrize("method", learner_names())
+@pytest.mark.parametrize("method", GENERIC)
 def test_a_good_adaptation_does_not_fall_back(trained, pendulum, method):
     learner = trained[method]
     task = pendulum[1][0]

@@ -21,7 +21,8 @@ TINY = {
     "anil": {"steps": 3, "inner_steps": 1, "adapt_steps": 3},
     "coda": {"steps": 30, "adapt_steps": 3},
 }
-METHODS = learner_names()
+# tldr-rb reads a chain's (sin q, cos q, q', q''), not these toy inputs: tests/test_structured_tldr.py
+METHODS = tuple(m for m in learner_names() if m != "tldr-rb")
 
 
 def edit_config(saved, path, value):

@@ -12,7 +12,8 @@ from tldr_gym.meta.base import MetaLearner, Predictor, TaskData
 from tldr_gym.meta.data import grid_tasks, relative_mse
 from tldr_gym.meta.tldr import TLDR, LinearPredictor, infer_rank
 
-METHODS = learner_names()
+# tldr-rb reads a chain's (sin q, cos q, q', q''), not these toy inputs: tests/test_structured_tldr.py
+METHODS = tuple(m for m in learner_names() if m != "tldr-rb")
 TINY = {
     "tldr": {"steps": 300},
     "maml": {"steps": 20, "inner_steps": 2, "adapt_steps": 5},
@@ -33,7 +34,7 @@ def trained(dipole_tasks):
 
 
 def test_make_learner_rejects_unknown_method_and_fields():
-    with pytest.raises(ValueError, match="valid methods are tldr, maml, anil, coda"):
+    with pytest.raises(ValueError, match="valid methods are tldr, tldr-rb, maml, anil, coda"):
         make_learner("reptile", 2, 1, 2)
     with pytest.raises(ValueError, match="valid fields"):
         make_learner("tldr", 2, 1, 2, stpes=10)

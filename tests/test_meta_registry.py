@@ -28,7 +28,7 @@ from tldr_gym.meta.data import experiment_system, grid_tasks
 from tldr_gym.meta.maml import MAMLConfig
 from tldr_gym.meta.tldr import TLDRConfig
 
-BUILTIN = ("tldr", "maml", "anil", "coda")
+BUILTIN = ("tldr", "tldr-rb", "maml", "anil", "coda")
 
 
 @dataclass
@@ -114,7 +114,9 @@ def test_unregistered_learner_is_gone_and_its_checkpoint_refused(tmp_path):
     path = make_learner("shrunk-mean", 2, 1, None).meta_train(grid_tasks("dipole", n_points=49)).save(tmp_path / "t")
     unregister_learner(spec.name)
     assert learner_names() == BUILTIN
-    with pytest.raises(ValueError, match="unknown method 'shrunk-mean'; valid methods are tldr, maml, anil, coda"):
+    with pytest.raises(
+        ValueError, match="unknown method 'shrunk-mean'; valid methods are tldr, tldr-rb, maml, anil, coda"
+    ):
         load(path)
 
 
@@ -148,7 +150,7 @@ def test_register_learner_refuses_duplicates_and_bad_specs(toy):
 
 
 def test_unknown_names_list_the_valid_ones():
-    with pytest.raises(ValueError, match="unknown method 'reptile'; valid methods are tldr, maml, anil, coda"):
+    with pytest.raises(ValueError, match="unknown method 'reptile'; valid methods are tldr, tldr-rb, maml, anil, coda"):
         make_learner("reptile", 2, 1, 2)
     with pytest.raises(ValueError, match="valid targets are dipole, pendulum, acrobot, arm, tldr_gym/Pendulum-v0"):
         learner_preset("tldr", "cartpole")
@@ -284,7 +286,7 @@ def test_fewshot_plot_ticks_the_shot_counts_and_explains_its_marks():
     assert ax.xaxis.get_minor_ticks() == [] or not any(t.label1.get_text() for t in ax.xaxis.get_minor_ticks())
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
     assert legend == ["TLDR", "MAML", "CODA", "min-max over test tasks", "r = 2"]
-    colors = [method_color(m) for m in BUILTIN]
+    colors = [method_color(m) for m in ("tldr", "maml", "anil", "coda")]
     assert len(set(colors)) == 4 and [line.get_color() for line in ax.get_lines()[:3]] == [
         colors[0],
         colors[1],

@@ -3,7 +3,8 @@ never from an env (``tldr_gym.meta`` imports nothing from ``tldr_gym.envs``).
 
 - :func:`closed_loop_tasks`: the suite's data, nominal computed torque tracking each train-split
   episode's reference under a small multisine perturbation, plus off-manifold copies labelled
-  by MuJoCo's ``mj_inverse``;
+  by MuJoCo's ``mj_inverse``, and (opt-in) designed states sampled over the operating box
+  (:func:`designed_states`);
 - :func:`env_tasks`: open-loop multisine rollouts;
 - :func:`collect_training_data` / :func:`load_training_data`: one ``.npz`` per env and data spec.
 """
@@ -11,6 +12,7 @@ never from an env (``tldr_gym.meta`` imports nothing from ``tldr_gym.envs``).
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -155,6 +157,44 @@ class TrainingDataSpec:
     friction: tuple[float, float] | None = None
     """Coulomb friction coefficient range (N m) of the env the data come from (the friction
     scenario's models; None: no friction)"""
+    designed_states: int = 0
+    """closed-loop data: per task, this many more states ``(q, q', q'')`` drawn uniformly over the
+    operating box (``designed_angle``, ``designed_velocity``, ``designed_acceleration``) and
+    labelled by MuJoCo's ``mj_inverse`` on that task's own model (with the task's friction when
+    the env has it), as the paper's grids cover the whole input range; they are not subsampled.
+    0: none (and the three box fields are left out of the spec's dict)"""
+    designed_angle: float = math.pi
+    """designed states: joint angles uniform in [-designed_angle, designed_angle] (rad)"""
+    designed_velocity: float = 10.0
+    """designed states: joint velocities uniform in [-designed_velocity, designed_velocity] (rad/s)"""
+    designed_acceleration: float = 75.0
+    """designed states: joint accelerations uniform in [-designed_acceleration,
+    designed_acceleration] (rad/s^2)"""
+
+    def __post_init__(self) -> None:
+        check_designed(self.designed_states, self.designed_angle, self.designed_velocity, self.designed_acceleration)
+
+
+#: the designed states' box: every reference family's peak velocity and acceleration on every env
+#: and split, with a margin (measured with the oracle over 5 episodes per family: up to 9.1 rad/s
+#: and 72 rad/s^2, the arm's fast sinusoids; angles within 1.7 rad); angles cover the whole circle
+DESIGNED_BOX: dict[str, float] = {"designed_angle": math.pi, "designed_velocity": 10.0, "designed_acceleration": 75.0}
+_DESIGNED_FIELDS = ("designed_states", *DESIGNED_BOX)
+
+
+def check_designed(states: Any, angle: Any, velocity: Any, acceleration: Any) -> None:
+    """Refuse a designed-states count that is not an integer >= 0 or a box bound that is not a
+    finite number > 0 (the message names the value and the valid range)."""
+    if not (isinstance(states, (int, np.integer)) and not isinstance(states, bool) and states >= 0):
+        raise ValueError(f"designed_states = {states!r} is invalid; valid range is integers >= 0")
+    for name, v, unit in (
+        ("designed_angle", angle, "rad"),
+        ("designed_velocity", velocity, "rad/s"),
+        ("designed_acceleration", acceleration, "rad/s^2"),
+    ):
+        ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+        if not (ok and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} = {v!r} is invalid; valid range is finite numbers in (0, inf) ({unit})")
 
 
 #: Per-env departures from :class:`TrainingDataSpec`: the pendulum's three weights need fewer tasks.
@@ -164,16 +204,34 @@ QUICK_DATA: dict[str, Any] = {"n_tasks": 4, "steps_per_task": 60, "subsample": 1
 
 
 def data_spec(
-    env_id: str, quick: bool = False, seed: int = 0, friction: tuple[float, float] | None = None
+    env_id: str,
+    quick: bool = False,
+    seed: int = 0,
+    friction: tuple[float, float] | None = None,
+    designed_states: int = 0,
+    n_tasks: int | None = None,
 ) -> dict[str, Any]:
     """The data spec of ``env_id`` as a plain dict (what checkpoints and the data cache record);
-    ``friction``: collected on the env with that Coulomb friction range (the friction scenario)."""
+    ``friction``: collected on the env with that Coulomb friction range (the friction scenario);
+    ``designed_states``: that many designed states per task over :data:`DESIGNED_BOX` (at most 20
+    with ``quick``; 0: none, and the spec is the one without them, key for key); ``n_tasks``: that
+    many tasks instead of the env's (not with ``quick``)."""
     from dataclasses import asdict, replace
 
     from tldr_gym.envs import env_spec
 
     env_spec(env_id)
-    spec = replace(TrainingDataSpec(seed=seed), **(QUICK_DATA if quick else ENV_DATA.get(env_id, {})))
+    check_designed(designed_states, *DESIGNED_BOX.values())
+    designed: dict[str, Any] = {
+        "designed_states": min(designed_states, 20) if quick else designed_states,
+        **DESIGNED_BOX,
+    }
+    if n_tasks is not None and not quick:
+        if not (isinstance(n_tasks, (int, np.integer)) and not isinstance(n_tasks, bool) and n_tasks >= 1):
+            raise ValueError(f"n_tasks = {n_tasks!r} is invalid; valid range is integers >= 1")
+        designed["n_tasks"] = int(n_tasks)
+    env_data = QUICK_DATA if quick else ENV_DATA.get(env_id, {})
+    spec = replace(TrainingDataSpec(seed=seed), **{**env_data, **designed})
     out = {"env_id": env_id, **asdict(spec)}
     if not out["off_manifold"]:
         out.pop("off_manifold")
@@ -181,6 +239,9 @@ def data_spec(
         out.pop("friction")  # the spec (and so the checkpoints) of friction-free data stay as they were
     else:
         out["friction"] = [float(f) for f in friction]
+    if not designed_states:
+        for k in _DESIGNED_FIELDS:  # the specs without designed states stay as they were
+            out.pop(k)
     return out
 
 
@@ -192,7 +253,9 @@ def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
     if target.exists() and spec_file.exists() and json.loads(spec_file.read_text()) == json.loads(json.dumps(spec)):
         return {"env_id": spec["env_id"], "method": "data", "wall_time": 0.0}
     t0 = time.perf_counter()
+    n_designed = int(spec.get("designed_states", 0))
     if spec["source"] == "closed_loop":
+        box = {k: spec[k] for k in DESIGNED_BOX} if n_designed else {}
         tasks = closed_loop_tasks(
             spec["env_id"],
             spec["n_tasks"],
@@ -202,15 +265,24 @@ def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
             spec.get("off_manifold", 0.0),
             spec["bandwidth"],
             spec.get("friction"),
+            designed=n_designed,
+            **box,
         )
     else:
+        if n_designed:
+            raise ValueError(f"designed_states = {n_designed} needs source 'closed_loop', got {spec['source']!r}")
         tasks = env_tasks(
             spec["env_id"], spec["n_tasks"], spec["steps_per_task"], spec["seed"], split="train", rows=spec["rows"]
         )
     k = spec["subsample"]
-    arrays = {}
+    arrays: dict[str, Any] = {}
     for i, t in enumerate(tasks):
-        arrays[f"x{i}"], arrays[f"y{i}"], arrays[f"w{i}"] = t.x[::k], t.y[::k], t.true_weights
+        # the designed states (the last n_designed rows) are independent draws: all are kept
+        x, y = t.x[: len(t.x) - n_designed], t.y[: len(t.y) - n_designed]
+        dx, dy = t.x[len(t.x) - n_designed :], t.y[len(t.y) - n_designed :]
+        arrays[f"x{i}"] = np.concatenate([x[::k], dx]) if n_designed else x[::k]
+        arrays[f"y{i}"] = np.concatenate([y[::k], dy]) if n_designed else y[::k]
+        arrays[f"w{i}"] = t.true_weights
     target.parent.mkdir(parents=True, exist_ok=True)
     np.savez(target, **arrays)
     spec_file.write_text(json.dumps(spec, indent=1))
@@ -232,6 +304,11 @@ def closed_loop_tasks(
     off_manifold: float = 0.0,
     bandwidth: float = 10.0,
     friction: Any = None,
+    *,
+    designed: int = 0,
+    designed_angle: float = DESIGNED_BOX["designed_angle"],
+    designed_velocity: float = DESIGNED_BOX["designed_velocity"],
+    designed_acceleration: float = DESIGNED_BOX["designed_acceleration"],
 ) -> list:
     """Training tasks from the control regime: the nominal computed-torque controller tracks each
     train-split episode's seeded reference while a multisine torque of ``perturbation`` x the
@@ -242,7 +319,12 @@ def closed_loop_tasks(
     ``off_manifold > 0`` appends, per task, the same states at accelerations perturbed by
     ``off_manifold`` x the task's acceleration spread, labelled by :func:`off_manifold_labels`.
     ``friction``: the env's Coulomb friction range (the labels stay actuator torques: what the
-    actuators apply, friction included in what they overcome)."""
+    actuators apply, friction included in what they overcome).
+
+    ``designed > 0`` appends, per task, that many states drawn by :func:`designed_states` over the
+    box ``designed_angle`` / ``designed_velocity`` / ``designed_acceleration`` and labelled on the
+    task's model, from a stream of their own (seeded by ``seed``), so the closed-loop rows are
+    the same with or without them."""
     import gymnasium as gym
 
     import tldr_gym  # noqa: F401
@@ -255,7 +337,9 @@ def closed_loop_tasks(
     assert isinstance(base, TrackingEnv)  # a tldr-gym env
     nominal = ControllerPolicy(classical_controller("nominal", env, bandwidth=bandwidth))
     limits = np.asarray(base.torque_limits, dtype=np.float64)
+    check_designed(designed, designed_angle, designed_velocity, designed_acceleration)
     rng = np.random.default_rng(seed)
+    designed_rng = np.random.default_rng([seed, DESIGNED_STREAM])
     tasks = []
     for _ in range(n_tasks):
         episode_seed = int(rng.integers(2**31))
@@ -274,9 +358,45 @@ def closed_loop_tasks(
             xp, yp = off_manifold_labels(base, x, off_manifold, rng, coef)
             # two equal blocks: every k-th row keeps both kinds evenly for any k
             x, y = np.concatenate([x, xp]), np.concatenate([y, yp])
+        if designed > 0:
+            coef = base.friction_coef.copy() if friction is not None else None
+            box = (designed_angle, designed_velocity, designed_acceleration)
+            xd, yd = designed_states(base, designed, box, designed_rng, coef)
+            x, y = np.concatenate([x, xd]), np.concatenate([y, yd])
         tasks.append(TaskData(x, y, np.asarray(base.true_weights).copy(), ep.params))
     env.close()
     return tasks
+
+
+#: the designed states' random stream: ``default_rng([seed, DESIGNED_STREAM])``
+DESIGNED_STREAM = 12
+
+
+def designed_states(
+    env: Any, n: int, box: tuple[float, float, float], rng: np.random.Generator, friction: Any = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` model inputs ``x`` (n, 4 n_dof) at states ``(q, q', q'')`` drawn uniformly over
+    ``box`` = (angle, velocity, acceleration) half-widths (rad, rad/s, rad/s^2), every joint
+    independently, and their labels ``y`` (n, n_dof): MuJoCo's ``mj_inverse`` on the env's current
+    model (every joint, the passive ones too); with ``friction`` coefficients (n_dof,), the actuator
+    torques (the rigid-body force plus what overcomes friction), as :func:`off_manifold_labels`."""
+    import mujoco
+
+    from tldr_gym.envs.simulation import inverse_dynamics
+
+    check_designed(n, *box)
+    k = env.n_dof
+    angle, velocity, acceleration = box
+    q = rng.uniform(-angle, angle, size=(n, k))
+    qd = rng.uniform(-velocity, velocity, size=(n, k))
+    qdd = rng.uniform(-acceleration, acceleration, size=(n, k))
+    scratch = mujoco.MjData(env.model)
+    y = np.array([inverse_dynamics(env.model, scratch, a, b, c) for a, b, c in zip(q, qd, qdd)]).reshape(n, k)
+    if friction is not None:
+        from tldr_gym.envs.scenarios import friction_torque
+
+        y = y - friction_torque(qd, friction)
+    return np.concatenate([np.sin(q), np.cos(q), qd, qdd], axis=1), y
 
 
 def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any, friction: Any = None) -> tuple[Any, Any]:

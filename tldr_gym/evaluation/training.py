@@ -16,6 +16,11 @@ from typing import Any
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.evaluation.data import collect_training_data, data_spec, load_training_data
 
+#: Per-method departures from the env's data spec (:func:`~tldr_gym.evaluation.data.data_spec`'s
+#: arguments): the rigid-body-structured TLDR also learns from designed states over the whole
+#: operating box, which its exact extrapolation in ``q'`` and ``q''`` can use, on 40 tasks (its
+#: training time is linear in the rows; 40 tasks of 400 rows train in under 2 minutes on one core)
+METHOD_DATA: dict[str, dict[str, Any]] = {"tldr-rb": {"designed_states": 200, "n_tasks": 40}}
 #: ``--quick``: tiny budgets (a smoke test of the pipeline; its models are not results)
 QUICK_CONFIG: dict[str, Any] = {"hidden": (8, 8), "steps": 30, "lbfgs_steps": 0}
 QUICK_STEPS: dict[str, int] = {"maml": 5, "anil": 5}
@@ -50,7 +55,7 @@ def training_spec(
         "method": method,
         "rank": int(rank) if rank is not None else env.rank,
         "config": config,
-        "data": data_spec(env_id, quick=quick, seed=seed, friction=friction),
+        "data": data_spec(env_id, quick=quick, seed=seed, friction=friction, **METHOD_DATA.get(method, {})),
         "quick": bool(quick),
     }
 
@@ -65,16 +70,27 @@ def trained_spec(directory: str | Path) -> dict[str, Any] | None:
         return None
 
 
+def data_file(data_path: str | Path, data: dict[str, Any]) -> Path:
+    """Where the data of spec ``data`` live, given the env's shared data file ``data_path``: that
+    file, or for data with designed states a sibling ``<name>-designed<N>.npz``, so that methods
+    whose data differ never overwrite each other's cache."""
+    path = Path(data_path)
+    n = int(data.get("designed_states", 0))
+    return path.with_name(f"{path.stem}-designed{n}{path.suffix or '.npz'}") if n else path
+
+
 def train_for_env(
     spec: dict[str, Any], directory: str | Path, data_path: str | Path, progress: bool = False
 ) -> dict[str, Any]:
     """Collect (or reuse) the env's data, meta-train the learner of ``spec`` and save it in
-    ``directory`` with the env, rows and spec in its metadata. Returns timings."""
+    ``directory`` with the env, rows and spec in its metadata. Returns timings (and the data file
+    used: ``data_path``, or :func:`data_file`'s sibling when the spec has designed states)."""
     import torch
 
     from tldr_gym.meta import make_learner
 
     torch.set_num_threads(1)
+    data_path = data_file(data_path, spec["data"])
     t0 = time.perf_counter()
     collect_training_data(spec["data"], str(data_path))
     t_data = time.perf_counter() - t0
@@ -83,4 +99,10 @@ def train_for_env(
     learner.meta_train(tasks, progress=progress)
     learner.save(Path(directory), metadata={"env_id": spec["env_id"], "rows": spec["data"]["rows"], "training": spec})
     wall = time.perf_counter() - t0
-    return {"env_id": spec["env_id"], "method": spec["method"], "wall_time": wall, "data_time": t_data}
+    return {
+        "env_id": spec["env_id"],
+        "method": spec["method"],
+        "wall_time": wall,
+        "data_time": t_data,
+        "data_path": str(data_path),
+    }

@@ -9,6 +9,7 @@ from tldr_gym.meta.nets import check_activation, layer_sizes, torch_dtype
 
 INNER_MODES = ("adam", "least_squares")
 REFINE_MODES = ("joint", "projected")
+STRUCTURES = ("generic", "rigid_body")
 
 
 @dataclass
@@ -65,6 +66,18 @@ class TLDRConfig:
     ``V(x) = G_0(s) + sum_j a_j G_j(s)`` with ``s`` the other inputs and one network giving every
     ``G_j``: the structure of rigid-body inverse dynamics, ``tau = M(q) q'' + h(q, q')``, for any
     parameters. 0: the paper's generic ``V(x)``"""
+    velocity_inputs: int = 0
+    """k > 0: the k inputs right before the acceleration inputs are velocities ``v`` and ``V`` is a
+    quadratic polynomial in them, ``V(x) = G_0(s) + sum_j a_j G_j(s) + sum_j v_j D_j(s) +
+    sum_{j<=k} v_j v_k C_jk(s)`` with ``s`` the remaining inputs (one network gives every block):
+    rigid-body inverse dynamics, ``M(q) q'' + C(q, q') q' + g(q) + B q'``, is of this form. 0: no
+    velocity structure"""
+    structure: str = "generic"
+    """"generic": the inputs are whatever the data hold and ``acceleration_inputs`` /
+    ``velocity_inputs`` say which are structured; "rigid_body": the inputs are an n-joint chain's
+    ``(sin q, cos q, q', q'')`` (4n columns) and both counts are n (0 in the config means n), so the
+    network sees ``(sin q, cos q)`` only and ``V`` has the rigid-body form above; inputs of another
+    width (another joint count) are refused"""
     refine: str = "joint"
     """L-BFGS refinement: "joint" over theta and the w_t; "projected" (variable projection) over theta
     only, the w_t solved by least squares on the current features at every evaluation"""
@@ -101,3 +114,6 @@ class TLDRConfig:
         check_positive_int("lbfgs_steps", self.lbfgs_steps, minimum=0)
         check_positive_int("lbfgs_history", self.lbfgs_history)
         check_positive_int("acceleration_inputs", self.acceleration_inputs, minimum=0)
+        check_positive_int("velocity_inputs", self.velocity_inputs, minimum=0)
+        if self.structure not in STRUCTURES:
+            raise ValueError(f"unknown structure {self.structure!r}; valid structures are {', '.join(STRUCTURES)}")

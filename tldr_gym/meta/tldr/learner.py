@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -35,13 +36,24 @@ class TLDR(TaskLinearLearner):
     name = "tldr"
 
     def __init__(self, input_dim: int, n_outputs: int, config: TLDRConfig | None = None):
-        super().__init__(input_dim, n_outputs, config if config is not None else TLDRConfig())
+        config = config if config is not None else TLDRConfig()
+        if config.structure == "rigid_body":
+            config = rigid_body_config(config, input_dim)
+        super().__init__(input_dim, n_outputs, config)
         layer_sizes(self.input_dim, self.config.hidden, self.n_outputs)
         if self.config.acceleration_inputs >= self.input_dim:
             raise ValueError(
                 f"acceleration_inputs = {self.config.acceleration_inputs} is invalid for {self.input_dim} "
                 f"inputs; valid range is [0, {self.input_dim - 1}]"
             )
+        free = self.input_dim - 1 - self.config.acceleration_inputs
+        if self.config.velocity_inputs > free:
+            raise ValueError(
+                f"velocity_inputs = {self.config.velocity_inputs} is invalid for {self.input_dim} inputs with "
+                f"acceleration_inputs = {self.config.acceleration_inputs}; valid range is [0, {free}]"
+            )
+        self.joints: int | None = self.input_dim // 4 if self.config.structure == "rigid_body" else None
+        """the chain's joint count n of a rigid-body-structured model (inputs 4n wide); None otherwise"""
         self.net = FeatureNetwork(self.input_dim, self.n_outputs, self.config, self._dtype)
         self.net.set_normalisation(self.input_mean, self.input_std, self.output_scale)
         self.net.reset(self.net.rank)
@@ -65,6 +77,17 @@ class TLDR(TaskLinearLearner):
         return self.net.params
 
     # -- features --------------------------------------------------------------------------------
+    def check_joints(self, width: int, what: str = "inputs") -> None:
+        """Refuse inputs ``width`` columns wide when the model is rigid-body structured for another
+        joint count (an n-joint model reads ``(sin q, cos q, q', q'')``, 4n columns)."""
+        if self.joints is not None and width != self.input_dim:
+            other = f" ({width // 4} joint(s))" if width % 4 == 0 else ""
+            raise ValueError(
+                f"{self.name} model built for {self.joints} joint(s) (inputs (sin q, cos q, q', q'') of "
+                f"{self.input_dim} columns) got {what} of {width} columns{other}: use a model trained "
+                f"for that env"
+            )
+
     def _features_np(self, x: np.ndarray) -> np.ndarray:
         return self.net.numpy_columns(x)[..., : self.rank]
 
@@ -73,6 +96,8 @@ class TLDR(TaskLinearLearner):
 
     def features(self, x: np.ndarray) -> np.ndarray:
         """The learned features ``V(x)``, (N, m, r) for x (N, d) or (m, r) for one point; NumPy only."""
+        if np.ndim(x) >= 1:
+            self.check_joints(np.shape(x)[-1])
         xb, single = as_batch(x, self.input_dim)
         v = self._features_np(xb)
         return v[0] if single else v
@@ -92,7 +117,9 @@ class TLDR(TaskLinearLearner):
         """``V(x)`` and, with ``affine``, the bias ``v0(x)`` as its last column, (N, m, r (+ 1)) for
         x (N, d) or (m, r (+ 1)) for one point (d,): one forward pass of the network for both.
         ``x`` must be finite float64 of the right width; it is not re-checked (the control loop
-        checks its inputs once)."""
+        checks its inputs once), except for its width on a rigid-body-structured model."""
+        if self.joints is not None and x.shape[-1] != self.input_dim:
+            self.check_joints(x.shape[-1])
         return self.net.numpy_columns(x)
 
     def features_torch(self, x: torch.Tensor) -> torch.Tensor:
@@ -100,6 +127,15 @@ class TLDR(TaskLinearLearner):
         return self.net.torch_columns(x)[..., : self.rank]
 
     # -- meta-training ---------------------------------------------------------------------------
+    def meta_train(self, tasks: Sequence[TaskData], progress: bool = False, **options: Any) -> TLDR:
+        """See :meth:`MetaLearner.meta_train`; a rigid-body-structured model first checks the
+        tasks' joint count."""
+        for t, task in enumerate(tasks):
+            if np.ndim(task.x) == 2:
+                self.check_joints(np.shape(task.x)[1], f"task {t}'s inputs")
+        super().meta_train(tasks, progress, **options)
+        return self
+
     def _meta_train(
         self,
         tasks: list[TaskData],
@@ -168,6 +204,13 @@ class TLDR(TaskLinearLearner):
     def prior(self) -> LinearPredictor:
         """The Gaussian fitted to the training weights."""
         return self._predictor(*prior_moments(self.train_weights, self.rank, self.config.prior_scale))
+
+    def adapt(self, x: np.ndarray, y: np.ndarray, **options: Any) -> LinearPredictor:
+        """See :meth:`TaskLinearLearner.adapt`; a rigid-body-structured model first checks the
+        support set's joint count."""
+        if np.ndim(x) == 2:
+            self.check_joints(np.shape(x)[1], "a support set")
+        return super().adapt(x, y, **options)
 
     def _adapt(self, x: np.ndarray, y: np.ndarray) -> LinearPredictor:
         """Closed-form Bayesian linear regression on the support set ``(x, y)``.
@@ -240,6 +283,25 @@ class TLDR(TaskLinearLearner):
         self.singular_values = np.asarray(singular_values, dtype=np.float64)
 
 
+def rigid_body_config(config: TLDRConfig, input_dim: int) -> TLDRConfig:
+    """``config`` with ``structure="rigid_body"`` resolved for ``input_dim`` = 4n inputs
+    ``(sin q, cos q, q', q'')``: n velocity and n acceleration inputs (a count of 0 means n)."""
+    if not (isinstance(input_dim, (int, np.integer)) and input_dim >= 4 and input_dim % 4 == 0):
+        raise ValueError(
+            f"structure 'rigid_body' needs the inputs (sin q, cos q, q', q'') of n >= 1 joints, 4n columns; "
+            f"got input_dim = {input_dim!r}"
+        )
+    n = int(input_dim) // 4
+    for name in ("acceleration_inputs", "velocity_inputs"):
+        value = getattr(config, name)
+        if value not in (0, n):
+            raise ValueError(
+                f"structure 'rigid_body' with {n} joint(s) ({input_dim} inputs) needs {name} = {n} (or 0, "
+                f"which means {n}), got {value}"
+            )
+    return dataclasses.replace(config, acceleration_inputs=n, velocity_inputs=n)
+
+
 def infer_rank(weights: np.ndarray, tol: float = 1e-2) -> int:
     """The number of singular values of ``weights`` (T, r) above ``tol`` times the largest."""
     s = np.linalg.svd(np.asarray(weights, dtype=np.float64), compute_uv=False)
@@ -299,6 +361,53 @@ register_learner(
             },
             "tldr_gym/TwoLinkArm-v0": _CHAIN,
             "tldr_gym/Acrobot-v0": _CHAIN,
+        },
+    )
+)
+
+
+class TLDRRB(TLDR):
+    """TLDR with the structure of rigid-body inverse dynamics (registered as "tldr-rb").
+
+    The inputs are an n-joint chain's ``(sin q, cos q, q', q'')``; the network sees ``(sin q, cos q)``
+    only and ``V(x) = A(q) + sum_j q''_j B_j(q) + sum_j q'_j D_j(q) + sum_{j<=k} q'_j q'_k C_jk(q)``,
+    the form of ``M(q) q'' + C(q, q') q' + g(q) + B q'`` for any parameters (the structure Deep
+    Lagrangian Networks exploit), so the features extrapolate exactly in ``q'`` and ``q''``. A model
+    built for n joints refuses inputs of another width, naming both joint counts.
+    """
+
+    name = "tldr-rb"
+
+
+#: the rigid-body-structured TLDR on the control benchmark's envs, at the env's true rank r.
+#: Measured on the arm (40 tasks x 400 rows, one core): 2000 Adam + 300 projected L-BFGS steps on
+#: 2 x 32 in float32 train in 104 s to a relative MSE of 2.5e-5; 2 x 64 costs 2x per step
+_RB_CONFIG = {
+    "hidden": (32, 32),
+    "seed": 0,
+    "steps": 2000,
+    "lbfgs_steps": 300,
+    "refine": "projected",
+    "lbfgs_normalize": True,
+}
+
+
+def _rb_env(rank: int, **config: Any) -> dict[str, Any]:
+    return {"rank": rank, "config": {**_RB_CONFIG, **config}}
+
+
+register_learner(
+    LearnerSpec(
+        name="tldr-rb",
+        config_cls=TLDRConfig,
+        learner_cls=TLDRRB,
+        rank_field="rank",
+        config_defaults={"structure": "rigid_body"},
+        description="TLDR with rigid-body structure: V affine in q'', quadratic in q', networks on (sin q, cos q)",
+        presets={
+            "tldr_gym/Pendulum-v0": _rb_env(3),
+            "tldr_gym/TwoLinkArm-v0": _rb_env(7),
+            "tldr_gym/Acrobot-v0": _rb_env(7),
         },
     )
 )

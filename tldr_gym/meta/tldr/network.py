@@ -1,8 +1,11 @@
 """TLDR's feature network: ``V(x; theta)`` as the columns of one MLP's output.
 
-The network maps the (standardised) non-acceleration inputs ``s`` to ``blocks * m * c`` outputs,
-``c = r (+ 1 with the task-affine bias column)``. Without acceleration inputs those are the
-columns of ``V`` directly; with ``k`` acceleration inputs ``a``, ``V = G_0(s) + sum_j a_j G_j(s)``.
+The network maps the (standardised) unstructured inputs ``s`` to ``blocks * m * c`` outputs,
+``c = r (+ 1 with the task-affine bias column)``. Without structured inputs those are the
+columns of ``V`` directly; with ``k`` acceleration inputs ``a``, ``V = G_0(s) + sum_j a_j G_j(s)``;
+with ``l`` velocity inputs ``v`` (right before the accelerations) also ``+ sum_j v_j D_j(s) +
+sum_{j<=k} v_j v_k C_jk(s)``. Every block is an ``(m, c)`` slab of the output multiplied by one
+monomial of the structured inputs, ordered ``1, a_1..a_k, v_1..v_l, v_1 v_1, v_1 v_2, .., v_l v_l``.
 The same maths runs in torch (training) and NumPy (adaptation, control loops).
 """
 
@@ -33,6 +36,7 @@ class FeatureNetwork:
         self.output_scale = 1.0
         self._np: NumpyMLP | None = None
         self._np_accel: tuple[np.ndarray, np.ndarray] | None = None
+        self._np_order: tuple[np.ndarray, np.ndarray] | None = None
 
     def set_normalisation(self, input_mean: torch.Tensor, input_std: torch.Tensor, output_scale: float) -> None:
         self.input_mean, self.input_std, self.output_scale = input_mean, input_std, output_scale
@@ -48,12 +52,19 @@ class FeatureNetwork:
 
     @property
     def blocks(self) -> int:
-        """Output blocks of the network: ``G_0`` and one ``G_j`` per acceleration input."""
-        return 1 + self.config.acceleration_inputs
+        """Output blocks of the network: ``G_0``, one ``G_j`` per acceleration input, one ``D_j`` per
+        velocity input and one ``C_jk`` per pair ``j <= k`` of velocity inputs."""
+        k = self.config.velocity_inputs
+        return 1 + self.config.acceleration_inputs + k + k * (k + 1) // 2
+
+    @property
+    def structured_inputs(self) -> int:
+        """The trailing inputs the columns are polynomials in: velocities, then accelerations."""
+        return self.config.acceleration_inputs + self.config.velocity_inputs
 
     @property
     def net_inputs(self) -> int:
-        return self.input_dim - self.config.acceleration_inputs
+        return self.input_dim - self.structured_inputs
 
     def layer_sizes(self, rank: int) -> list[int]:
         return layer_sizes(self.net_inputs, self.config.hidden, self.blocks * self.n_outputs * self.n_columns(rank))
@@ -70,14 +81,34 @@ class FeatureNetwork:
         return gen
 
     # -- columns -----------------------------------------------------------------------------------
-    def combine(self, out, accelerations):
-        """``G_0 + sum_j a_j G_j`` from the network's output (..., blocks * w) and the standardised
-        accelerations (..., k): (..., w). Works on torch tensors and NumPy arrays alike;
-        :meth:`columns_t` is the same sum features-major."""
-        if self.config.acceleration_inputs == 0:
+    def monomials(self, structured, axis: int = -1):
+        """The monomials (all but the constant 1) that multiply blocks ``1..blocks-1``, from the
+        standardised structured inputs ``(v, a)`` along ``axis`` (-1 or 0): ``a``, then ``v``, then
+        the products ``v_j v_k`` (``j <= k``). Works on torch tensors and NumPy arrays alike."""
+        kv = self.config.velocity_inputs
+        if kv == 0:
+            return structured
+        ka = self.config.acceleration_inputs
+        order = list(range(kv, kv + ka)) + list(range(kv))
+        first = [j for j in range(kv) for _ in range(j, kv)]
+        second = [k for j in range(kv) for k in range(j, kv)]
+        if isinstance(structured, torch.Tensor):
+            if axis == 0:
+                return torch.cat([structured[order], structured[first] * structured[second]], dim=0)
+            return torch.cat([structured[..., order], structured[..., first] * structured[..., second]], dim=-1)
+        if axis == 0:
+            return np.concatenate([structured[order], structured[first] * structured[second]], axis=0)
+        return np.concatenate([structured[..., order], structured[..., first] * structured[..., second]], axis=-1)
+
+    def combine(self, out, structured):
+        """``G_0 + sum_b mono_b G_b`` from the network's output (..., blocks * w) and the
+        standardised structured inputs (..., k) (:meth:`monomials`): (..., w). Works on torch
+        tensors and NumPy arrays alike; :meth:`columns_t` is the same sum features-major."""
+        if self.structured_inputs == 0:
             return out
         out = out.reshape(*out.shape[:-1], self.blocks, -1)
-        return out[..., 0, :] + (accelerations[..., :, None] * out[..., 1:, :]).sum(-2)
+        mono = self.monomials(structured)
+        return out[..., 0, :] + (mono[..., :, None] * out[..., 1:, :]).sum(-2)
 
     def torch_columns(self, x: torch.Tensor) -> torch.Tensor:
         """The columns (..., m, c) of ``V`` (and the bias) at raw inputs ``x`` (..., d), in torch."""
@@ -89,28 +120,44 @@ class FeatureNetwork:
     def columns_t(self, Xt: torch.Tensor) -> torch.Tensor:
         """The network's feature columns over ``output_scale``, features-major: (m c, n) from
         standardised inputs (d, n)."""
-        d, k = self.net_inputs, self.config.acceleration_inputs
+        d, k = self.net_inputs, self.structured_inputs
         out = mlp_hidden_t(self.params, Xt[:d], self.config.activation)
         if k == 0:
             return out
         out = out.reshape(self.blocks, -1, out.shape[-1])
-        return out[0] + (Xt[d:, None, :] * out[1:]).sum(0)
+        return out[0] + (self.monomials(Xt[d:], axis=0)[:, None, :] * out[1:]).sum(0)
 
     def _numpy_net(self) -> NumpyMLP:
-        """The NumPy copy of the network on the non-acceleration inputs (cached; the
-        accelerations' standardisation is cached beside it in ``_np_accel``)."""
+        """The NumPy copy of the network on the unstructured inputs (cached; the structured
+        inputs' standardisation is cached beside it in ``_np_accel``)."""
         if self._np is None:
             d = self.net_inputs
             mean, std = self.input_mean.numpy().astype(np.float64), self.input_std.numpy().astype(np.float64)
             self._np = NumpyMLP(self.params, self.config.activation, mean[:d], std[:d])
             self._np_accel = (mean[d:], 1.0 / std[d:])
+            # the monomials 1, a, v, v_j v_k as products z'[first] z'[second] of z' = (1, v, a)
+            kv, ka = self.config.velocity_inputs, self.config.acceleration_inputs
+            pairs = [(0, 0)] + [(0, 1 + i) for i in range(kv, kv + ka)] + [(0, 1 + j) for j in range(kv)]
+            pairs += [(1 + j, 1 + k) for j in range(kv) for k in range(j, kv)]
+            self._np_order = (np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs]))
         return self._np
 
     def numpy_columns(self, x: np.ndarray) -> np.ndarray:
         """The columns (N, m, c) at raw inputs ``x`` (N, d), or (m, c) at one point (d,), in NumPy
         float64 (unchecked). One point costs about half as a (d,) vector as a (1, d) batch."""
         net = self._numpy_net()
-        if self.config.acceleration_inputs:
+        if self.config.velocity_inputs:
+            # the monomials (the constant first) times the blocks, as one matrix product
+            d = self.net_inputs
+            assert self._np_accel is not None and self._np_order is not None  # set beside _np
+            mean, inv_std = self._np_accel
+            first, second = self._np_order
+            z = (x[..., d:] - mean) * inv_std
+            z = np.concatenate((np.ones((*z.shape[:-1], 1)), z), axis=-1)
+            mono = z[..., first] * z[..., second]  # every monomial as a product of two factors of (1, z)
+            blocks = net(x[..., :d]).reshape(*x.shape[:-1], self.blocks, -1)
+            out = (mono[..., None, :] @ blocks)[..., 0, :] if x.ndim > 1 else mono @ blocks
+        elif self.structured_inputs:
             d = self.net_inputs
             assert self._np_accel is not None  # set beside _np
             mean, inv_std = self._np_accel
