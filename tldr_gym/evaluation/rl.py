@@ -106,6 +106,10 @@ class RLConfig:
     """parallel envs for PPO (DummyVecEnv); SAC uses one"""
     learning_starts: int = 1000
     """SAC: random steps before the first update"""
+    batch_size: int = 256
+    """minibatch size of the gradient steps"""
+    log_std_init: float = -1.0
+    """PPO: initial log standard deviation of the actions (in the [-1, 1] action units)"""
     eval_every: int | None = None
     """score the policy on the validation episodes every this many steps (None: never; the
     final policy is saved)"""
@@ -243,6 +247,7 @@ def _build_model(cfg: RLConfig, venv: Any) -> BaseAlgorithm:
             gamma=cfg.gamma,
             buffer_size=max(cfg.steps, 1),
             learning_starts=min(cfg.learning_starts, max(cfg.steps // 2, 1)),
+            batch_size=cfg.batch_size,
             policy_kwargs=policy_kwargs,
         )
     n_steps = max(16, min(512, cfg.steps // cfg.n_envs) // 16 * 16)  # n_steps * n_envs divisible by 64
@@ -254,8 +259,8 @@ def _build_model(cfg: RLConfig, venv: Any) -> BaseAlgorithm:
         verbose=0,
         gamma=cfg.gamma,
         n_steps=n_steps,
-        batch_size=64,
-        policy_kwargs=policy_kwargs,
+        batch_size=min(cfg.batch_size, n_steps * cfg.n_envs),
+        policy_kwargs={**policy_kwargs, "log_std_init": cfg.log_std_init},
     )
 
 
