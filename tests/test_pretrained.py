@@ -11,15 +11,19 @@ from tldr_gym.evaluation.training import trained_spec, training_spec
 from tldr_gym.meta import checkpoint_info, load
 
 ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
-METHODS = ("tldr", "maml", "anil", "coda")
+METHODS = ("tldr", "tldr-rb", "maml", "anil", "coda")
 SHIPPED = [(e, m) for e in ENVS for m in METHODS]
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")
 
 
 def test_every_env_and_learned_method_is_shipped():
-    assert sorted(pretrained.available()) == sorted(SHIPPED)
-    assert set(pretrained.index()) == {f"{e.split('/')[-1]}/{m}" for e, m in SHIPPED}
+    from tldr_gym.evaluation.rl import RL_METHODS  # the RL baselines: tests/test_rl_baselines.py
+
+    assert sorted((e, m) for e, m in pretrained.available() if m not in RL_METHODS) == sorted(SHIPPED)
+    assert {k for k in pretrained.index() if k.split("/")[1] not in RL_METHODS} == {
+        f"{e.split('/')[-1]}/{m}" for e, m in SHIPPED
+    }
 
 
 @pytest.mark.parametrize("env_id, method", SHIPPED)
@@ -40,7 +44,7 @@ def test_a_checkpoint_for_another_method_or_env_is_refused():
     with pytest.raises(ValueError, match="TwoLinkArm-v0.*Acrobot-v0"):
         make_policy("tldr", acrobot, checkpoint=pretrained.path("TwoLinkArm-v0", "tldr"))
     with pytest.raises(ValueError, match="shipped are"):
-        pretrained.path("TwoLinkArm-v0", "sac")
+        pretrained.path("TwoLinkArm-v0", "ppo-residual")
 
 
 def test_evaluate_takes_the_pretrained_models(tmp_path):
