@@ -24,7 +24,7 @@ from tldr_gym.evaluation.data import collect_training_data, data_spec
 from tldr_gym.evaluation.training import train_for_env, trained_spec, training_spec
 
 SUITE_ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
-SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "maml", "coda", "sac")
+SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "tldr-rb", "maml", "coda", "sac")
 #: SAC training steps per env (quick: QUICK_RL_STEPS)
 RL_STEPS = 4000
 QUICK_RL_STEPS = 64
