@@ -277,3 +277,26 @@ def test_the_cli_lists_tune_and_takes_its_defaults_from_the_config(capsys):
     args = build_parser().parse_args(["tune", "--env", ENV, "--method", "maml", "--trials", "3", "--out", "x"])
     for name in ("episodes", "seed", "startup_trials", "max_steps", "quick", "preset"):
         assert getattr(args, name) == field_default(TuneConfig, name), name
+
+
+def test_training_specs_take_the_shipped_tuned_config_only_where_it_beat_the_preset():
+    from tldr_gym.evaluation.training import training_spec
+    from tldr_gym.evaluation.tuned import tuned_config
+    from tldr_gym.meta.registry import learner_preset
+
+    better = tuned_config("tldr_gym/Pendulum-v0", "maml")
+    assert better is not None and better["better_than_preset"]
+    spec = training_spec("tldr_gym/Pendulum-v0", "maml")
+    assert spec["tuned"]["command"] == better["command"] and spec["tuned"]["score"] == better["score"]
+    assert spec["config"]["inner_lr"] == better["config"]["inner_lr"]
+    preset = training_spec("tldr_gym/Pendulum-v0", "maml", tuned=False)
+    rank, config = learner_preset("maml", "tldr_gym/Pendulum-v0")
+    assert "tuned" not in preset and preset["config"]["hidden"] == list(config["hidden"])
+    assert preset["config"] != spec["config"]
+    assert "tuned" not in training_spec("tldr_gym/Pendulum-v0", "maml", quick=True)
+
+    worse = tuned_config("tldr_gym/TwoLinkArm-v0", "anil")
+    assert worse is not None and not worse["better_than_preset"]
+    assert training_spec("tldr_gym/TwoLinkArm-v0", "anil") == training_spec(
+        "tldr_gym/TwoLinkArm-v0", "anil", tuned=False
+    )

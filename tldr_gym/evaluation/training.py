@@ -32,16 +32,29 @@ def training_spec(
     quick: bool = False,
     seed: int = DEFAULTS.seed,
     friction: tuple[float, float] | None = None,
+    tuned: bool = True,
 ) -> dict[str, Any]:
     """What ``method`` trains on for ``env_id``: its rank, config and data spec (plain JSON data);
-    ``friction``: data of the env with that Coulomb friction range (the friction scenario's models)."""
+    ``friction``: data of the env with that Coulomb friction range (the friction scenario's models).
+
+    ``tuned``: the rank and config ``tldr-gym tune`` chose for the pair
+    (:func:`tldr_gym.evaluation.tuned.tuned_config`) instead of the registry's preset, when one is
+    shipped and it scored better than the preset on the same validation episodes; the spec then
+    says so (``spec["tuned"]``: the search's trials, scores and command). Quick runs, and
+    ``tuned=False`` (the searches themselves), always take the preset."""
     import dataclasses
 
     from tldr_gym.envs import env_spec
+    from tldr_gym.evaluation.tuned import tuned_config
     from tldr_gym.meta.registry import config_class, learner_preset
 
     env = env_spec(env_id)
     rank, config = learner_preset(method, env_id)
+    chosen = tuned_config(env_id, method) if tuned and not quick else None
+    if chosen is not None and not chosen.get("better_than_preset", False):
+        chosen = None
+    if chosen is not None:
+        rank, config = chosen["rank"], chosen["config"]
     config = dict(config)
     if "seed" in {f.name for f in dataclasses.fields(config_class(method))}:
         config["seed"] = seed
@@ -50,7 +63,7 @@ def training_spec(
         small = {**QUICK_CONFIG, "steps": QUICK_STEPS.get(method, QUICK_CONFIG["steps"])}
         config.update({k: v for k, v in small.items() if k in fields})
     config = {k: list(v) if isinstance(v, tuple) else v for k, v in config.items()}
-    return {
+    spec = {
         "env_id": env_id,
         "method": method,
         "rank": int(rank) if rank is not None else env.rank,
@@ -58,6 +71,14 @@ def training_spec(
         "data": data_spec(env_id, quick=quick, seed=seed, friction=friction, **METHOD_DATA.get(method, {})),
         "quick": bool(quick),
     }
+    if chosen is not None:  # only then: a preset's spec (and its shipped checkpoint) stays as it was
+        spec["tuned"] = {
+            "trials": int(chosen["trials"]["finished"]),
+            "score": float(chosen["score"]),
+            "preset_score": float(chosen["preset"]["score"]),
+            "command": chosen["command"],
+        }
+    return spec
 
 
 def trained_spec(directory: str | Path) -> dict[str, Any] | None:

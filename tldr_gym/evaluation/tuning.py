@@ -180,7 +180,7 @@ def trial_setting(method: str, env_id: str, params: Mapping[str, Any], quick: bo
     from tldr_gym.evaluation.training import training_spec
     from tldr_gym.meta.registry import config_class, get_learner
 
-    spec = training_spec(env_id, method, quick=quick)
+    spec = training_spec(env_id, method, quick=quick, tuned=False)
     config = dict(spec["config"])
     fields = {f.name for f in dataclasses.fields(config_class(method))}
     for name, value in params.items():
@@ -428,7 +428,7 @@ def setup_of(cfg: TuneConfig, space: Mapping[str, Param]) -> dict[str, Any]:
         "env_id": cfg.env_id,
         "method": cfg.method,
         "space": space_to_json(space),
-        "data": training_spec(cfg.env_id, cfg.method, quick=cfg.quick)["data"],
+        "data": training_spec(cfg.env_id, cfg.method, quick=cfg.quick, tuned=False)["data"],
         "validation": {
             "split": "train",
             "seeds": validation_seeds(cfg.episodes),
@@ -570,7 +570,7 @@ def _preset_result(cfg: TuneConfig, setup: Mapping[str, Any], tasks: Sequence[An
     from tldr_gym.evaluation.training import training_spec
 
     path = Path(cfg.out) / "preset.json"
-    spec = training_spec(cfg.env_id, cfg.method, quick=cfg.quick)
+    spec = training_spec(cfg.env_id, cfg.method, quick=cfg.quick, tuned=False)
     key = json.loads(json.dumps({"setup": setup, "spec": spec}))
     if path.is_file():
         held = json.loads(path.read_text())
