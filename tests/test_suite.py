@@ -9,19 +9,23 @@ from tldr_gym.evaluation.suite import SuiteConfig, run_suite
 
 
 def test_the_suite_trains_what_train_env_trains():
-    """One recipe: the suite's training spec is the env's data spec plus the learner's env preset."""
+    """One recipe: the suite's training spec is the env's data spec plus the learner's env preset
+    (or the tuned config that beat it: tests/test_tuning.py)."""
     from tldr_gym.evaluation.data import data_spec
     from tldr_gym.evaluation.training import training_spec
+    from tldr_gym.evaluation.tuned import tuned_config
     from tldr_gym.meta.registry import learner_preset
 
-    arm = training_spec("tldr_gym/TwoLinkArm-v0", "tldr")
-    assert arm["rank"] == 14 and arm["config"]["hidden"] == [64, 64]
+    arm = training_spec("tldr_gym/TwoLinkArm-v0", "tldr")  # the tuned arm TLDR did not beat the preset
+    assert "tuned" not in arm and arm["rank"] == 14 and arm["config"]["hidden"] == [64, 64]
     assert training_spec("tldr_gym/TwoLinkArm-v0", "maml")["rank"] == 7  # no rank: the env's true rank
-    pendulum = training_spec("tldr_gym/Pendulum-v0", "tldr")
+    pendulum = training_spec("tldr_gym/Pendulum-v0", "tldr", tuned=False)
     assert pendulum["rank"] == 3 and pendulum["data"] == data_spec("tldr_gym/Pendulum-v0")
     assert pendulum["data"]["n_tasks"] == 40 and arm["data"]["n_tasks"] == 100
+    tuned = tuned_config("tldr_gym/Pendulum-v0", "tldr")
+    assert tuned is not None and training_spec("tldr_gym/Pendulum-v0", "tldr")["rank"] == tuned["rank"]
     rank, config = learner_preset("coda", "tldr_gym/Acrobot-v0")
-    assert training_spec("tldr_gym/Acrobot-v0", "coda")["config"] == {
+    assert training_spec("tldr_gym/Acrobot-v0", "coda", tuned=False)["config"] == {
         k: list(v) if isinstance(v, tuple) else v for k, v in config.items()
     }
     quick = training_spec("tldr_gym/Pendulum-v0", "tldr", quick=True)

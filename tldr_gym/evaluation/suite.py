@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -279,6 +280,23 @@ def suite_cases(cfg: SuiteConfig) -> list[Case]:
     return cases
 
 
+def config_sources(env_ids: Sequence[str], methods: Sequence[str], quick: bool) -> list[str]:
+    """Per env and learned method, which config trains it: the one ``tldr-gym tune`` chose (its
+    trials and validation scores against the preset's) or the registry's preset."""
+    lines = []
+    for env_id in env_ids:
+        for m in methods:
+            tuned = training_spec(env_id, m, quick).get("tuned")
+            if tuned is None:
+                lines.append(f"{env_name(env_id)}/{m}: preset")
+            else:
+                lines.append(
+                    f"{env_name(env_id)}/{m}: tuned ({tuned['trials']} trials; validation steady RMSE "
+                    f"{tuned['score']:.2e} against the preset's {tuned['preset_score']:.2e}: `{tuned['command']}`)"
+                )
+    return lines
+
+
 def friction_models(cfg: SuiteConfig) -> bool:
     """Whether the suite trains models on friction data (for its friction scenario)."""
     return "friction" in cfg.scenarios and SCENARIO_ENV in cfg.envs
@@ -429,6 +447,9 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
             for m in [m for m in cfg.methods if get_method(m).group == "rl" and (env_id, m) not in shipped_rl]:
                 if friction is None and not _sac_done(ck / m, env_id, cfg.rl_steps, s, m):
                     jobs.append(delayed(train_sac)(env_id, cfg.rl_steps, s, str(ck / m), m))
+    configs = config_sources(cfg.envs, learned, cfg.quick)
+    if configs:
+        print("benchmark: learner configs\n" + "\n".join(f"  {line}" for line in configs), flush=True)
     print(f"benchmark: {len(jobs)} training job(s) to run", flush=True)
     timings = []
     if jobs:
@@ -485,6 +506,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         + "\n\n".join(tables)
         + "\n\n## Targets\n\n"
         + "\n\n".join(checks)
+        + ("\n\n## Learner configs\n\n" + "\n".join(f"- {line}" for line in configs) if configs else "")
         + f"\n\nThis run: training {t_train:.0f} s, total {wall:.0f} s (what it reused from earlier runs, checkpoints "
         "and episodes, is not counted).\n"
     )
