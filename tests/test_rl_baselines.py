@@ -49,14 +49,22 @@ def test_history_holds_exactly_the_last_h_transitions(env_id):
     o, _ = raw.reset(seed=7)
     raws, torques = [o], []
     rng = np.random.default_rng(0)
-    assert env.observation_space.shape == (len(o) + h * entry,) and env.observation_space.contains(obs)
-    np.testing.assert_array_equal(obs, np.concatenate([o, np.zeros(h * entry)]).astype(np.float32))
+    k = len(base.tracked_joints)
+    assert env.observation_space.shape == (len(o) + 2 * k + h * entry,) and env.observation_space.contains(obs)
+
+    def errors(o):
+        q = np.arctan2(o[n : 2 * n], o[:n])[list(base.tracked_joints)]
+        qd = o[2 * n : 3 * n][list(base.tracked_joints)]
+        e = (o[3 * n : 3 * n + k] - q + np.pi) % (2 * np.pi) - np.pi
+        return [e / interface.error_scale, (o[3 * n + k : 3 * n + 2 * k] - qd) / (10 * interface.error_scale)]
+
+    np.testing.assert_array_equal(obs, np.concatenate([o, *errors(o), np.zeros(h * entry)]).astype(np.float32))
     for t in range(1, 7):
         obs, _, _, _, info = env.step(rng.uniform(-1.2, 1.2, len(limits)).astype(np.float32))
         torques.append(info["torque"])
         o, *_ = raw.step(info["torque"])
         raws.append(o)
-        expected = [o]
+        expected = [o, *errors(o)]
         for j in range(1, h + 1):  # j steps back, newest first; zeros (flag 0) before the episode began
             i = t - j
             expected.append(

@@ -129,9 +129,7 @@ class RLConfig:
 
     def interface(self) -> RLInterface:
         base = RLInterface.default(self.residual, self.history)
-        if self.action_fraction is None:
-            return base
-        return RLInterface(self.history, self.residual, self.action_fraction, base.acc_scale)
+        return base if self.action_fraction is None else base.replace(action_fraction=self.action_fraction)
 
     def scale(self) -> float:
         return self.reward_scale if self.reward_scale is not None else (100.0 if self.residual else 10.0)
@@ -550,7 +548,7 @@ def import_sb3_zip(
 
     algo, residual = split_method(method)
     base = RLInterface.default(residual, history)
-    interface = base if action_fraction is None else RLInterface(history, residual, action_fraction, base.acc_scale)
+    interface = base if action_fraction is None else base.replace(action_fraction=action_fraction)
     algos: dict[str, type[BaseAlgorithm]] = {"sac": sb3.SAC, "ppo": sb3.PPO}
     model = algos[algo].load(str(zip_path), device="cpu")
     env = gym.make(env_id)

@@ -1,8 +1,11 @@
 """What the RL baselines see and how their actions become torques, at training and evaluation.
 
 Observation (:class:`RLInterface`, ``history = H``): the env's own observation ``(cos q, sin q,
-q', q_ref, q'_ref, q''_ref)`` followed by the last ``H`` transitions, newest first. Transition
-``j`` (``j = 1..H`` steps back) is the inverse-dynamics sample an adaptive controller learns from:
+q', q_ref, q'_ref, q''_ref)``, the tracked joints' errors ``wrap(q_ref - q) / error_scale`` and
+``(q'_ref - q') / (10 error_scale)`` (the reference restated as the error a feedback law acts on:
+a network finds a wrapped angle difference hard to compute from cosines and sines), then the
+last ``H`` transitions, newest first. Transition ``j`` (``j = 1..H`` steps back) is the
+inverse-dynamics sample an adaptive controller learns from:
 
     ``(cos q_{t-j}, sin q_{t-j}, q'_{t-j}, (q'_{t-j+1} - q'_{t-j}) / (dt * acc_scale), tau_{t-j} / limit, 1)``
 
@@ -33,6 +36,7 @@ for a batch) all run it, so an action at evaluation is computed exactly as in tr
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
@@ -52,6 +56,8 @@ RESIDUAL_FRACTION = 0.05
 HISTORY_FRACTION = 0.5
 #: finite-difference accelerations enter the history divided by this (rad/s^2)
 ACC_SCALE = 10.0
+#: tracking errors enter the observation divided by this (rad)
+ERROR_SCALE = 0.01
 
 
 @dataclass(frozen=True)
@@ -66,13 +72,15 @@ class RLInterface:
     """the action's range as a fraction of the torque limit (residual: the correction's bound)"""
     acc_scale: float = ACC_SCALE
     """finite-difference accelerations enter the history divided by this (rad/s^2)"""
+    error_scale: float = ERROR_SCALE
+    """tracking errors enter the observation divided by this (rad; velocity errors by 10 x it, rad/s)"""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.history, int) and not isinstance(self.history, bool) and self.history >= 0):
             raise ValueError(f"history = {self.history!r} is invalid; valid range is integers >= 0")
         if not isinstance(self.residual, bool):
             raise ValueError(f"residual = {self.residual!r} is invalid; valid values are True and False")
-        for name in ("action_fraction", "acc_scale"):
+        for name in ("action_fraction", "acc_scale", "error_scale"):
             value = getattr(self, name)
             if not (
                 isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
@@ -84,6 +92,9 @@ class RLInterface:
     @classmethod
     def default(cls, residual: bool, history: int = HISTORY) -> RLInterface:
         return cls(history, residual, RESIDUAL_FRACTION if residual else HISTORY_FRACTION)
+
+    def replace(self, **changes: Any) -> RLInterface:
+        return dataclasses.replace(self, **changes)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -99,14 +110,14 @@ class RLInterface:
         """Numbers per transition of history: state, acceleration, torque, flag."""
         return 4 * n_dof + n_actions + 1
 
-    def obs_dim(self, env_obs_dim: int, n_dof: int, n_actions: int) -> int:
-        return env_obs_dim + self.history * self.entry_dim(n_dof, n_actions)
+    def obs_dim(self, env_obs_dim: int, n_dof: int, n_actions: int, n_tracked: int) -> int:
+        return env_obs_dim + 2 * n_tracked + self.history * self.entry_dim(n_dof, n_actions)
 
     def spaces(self, env: Any) -> tuple[gym.spaces.Box, gym.spaces.Box]:
         """The policy's observation and action spaces for ``env`` (a tldr-gym env, or its vector env)."""
         base = _single(env)
         m = len(base.torque_limits)
-        d = self.obs_dim(int(base.observation_space.shape[0]), base.n_dof, m)
+        d = self.obs_dim(int(base.observation_space.shape[0]), base.n_dof, m, len(base.tracked_joints))
         obs = gym.spaces.Box(-np.inf, np.inf, (d,), dtype=np.float32)
         return obs, gym.spaces.Box(-1.0, 1.0, (m,), dtype=np.float32)
 
@@ -136,6 +147,7 @@ class RLInterfaceState:
         self.limits = np.asarray(base.torque_limits, dtype=np.float64)
         self.dt = float(base.dt)
         self.env_obs_dim = int(base.observation_space.shape[0])
+        self.tracked = list(base.tracked_joints)
         self.scale = interface.action_fraction * self.limits
         self.nominal = (
             BatchedTrackingController.from_controller(classical_controller("nominal", base), self.n)
@@ -180,7 +192,13 @@ class RLInterfaceState:
         """The policy's observations (n, obs_dim): ``obs`` and the history, newest first, in
         float32 (what the policy's network computes in)."""
         obs = self._check(obs)
-        return np.concatenate([obs, self.buffer.reshape(self.n, -1)], axis=1).astype(np.float32)
+        n, k = self.n_dof, len(self.tracked)
+        q = np.arctan2(obs[:, n : 2 * n], obs[:, :n])[:, self.tracked]
+        ref = obs[:, 3 * n :]
+        scale = self.interface.error_scale
+        error = ((ref[:, :k] - q + np.pi) % (2 * np.pi) - np.pi) / scale
+        rate = (ref[:, k : 2 * k] - obs[:, 2 * n : 3 * n][:, self.tracked]) / (10 * scale)
+        return np.concatenate([obs, error, rate, self.buffer.reshape(self.n, -1)], axis=1).astype(np.float32)
 
     def torque(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """The torques (n, m) for the policy's actions (n, m) at observations ``obs``."""
