@@ -44,7 +44,7 @@ def test_a_checkpoint_for_another_method_or_env_is_refused():
     with pytest.raises(ValueError, match="TwoLinkArm-v0.*Acrobot-v0"):
         make_policy("tldr", acrobot, checkpoint=pretrained.path("TwoLinkArm-v0", "tldr"))
     with pytest.raises(ValueError, match="shipped are"):
-        pretrained.path("TwoLinkArm-v0", "ppo-residual")
+        pretrained.path("TwoLinkArm-v0", "regressor")
 
 
 def test_evaluate_takes_the_pretrained_models(tmp_path):

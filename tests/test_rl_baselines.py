@@ -11,11 +11,14 @@ import numpy as np
 import pytest
 
 import tldr_gym  # noqa: F401
+from tldr_gym import pretrained
 from tldr_gym.cli import main
 from tldr_gym.controllers.baselines import classical_controller
 from tldr_gym.evaluation.methods import make_policy
 from tldr_gym.evaluation.rl import (
+    RL_METHODS,
     RLConfig,
+    check_rl_checkpoint,
     import_sb3_zip,
     load_policy,
     make_env,
@@ -314,4 +317,41 @@ def test_the_suite_trains_the_rl_baselines_with_retrain_rl(tmp_path):
     assert {r["method"] for r in summary["rows"]} == {"nominal", "sac-residual"}
     assert [t["method"] for t in summary["training"]] == ["sac-residual"]
     run_suite(SuiteConfig(out=str(tmp_path), retrain_rl=True, rl_steps=64, **SUITE))  # reused, not retrained
+    assert json.loads((tmp_path / "summary.json").read_text())["training"] == []
+
+
+SHIPPED_RL = [(e, m) for e, m in pretrained.available() if m in RL_METHODS]
+
+
+def test_the_rl_baselines_are_shipped():
+    for env_id in (PENDULUM, ARM):
+        assert {(env_id, "ppo"), (env_id, "ppo-residual")} <= set(SHIPPED_RL)
+
+
+@pytest.mark.parametrize("env_id, method", SHIPPED_RL)
+def test_a_shipped_policy_loads_and_matches_its_config(env_id, method):
+    path = pretrained.path(env_id, method)
+    header = check_rl_checkpoint(path, method, env_id)
+    training = header["training"]
+    fields = set(RLConfig.__dataclass_fields__)
+    cfg = RLConfig(**{k: tuple(v) if k == "net_arch" else v for k, v in training.items() if k in fields})
+    assert cfg.method == method and cfg.interface() == RLInterface.from_json(header["interface"])
+    assert header["policy_kwargs"]["net_arch"] == list(cfg.net_arch)
+    assert training["steps_trained"] <= cfg.steps and training["validation_seeds"]
+    assert training["selected_step"] <= training["steps_trained"]
+    assert (path / "policy.safetensors").stat().st_size < 2_000_000
+    env = gym.make(env_id)
+    policy = pretrained.load(env_id, method)
+    assert isinstance(policy, HistoryRLPolicy)
+    ep = rollout(env, policy, seed=100_000, max_steps=100)
+    assert ep.steps == 100 and not ep.diverged
+    assert pretrained.index()[f"{env_id.split('/')[-1]}/{method}"]["median_steady_rmse"] > 0
+
+
+def test_the_suite_uses_the_shipped_policies_without_retrain_rl(tmp_path):
+    from tldr_gym.evaluation.suite import SuiteConfig, run_suite
+
+    run_suite(SuiteConfig(out=str(tmp_path), **{**SUITE, "methods": ("nominal", "ppo-residual")}))
+    copied = tmp_path / "checkpoints" / "Pendulum-v0" / "ppo-residual" / "policy.safetensors"
+    assert copied.read_bytes() == (pretrained.path(PENDULUM, "ppo-residual") / "policy.safetensors").read_bytes()
     assert json.loads((tmp_path / "summary.json").read_text())["training"] == []

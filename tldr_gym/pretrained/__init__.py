@@ -9,6 +9,11 @@ Each one is exactly what ``tldr-gym train --env ID --method M`` trains today (it
 is in the checkpoint's metadata; ``tests/test_pretrained.py`` checks it against the current
 code). ``scripts/make_pretrained.py`` retrains them all; ``index.json`` holds the tracking error
 each reached when it was made (``tldr-gym evaluate``, K = r, the first episodes of the test split).
+
+The RL baselines (``ppo``, ``ppo-residual``: :mod:`tldr_gym.evaluation.rl`) are shipped beside
+them, each a ``policy.safetensors`` and the ``config.json`` that made it
+(``scripts/train_rl_baselines.py`` trains them; ``tests/test_rl_baselines.py`` checks them);
+``load`` gives their benchmark policy.
 """
 
 from __future__ import annotations
@@ -41,9 +46,17 @@ def path(env: str, method: str) -> Path:
 
 
 def load(env: str, method: str) -> Any:
-    """The pretrained learner, validated against its method and env."""
+    """The pretrained learner, validated against its method and env (an RL baseline: its
+    benchmark policy, :class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy`)."""
+    from tldr_gym.evaluation.rl import RL_METHODS
     from tldr_gym.meta import load as load_checkpoint
 
+    if method in RL_METHODS:
+        import gymnasium as gym
+
+        from tldr_gym.evaluation.methods import make_policy
+
+        return make_policy(method, gym.make(_env_id(env)), checkpoint=path(env, method))
     return load_checkpoint(path(env, method), method=method, env_id=_env_id(env))
 
 
