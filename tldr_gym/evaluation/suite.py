@@ -257,11 +257,11 @@ class Case:
 
 SCENARIO_ENV = "tldr_gym/TwoLinkArm-v0"
 #: methods left out of a scenario: PD and SAC under the payload (they have no model to adapt), the
-#: SAC baselines under friction and the disturbance (their policies trained without them)
+#: RL baselines under friction and the disturbance (their policies trained without them)
 SCENARIO_EXCLUDES = {
     "payload": ("pd", "sac"),
-    "friction": ("sac", "sac-residual"),
-    "disturbance": ("sac", "sac-residual"),
+    "friction": ("sac", "sac-residual", "ppo", "ppo-residual"),
+    "disturbance": ("sac", "sac-residual", "ppo", "ppo-residual"),
 }
 
 
