@@ -13,9 +13,11 @@ method             needs          policy
 ``anil``           checkpoint     as MAML, head-only steps
 ``coda``           checkpoint     mean context, context gradient steps after K shots
 ``sac``/``ppo``    checkpoint     a stable-baselines3 policy trained by ``tldr-gym train-rl``: it sees the
-                                  reference and its last 8 transitions (states, accelerations, torques)
+                                  reference, the tracking errors and its last 8 transitions (states,
+                                  accelerations, torques); shipped for ``ppo``
 ``sac-residual``   checkpoint     the same observation; the nominal computed torque plus a correction
-``ppo-residual``                  bounded by 5 % of the torque limit (:mod:`tldr_gym.evaluation.rl_obs`)
+``ppo-residual``                  bounded by 5 % of the torque limit (:mod:`tldr_gym.evaluation.rl_obs`);
+                                  shipped for ``ppo-residual``
 ``random``         nothing        uniform random torques (a floor, not in the suite)
 ================== ============== =====================================================================
 

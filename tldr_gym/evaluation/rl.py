@@ -3,8 +3,8 @@
 Two policies per algorithm (:mod:`tldr_gym.evaluation.rl_obs` says what they see and do):
 
 - ``sac`` / ``ppo``: the history policy. Its observation is the env's (the state and the
-  reference) plus the last ``H`` transitions (states, finite-difference accelerations, torques),
-  what an adaptive controller gets; its action is the torque.
+  reference), the tracking errors, and the last ``H`` transitions (states, finite-difference
+  accelerations, torques), what an adaptive controller gets; its action is the torque.
 - ``sac-residual`` / ``ppo-residual``: the same observation; its action is a bounded correction
   (5 % of the torque limit) added to the nominal computed torque.
 
