@@ -31,10 +31,11 @@ STEPS = 300  # the first adaptation (K = r) and two readaptations (every 100 tra
 #: The pendulum's support products are small enough for torch's batched matrix product to take
 #: another kernel than the per-episode one, so the float32 adapted parameters differ by an ulp
 #: (measured worst 8.2e-8 rad, 4.3e-7 N m, torque error 1.3e-6 relative); SB3 predicts a batch
-#: with another float32 kernel than one row, and the SAC baseline feeds that round-off back through
-#: the transitions of its observation (measured worst 8.1e-6 rad, 6.2e-4 N m over 300 steps).
+#: with another float32 kernel than one row: the RL baselines' batch predicts one row at a time
+#: (their closed loop amplified a batched product's round-off to 5.7e-3 rad), bit for bit but for
+#: the residual's batched nominal torque (measured worst 4.4e-16 rad, 3.2e-14 N m).
 TOL = {ARM: (1e-9, 1e-9, 1e-6), ACROBOT: (1e-9, 1e-9, 1e-6), PENDULUM: (1e-6, 5e-6, 1e-5)}
-SB3_TOL = (2e-5, 2e-3, 1e-4)
+SB3_TOL = (1e-12, 1e-12, 1e-9)
 
 
 def assert_equivalent(batch, singles, tol):
@@ -222,9 +223,10 @@ def sac_checkpoints(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("env_id", [ARM, ACROBOT])
-def test_sac_batch_equals_episodes_one_at_a_time(env_id, sac_checkpoints):
-    policy, batch, singles = run_both(env_id, "sac", sac_checkpoints[env_id])
+@pytest.mark.parametrize("method", ["ppo", "ppo-residual"])
+@pytest.mark.parametrize("env_id", [ARM, ACROBOT, PENDULUM])
+def test_rl_batch_equals_episodes_one_at_a_time(env_id, method):
+    policy, batch, singles = run_both(env_id, method, pretrained.path(env_id, method))
     assert isinstance(policy, BatchedHistoryRLPolicy)
     assert_equivalent(batch, singles, SB3_TOL)
 

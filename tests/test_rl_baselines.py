@@ -206,8 +206,9 @@ def test_the_batch_acts_as_its_episodes_one_at_a_time(tiny):
     env = gym.make(PENDULUM)
     for ep, s in zip(batch, [5, 6, 7]):
         alone = rollout(env, make_policy("sac-residual", env, checkpoint=ck), seed=s, max_steps=200)
-        np.testing.assert_allclose(ep["tracking_error"], alone["tracking_error"], rtol=0, atol=1e-6)
-        np.testing.assert_allclose(ep["applied_torque"], alone["applied_torque"], rtol=0, atol=1e-4)
+        # the nominal torque's batched round-off alone (the network sees one row at a time)
+        np.testing.assert_allclose(ep["tracking_error"], alone["tracking_error"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ep["applied_torque"], alone["applied_torque"], rtol=0, atol=1e-12)
 
 
 class _WritesMarker:

@@ -14,7 +14,7 @@ ANIL, CoDA, SAC and PPO run per episode:
   the whole batch in one ``predict`` call, non-finite actions counted per episode.
 - :class:`BatchedHistoryRLPolicy`: :class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` (the
   SAC/PPO baselines with their history observation, residual or not) for ``n`` episodes: the
-  histories and nominal torques batched, one ``predict`` call per step.
+  histories and nominal torques batched, the network one episode's row at a time.
 - :func:`batched_learned_policy`: the batched form of a per-episode policy of these methods
   (what :func:`~tldr_gym.evaluation.batched.batched_policy` asks for).
 
@@ -228,8 +228,9 @@ def batched_learned_policy(policy: Any, n: int) -> BatchedPolicy | None:
 class BatchedHistoryRLPolicy:
     """:class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` for ``n`` episodes: the histories
     and the nominal torques of the batch as one
-    :class:`~tldr_gym.evaluation.rl_obs.RLInterfaceState`, one
-    ``model.predict(features, deterministic=True)`` per step."""
+    :class:`~tldr_gym.evaluation.rl_obs.RLInterfaceState`; the network's
+    ``model.predict(features, deterministic=True)`` one episode's row at a time, so that each
+    episode acts bit for bit as it does alone."""
 
     def __init__(self, model: Any, interface: Any, env: Any, n: int):
         from tldr_gym.evaluation.rl_obs import RLInterfaceState
@@ -255,7 +256,11 @@ class BatchedHistoryRLPolicy:
             self.state.start(obs)
         else:
             self.state.advance(obs, self._last)
-        action, _ = self.model.predict(self.state.features(obs), deterministic=True)
+        features = self.state.features(obs)
+        # one row per call, as each episode alone: a batched float32 product rounds differently, and
+        # the policy's closed loop (its own torques are in its observation) amplified that to 5.7e-3
+        # rad on the acrobot over 300 steps
+        action = np.concatenate([self.model.predict(features[i : i + 1], deterministic=True)[0] for i in range(self.n)])
         self._last = self.state.torque(action, obs)
         return self._last.copy()
 
