@@ -9,7 +9,21 @@ from matplotlib.colors import to_rgb
 from tldr_gym.evaluation import report
 
 # the benchmark's methods (the classical laws, the meta-learners, the RL baselines)
-KNOWN = ("oracle", "nominal", "pd", "regressor", "tldr", "maml", "anil", "coda", "sac", "ppo")
+KNOWN = (
+    "oracle",
+    "nominal",
+    "pd",
+    "regressor",
+    "tldr",
+    "maml",
+    "anil",
+    "coda",
+    "tldr-rb",
+    "sac",
+    "sac-residual",
+    "ppo",
+    "ppo-residual",
+)
 
 
 def results(methods, episodes=6, steps=50, seed=0):

@@ -33,8 +33,11 @@ METHOD_COLOURS: dict[str, str] = {
     "maml": "#2ca02c",  # green
     "anil": "#7b2fbf",  # purple
     "coda": "#ff7f0e",  # orange
+    "tldr-rb": "#bcbd22",  # olive
     "sac": "#17becf",  # cyan
+    "sac-residual": "#393b79",  # navy
     "ppo": "#e377c2",  # pink
+    "ppo-residual": "#f7b6d2",  # light pink
 }
 SALIENT_METHOD = "tldr"
 _LINE_WIDTH, _SALIENT_LINE_WIDTH = 1.1, 2.2

@@ -25,7 +25,7 @@ from tldr_gym.evaluation.data import collect_training_data, data_spec
 from tldr_gym.evaluation.training import train_for_env, trained_spec, training_spec
 
 SUITE_ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
-SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "tldr-rb", "maml", "coda", "sac")
+SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "tldr-rb", "maml", "coda", "ppo", "ppo-residual")
 #: SAC training steps per env (quick: QUICK_RL_STEPS)
 RL_STEPS = 4000
 QUICK_RL_STEPS = 64
@@ -204,7 +204,7 @@ def check_targets(summary: list[dict[str, Any]], shots: int) -> list[str]:
             5 * t["median_rmse"] <= s["nominal"]["median_rmse"],
             f"tldr median rmse {t['median_rmse']:.2e} at least 5x below nominal {s['nominal']['median_rmse']:.2e}",
         )
-    for m in ("maml", "coda", "pd", "sac"):
+    for m in ("maml", "coda", "pd", "sac", "ppo", "ppo-residual"):
         if m in s:
             line(
                 t["median_rmse"] < s[m]["median_rmse"],
