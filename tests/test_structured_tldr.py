@@ -225,5 +225,80 @@ def test_generic_velocity_structure_without_rigid_body():
 def test_tldr_rb_is_registered_with_presets_for_every_env():
     spec = get_learner("tldr-rb")
     assert spec.learner_cls.name == "tldr-rb" and spec.config_defaults == {"structure": "rigid_body"}
-    for env_id, rank in (("tldr_gym/Pendulum-v0", 3), ("tldr_gym/TwoLinkArm-v0", 7), ("tldr_gym/Acrobot-v0", 7)):
+    for env_id, rank in (("tldr_gym/Pendulum-v0", 6), ("tldr_gym/TwoLinkArm-v0", 14), ("tldr_gym/Acrobot-v0", 14)):
         assert learner_preset("tldr-rb", env_id)[0] == rank
+
+
+def arm_like_tasks(rng, n_tasks=6, n_points=60):
+    """Two-joint tasks whose torques are exactly rigid-body shaped: a rank-3 mix of
+    cos q2 (2 a1 + a2) - sin q2 v2^2, sin q1 and a2 + v1 v2 cos q1."""
+    out = []
+    for _ in range(n_tasks):
+        x = inputs(rng, n_points, 2)
+        s, c, v, a = x[:, :2], x[:, 2:4], x[:, 4:6], x[:, 6:]
+        cols = np.stack(
+            [
+                np.stack([c[:, 1] * (2 * a[:, 0] + a[:, 1]) - s[:, 1] * v[:, 1] ** 2, c[:, 1] * a[:, 0]], -1),
+                np.stack([s[:, 0], 0 * s[:, 0]], -1),
+                np.stack([a[:, 1] + v[:, 0] * v[:, 1] * c[:, 0], a[:, 1]], -1),
+            ],
+            -1,
+        )
+        out.append(TaskData(x, cols @ rng.uniform(0.5, 2.0, size=3)))
+    return out
+
+
+def test_the_closed_form_head_fits_the_last_layer_far_better_than_adam_alone():
+    rng = np.random.default_rng(11)
+    data = arm_like_tasks(rng, 6, 300)
+    cfg = {"hidden": (16, 16), "steps": 200, "dtype": "float64"}
+    plain = make_learner("tldr-rb", 8, 2, 3, **cfg).meta_train(data)
+    closed = make_learner("tldr-rb", 8, 2, 3, closed_form_head=True, **cfg).meta_train(data)
+    # the same hidden layers (the head is fitted after the last optimiser step), a far better fit
+    for name, p in plain.params.items():
+        if not name.startswith(f"layer{plain.net.last_layer()}"):
+            assert torch.equal(p, closed.params[name])
+    assert closed.history[-1]["step"] == 200
+    assert closed.history[-1]["relative_mse"] < 1e-2 * plain.history[-1]["relative_mse"]
+    # the recorded weights are the least-squares ones on the new features and the noise is its residual
+    assert closed.train_weights.shape == (6, 3) and closed.noise_var < 1e-2 * plain.noise_var
+    held_out = arm_like_tasks(np.random.default_rng(12), 1)[0]
+
+    def error(learner):
+        pred = learner.adapt(held_out.x[:10], held_out.y[:10]).predict(held_out.x)
+        return np.sqrt(np.mean((pred - held_out.y) ** 2) / np.mean(held_out.y**2))
+
+    assert error(closed) < 0.5 * error(plain)
+
+
+def test_the_closed_form_head_keeps_torch_and_numpy_in_step_and_round_trips(tmp_path):
+    rng = np.random.default_rng(13)
+    learner = make_learner(
+        "tldr-rb", 8, 2, 4, hidden=(8, 8), steps=20, lbfgs_steps=20, refine="projected", closed_form_head=True
+    )
+    learner.meta_train(arm_like_tasks(rng, 4, 30))
+    x = inputs(rng, 7, 2)
+    np.testing.assert_allclose(
+        learner.columns(x),
+        learner.net.torch_columns(torch.from_numpy(x).float()).double().numpy(),
+        rtol=1e-4,
+        atol=1e-5,
+    )
+    back = load(learner.save(tmp_path / "ck"), method="tldr-rb")
+    assert back.config.closed_form_head and np.array_equal(back.columns(x), learner.columns(x))
+
+
+def test_the_closed_form_head_works_on_the_generic_network_and_refuses_affine():
+    rng = np.random.default_rng(14)
+    data = [
+        TaskData(x := rng.uniform(-1, 1, (50, 2)), np.stack([x[:, 0] ** 2, np.sin(x[:, 1])], -1) @ rng.uniform(1, 2, 2))
+        for _ in range(5)
+    ]
+    learner = make_learner("tldr", 2, 1, 2, hidden=(16, 16), steps=100, dtype="float64", closed_form_head=True)
+    plain = make_learner("tldr", 2, 1, 2, hidden=(16, 16), steps=100, dtype="float64").meta_train(data)
+    learner.meta_train(data)
+    assert learner.history[-1]["relative_mse"] < 0.1 * plain.history[-1]["relative_mse"]
+    with pytest.raises(ValueError, match="closed_form_head needs affine = False"):
+        TLDRConfig(closed_form_head=True, affine=True)
+    with pytest.raises(ValueError, match="head_sweeps"):
+        TLDRConfig(head_sweeps=-1)

@@ -81,6 +81,14 @@ class TLDRConfig:
     refine: str = "joint"
     """L-BFGS refinement: "joint" over theta and the w_t; "projected" (variable projection) over theta
     only, the w_t solved by least squares on the current features at every evaluation"""
+    closed_form_head: bool = False
+    """fit the last layer in closed form (the hidden layers fixed) at the end of training (after
+    L-BFGS; starting L-BFGS from it was measured worse: its large, cancelling weights slow L-BFGS
+    down): per-task least squares on the last hidden features, reduced to rank r by an SVD, then
+    ``head_sweeps`` sweeps of alternating least squares, in float64 (see ``Trainer.fit_head``).
+    Not with ``affine``"""
+    head_sweeps: int = 3
+    """with ``closed_form_head``: the alternating least-squares sweeps after the SVD"""
     dtype: str = "float32"
     """torch dtype of meta-training (float32 is faster; adaptation is float64 NumPy either way)"""
     seed: int = 0
@@ -115,5 +123,8 @@ class TLDRConfig:
         check_positive_int("lbfgs_history", self.lbfgs_history)
         check_positive_int("acceleration_inputs", self.acceleration_inputs, minimum=0)
         check_positive_int("velocity_inputs", self.velocity_inputs, minimum=0)
+        check_positive_int("head_sweeps", self.head_sweeps, minimum=0)
+        if self.closed_form_head and self.affine:
+            raise ValueError("closed_form_head needs affine = False (the bias column is not fitted in closed form)")
         if self.structure not in STRUCTURES:
             raise ValueError(f"unknown structure {self.structure!r}; valid structures are {', '.join(STRUCTURES)}")

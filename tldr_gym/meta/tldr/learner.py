@@ -179,6 +179,8 @@ class TLDR(TaskLinearLearner):
                 rep(total, W, False)
             W = trainer.lbfgs(W, progress, rep, total)
             total += cfg.lbfgs_steps
+        if cfg.closed_form_head:
+            W = trainer.fit_head(cfg.head_sweeps, total)
         self._finish(trainer, W, project=cfg.lbfgs_steps > 0 and cfg.refine == "projected")
         if callback is not None:
             callback(total, self)
@@ -379,16 +381,23 @@ class TLDRRB(TLDR):
     name = "tldr-rb"
 
 
-#: the rigid-body-structured TLDR on the control benchmark's envs, at the env's true rank r.
-#: Measured on the arm (40 tasks x 400 rows, one core): 2000 Adam + 300 projected L-BFGS steps on
-#: 2 x 32 in float32 train in 104 s to a relative MSE of 2.5e-5; 2 x 64 costs 2x per step
+#: the rigid-body-structured TLDR on the control benchmark's envs: 2r features (as tldr), 300 Adam
+#: steps, 1500 projected L-BFGS steps on 2 x 64, then the last layer in closed form. Measured on the
+#: arm (40 tasks x 400 rows, one core, issue 12): L-BFGS improves the fit much faster than Adam (2000
+#: Adam + 300 L-BFGS reached a relative MSE of 2.5e-5, 300 + 1500 reached 5e-6 in half the time);
+#: L-BFGS leaves the last layer far from its optimum, which the closed-form fit finds (2 x 32, rank
+#: 14: 9e-7 -> 8e-10); rank 2r beats rank r (2 x 32 with the closed-form head, arm test sinusoids
+#: in closed loop: 5e-5 rad at 14 features, 2.4e-4 at 7); 2 x 64 fits to 1.4e-11 in about 2 minutes
+#: and halves the closed-loop error (2.3e-5, the true regressor 2.2e-5); float64 did not help
+#: (docs/results/structured_tldr.md)
 _RB_CONFIG = {
-    "hidden": (32, 32),
+    "hidden": (64, 64),
     "seed": 0,
-    "steps": 2000,
-    "lbfgs_steps": 300,
+    "steps": 300,
+    "lbfgs_steps": 1500,
     "refine": "projected",
     "lbfgs_normalize": True,
+    "closed_form_head": True,
 }
 
 
@@ -405,9 +414,9 @@ register_learner(
         config_defaults={"structure": "rigid_body"},
         description="TLDR with rigid-body structure: V affine in q'', quadratic in q', networks on (sin q, cos q)",
         presets={
-            "tldr_gym/Pendulum-v0": _rb_env(3),
-            "tldr_gym/TwoLinkArm-v0": _rb_env(7),
-            "tldr_gym/Acrobot-v0": _rb_env(7),
+            "tldr_gym/Pendulum-v0": _rb_env(6),
+            "tldr_gym/TwoLinkArm-v0": _rb_env(14),
+            "tldr_gym/Acrobot-v0": _rb_env(14),
         },
     )
 )

@@ -127,6 +127,40 @@ class FeatureNetwork:
         out = out.reshape(self.blocks, -1, out.shape[-1])
         return out[0] + (self.monomials(Xt[d:], axis=0)[:, None, :] * out[1:]).sum(0)
 
+    def head_design(self, Xt: torch.Tensor) -> torch.Tensor:
+        """The design matrix of the last layer, (P, n) in float64 from standardised inputs (d, n):
+        every block's monomial (the constant first) times every last hidden feature (the constant
+        first), ``P = blocks * (1 + hidden[-1])``: the network's columns are linear in it (see
+        :meth:`set_head`)."""
+        act = {"tanh": torch.tanh, "relu": torch.relu, "softplus": torch.nn.functional.softplus}
+        last = self.last_layer()
+        h = Xt[: self.net_inputs]
+        for i in range(last):
+            h = act[self.config.activation](
+                torch.addmm(self.params[f"layer{i}.bias"][:, None], self.params[f"layer{i}.weight"], h)
+            )
+        ones = torch.ones(1, h.shape[1], dtype=torch.float64)
+        h = torch.cat([ones, h.to(torch.float64)])
+        if self.structured_inputs == 0:
+            return h
+        mono = torch.cat([ones, self.monomials(Xt[self.net_inputs :].to(torch.float64), axis=0)])
+        return (mono[:, None, :] * h[None]).reshape(-1, h.shape[1])
+
+    def set_head(self, A: torch.Tensor) -> None:
+        """Set the last layer's rows of the r feature columns from ``A`` (P, m, r), the
+        coefficients of :meth:`head_design`'s rows: feature column c of output i is
+        ``sum_p design_p A[p, i, c]`` (over ``output_scale``)."""
+        last, m, c, r = self.last_layer(), self.n_outputs, self.n_columns(), self.rank
+        weight, bias = self.params[f"layer{last}.weight"], self.params[f"layer{last}.bias"]
+        A4 = A.reshape(self.blocks, weight.shape[1] + 1, m, r)  # (block, hidden feature, output, column)
+        W3 = weight.reshape(self.blocks, m, c, -1).clone()
+        b3 = bias.reshape(self.blocks, m, c).clone()
+        W3[:, :, :r] = A4[:, 1:].permute(0, 2, 3, 1).to(weight.dtype)
+        b3[:, :, :r] = A4[:, 0].to(bias.dtype)
+        self.params[f"layer{last}.weight"] = W3.reshape(weight.shape).contiguous()
+        self.params[f"layer{last}.bias"] = b3.reshape(bias.shape).contiguous()
+        self.invalidate()
+
     def _numpy_net(self) -> NumpyMLP:
         """The NumPy copy of the network on the unstructured inputs (cached; the structured
         inputs' standardisation is cached beside it in ``_np_accel``)."""

@@ -116,6 +116,72 @@ class Trainer:
             loss = loss + self.head_decay * net.head_square_norm()
         return loss, sq, W
 
+    def fit_head(self, sweeps: int, step: int) -> torch.Tensor:
+        """Fit the last layer in closed form, the hidden layers fixed; returns the task weights.
+
+        The columns are linear in the last layer (:meth:`FeatureNetwork.head_design`), so each
+        task's least-squares coefficients on the design are fitted alone, reduced to the best
+        rank-r subspace by an SVD (whitened by the design's mean Gram matrix, so it is the
+        predictions' subspace), then refined by ``sweeps`` sweeps of alternating least squares
+        (the last layer for all tasks at once, then every task's weights), in float64. The
+        last-layer problem is a bilinear, badly conditioned one that Adam and L-BFGS solve
+        slowly; this solves it to round-off. The per-output weights of ``balance_outputs`` and
+        the mask apply; the affine bias column is left as it is (``affine`` is refused). The
+        fit's relative MSE is logged at ``step``.
+        """
+        net = self.net
+        f64 = torch.float64
+        T, N = self.X.shape[0], self.X.shape[1]
+        m, r = net.n_outputs, net.rank
+        with torch.no_grad():
+            Phi = net.head_design(self.Xt)
+            P = Phi.shape[0]
+            Phi = Phi.reshape(P, T, N)
+            Y = self.Yn.to(f64)  # (T, N, m)
+            if self.Mwt is not None:
+                mask = self.M.to(f64)
+                Phi, Y = Phi * mask[None], Y * mask[..., None]
+            out_scale = torch.ones(m, dtype=f64)
+            if self.row_weights is not None:
+                out_scale = self.row_weights[:, 0, 0].to(f64).sqrt()
+            Y = Y * out_scale
+            G_t = torch.einsum("ptn,qtn->tpq", Phi, Phi)
+            g_t = torch.einsum("ptn,tni->tpi", Phi, Y)
+            G = G_t.mean(0)
+            eye = torch.eye(P, dtype=f64)
+            lam = 1e-10 * float(torch.trace(G)) / P + 1e-300
+            beta = torch.linalg.solve(G_t + lam * eye, g_t)  # (T, P, m)
+            Lc = torch.linalg.cholesky(G + lam * eye)
+            Z = torch.einsum("pq,tpi->tqi", Lc, beta).reshape(T, P * m)  # Lc^T beta: the predictions' metric
+            _, _, Vh = torch.linalg.svd(Z, full_matrices=False)
+            k = min(r, Vh.shape[0])
+            basis = Vh[:k].reshape(k, P, m).permute(1, 0, 2).reshape(P, k * m)
+            A = torch.zeros(P, r, m, dtype=f64)
+            A[:, :k] = torch.linalg.solve_triangular(Lc.T, basis, upper=True).reshape(P, k, m)
+
+            def task_weights(A: torch.Tensor) -> torch.Tensor:
+                V = torch.einsum("ptn,pci->tnic", Phi, A).reshape(T, N * m, r)
+                Gv = V.transpose(1, 2) @ V
+                ridge = 1e-12 * torch.diagonal(Gv, dim1=1, dim2=2).mean(-1).clamp_min(1e-300)
+                Gv = Gv + ridge[:, None, None] * torch.eye(r, dtype=f64)
+                return torch.linalg.solve(Gv, V.transpose(1, 2) @ Y.reshape(T, N * m, 1))[..., 0]
+
+            W = task_weights(A)
+            for _ in range(sweeps):
+                normal = torch.einsum("tc,td,tpq->cpdq", W, W, G_t).reshape(r * P, r * P)
+                rhs = torch.einsum("tc,tpi->cpi", W, g_t).reshape(r * P, m)
+                normal.diagonal().add_(1e-13 * float(torch.trace(normal)) / (r * P) + 1e-300)
+                chol, info = torch.linalg.cholesky_ex(normal)
+                if int(info) != 0:
+                    break  # not positive definite in floating point: keep the last sweep's layer
+                A = torch.cholesky_solve(rhs, chol).reshape(r, P, m).permute(1, 0, 2)
+                W = task_weights(A)
+            net.set_head((A / out_scale).permute(0, 2, 1))
+            W = W.to(self.X.dtype)
+            _, sq, _ = self.loss(W, 0.0)
+        self._log(step, sq)
+        return W
+
     def _log(self, step: int, sq: torch.Tensor) -> float:
         mse = float(sq) / self.output_scale**2
         self.history.append({"step": step, "relative_mse": mse})
