@@ -168,7 +168,7 @@ def test_adapt_batch_equals_adapt_task_by_task(method, steps):
     rng = np.random.default_rng(1)
     xs = rng.uniform(-1.0, 1.0, (5, 12, 8))
     ys = rng.normal(0.0, 3.0, (5, 12, 2))
-    ys[3] *= 1e18  # MAML's support loss overflows to inf along the steps
+    ys[3] *= 1e150  # the support loss is finite at the prior and overflows to inf along the steps
     xs[4] *= 1e200  # inputs out of range: the prior's own loss is not finite, the prior comes back
     (result, got) = _warnings_of(partial(learner.adapt_batch, xs, ys, **options))
     alone, expected = [], []
