@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tldr_gym.meta import METHODS, make_learner
+from tldr_gym.meta import make_learner
 from tldr_gym.meta.data import grid_tasks
 
 
@@ -57,8 +57,10 @@ def main(argv=None) -> int:
     train = grid_tasks("dipole", "train")
     test = grid_tasks("dipole", "test")[1]
     # briefly trained learners: adaptation cost does not depend on how well they were trained
+    # (the paper's learners: tldr-rb needs joint-space inputs, and adapts as TLDR does)
     brief = {"tldr": {"steps": 200}, "maml": {"steps": 20}, "anil": {"steps": 20}, "coda": {"steps": 200}}
-    learners = {m: make_learner(m, 2, 1, 2, **brief[m]).meta_train(train) for m in METHODS}
+    methods = tuple(brief)
+    learners = {m: make_learner(m, 2, 1, 2, **brief[m]).meta_train(train) for m in methods}
     rng = np.random.default_rng(0)
     adapt = {}
     for shots in (2, 50):
@@ -86,7 +88,7 @@ def main(argv=None) -> int:
 
     rows = []
     print(f"{'adaptation (median)':<28}{'2 shots':>12}{'50 shots':>12}{'x TLDR (2)':>12}{'x TLDR (50)':>12}")
-    for m in METHODS:
+    for m in methods:
         a2, a50 = adapt[(m, 2)], adapt[(m, 50)]
         r2, r50 = a2 / adapt[("tldr", 2)], a50 / adapt[("tldr", 50)]
         steps = "closed form" if m == "tldr" else "50 steps"
