@@ -10,11 +10,11 @@ on one :class:`~tldr_gym.envs.vector.TrackingVectorEnv`; ``mj_step`` writes stor
 ``mujoco.mj_step`` on the episodes' own models, the floor. Each time covers env steps, ``act`` and
 ``observe`` (resets included); rounds go round-robin over the contenders so machine noise hits all
 alike, and the median round counts. ``ratio`` is sequential over batched (the batch's speed-up).
-Learners are the shipped pretrained checkpoints (MAML, ANIL, CoDA adapt in batches: their
-``adapt_batch``). No SAC or PPO policy is shipped: ``sac`` and ``ppo`` are trained here with
-:func:`tldr_gym.evaluation.rl.train_rl` for ``--rl-steps`` steps (default 2000) into a temporary
-directory, outside the clock; a policy that little trained tracks badly, but its cost per step is
-the trained one's (the same network).
+Learners and the PPO baselines are the shipped pretrained checkpoints (MAML, ANIL, CoDA adapt in
+batches: their ``adapt_batch``). An RL method with no shipped policy (``sac``, ``sac-residual``) is
+trained here with :func:`tldr_gym.evaluation.rl.train_rl` for ``--rl-steps`` steps (default 2000)
+into a temporary directory, outside the clock; a policy that little trained tracks badly, but its
+cost per step is the trained one's (the same network).
 
     python benchmarks/rollout_speed.py --out docs/results/control/rollout_speed.json
     python benchmarks/rollout_speed.py --methods tldr maml sac --episodes 20 --steps 1000
@@ -46,7 +46,7 @@ from tldr_gym.evaluation.rl import RL_ALGOS, RLConfig, train_rl
 from tldr_gym.evaluation.rollout import rollout
 
 ENV_IDS = ("tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
-METHODS = ("oracle", "regressor", "tldr", "maml", "anil", "coda", "sac")
+METHODS = ("oracle", "regressor", "tldr", "tldr-rb", "maml", "anil", "coda", "ppo-residual")
 #: the RL policies trained here (no SAC or PPO is shipped), outside the clock
 RL_ROOT = Path(tempfile.mkdtemp(prefix="rollout_speed_rl_"))
 RL_STEPS = 2000
@@ -55,6 +55,8 @@ RL_STEPS = 2000
 def checkpoint(method: str, env_id: str, rl_steps: int = RL_STEPS) -> Path | None:
     if get_method(method).needs != "checkpoint":
         return None
+    if (env_id, method) in pretrained.available():
+        return pretrained.path(env_id, method)
     if method in RL_ALGOS:
         path = RL_ROOT / env_id.split("/")[-1] / method
         if not (path / "config.json").is_file():
