@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from tldr_gym import pretrained
 from tldr_gym.cli import main
 from tldr_gym.evaluation.identification import (
     EnvIdentifyConfig,
@@ -143,9 +144,11 @@ def test_cli_identifies_the_shipped_pendulum_model(tmp_path, capsys):
     argv = ["identify", "--env", "tldr_gym/Pendulum-v0", "--test-tasks", "2", "--draws", "2", "--shots", "50"]
     assert main([*argv, "--out", str(out), "--data", str(tmp_path / "data.npz"), "--no-progress"]) == 0
     payload = json.loads((out / "identification.json").read_text())
-    assert set(payload["settings"]) == {"r", "all"}
+    wider = payload["learned_rank"] > payload["rank"]  # the shipped model may learn more features than r
+    assert set(payload["settings"]) == {"r", "all"} | ({"all_unreduced"} if wider else set())
     assert payload["settings"]["r"]["known_tasks"] == 3 and payload["settings"]["all"]["known_tasks"] == 40
-    assert payload["settings"]["r"]["draws"] == 2 and payload["rank"] == payload["learned_rank"] == 3
+    assert payload["settings"]["r"]["draws"] == 2 and payload["rank"] == 3
+    assert payload["learned_rank"] == pretrained.load("Pendulum-v0", "tldr").rank
     # the shipped model identifies the pendulum's inertia and m g l_c to a few percent at worst
     assert payload["settings"]["all"]["test_relative_error_median"]["m_g_com"]["median"] < 0.05
     assert (out / "identification.csv").read_text().startswith("setting,known_tasks")
