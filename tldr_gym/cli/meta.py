@@ -27,8 +27,14 @@ def _common(p: argparse.ArgumentParser, system_required: bool = True) -> None:
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
-def add_commands(sub: argparse._SubParsersAction) -> None:
+def _env_option(p: argparse.ArgumentParser, what: str) -> None:
+    """``--env ID``, one of the registered env ids (listed after ``what`` in the help)."""
     from tldr_gym.envs import env_ids
+
+    p.add_argument("--env", default=None, choices=env_ids(), metavar="ID", help=f"{what}: {', '.join(env_ids())}")
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "train",
@@ -36,13 +42,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "system's training tasks, and write its checkpoint",
     )
     _common(p, system_required=False)
-    p.add_argument(
-        "--env",
-        default=None,
-        choices=env_ids(),
-        metavar="ID",
-        help=f"train exactly the model the benchmark uses for this env (its data and preset): {', '.join(env_ids())}",
-    )
+    _env_option(p, "train exactly the model the benchmark uses for this env (its data and preset)")
     p.add_argument("--method", required=True, choices=_learners(), help="meta-learner")
     p.add_argument("--data", default=None, help="--env: the training-data cache (default OUT/training_data.npz)")
     p.add_argument(
@@ -77,13 +77,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "training (its Figure 3); --env ID, on the env's model (a shipped or given checkpoint)",
     )
     _common(p, system_required=False)
-    p.add_argument(
-        "--env",
-        default=None,
-        choices=env_ids(),
-        metavar="ID",
-        help=f"identify the task-linear model of this env instead: {', '.join(env_ids())}",
-    )
+    _env_option(p, "identify the task-linear model of this env instead")
     p.add_argument(
         "--known-tasks",
         nargs="+",

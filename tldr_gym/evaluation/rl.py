@@ -235,14 +235,10 @@ def _build_model(cfg: RLConfig, venv: Any) -> BaseAlgorithm:
     import stable_baselines3 as sb3
 
     policy_kwargs = {"net_arch": list(cfg.net_arch)}
+    common = {"policy": "MlpPolicy", "env": venv, "seed": cfg.seed, "device": "cpu", "verbose": 0, "gamma": cfg.gamma}
     if cfg.algo == "sac":
         return sb3.SAC(
-            "MlpPolicy",
-            venv,
-            seed=cfg.seed,
-            device="cpu",
-            verbose=0,
-            gamma=cfg.gamma,
+            **common,
             buffer_size=max(cfg.steps, 1),
             learning_starts=min(cfg.learning_starts, max(cfg.steps // 2, 1)),
             batch_size=cfg.batch_size,
@@ -250,12 +246,7 @@ def _build_model(cfg: RLConfig, venv: Any) -> BaseAlgorithm:
         )
     n_steps = max(16, min(512, cfg.steps // cfg.n_envs) // 16 * 16)  # n_steps * n_envs divisible by 64
     return sb3.PPO(
-        "MlpPolicy",
-        venv,
-        seed=cfg.seed,
-        device="cpu",
-        verbose=0,
-        gamma=cfg.gamma,
+        **common,
         n_steps=n_steps,
         batch_size=min(cfg.batch_size, n_steps * cfg.n_envs),
         policy_kwargs={**policy_kwargs, "log_std_init": cfg.log_std_init},

@@ -58,7 +58,7 @@ def n_layers(params: Mapping[str, object]) -> int:
     return sum(1 for k in params if k.startswith("layer") and k.endswith(".weight"))
 
 
-def _torch_act(name: str):
+def torch_activation(name: str):
     return {"tanh": torch.tanh, "relu": torch.relu, "softplus": torch.nn.functional.softplus}[name]
 
 
@@ -86,7 +86,7 @@ def mlp_forward(
 
 def mlp_hidden(params: Mapping[str, torch.Tensor], h: torch.Tensor, activation: str) -> torch.Tensor:
     """The network on already standardised inputs ``h`` (n, d): (n, output_dim)."""
-    act = _torch_act(activation)
+    act = torch_activation(activation)
     k = n_layers(params)
     for i in range(k):
         h = torch.addmm(params[f"layer{i}.bias"], h, params[f"layer{i}.weight"].T)
@@ -139,7 +139,7 @@ class NumpyMLP:
 def mlp_hidden_t(params: Mapping[str, torch.Tensor], h: torch.Tensor, activation: str) -> torch.Tensor:
     """:func:`mlp_hidden` features-major: ``h`` (d, n) standardised inputs as columns, returns
     (output_dim, n). The same maths; skinny products run faster in this layout."""
-    act = _torch_act(activation)
+    act = torch_activation(activation)
     k = n_layers(params)
     for i in range(k):
         h = torch.addmm(params[f"layer{i}.bias"][:, None], params[f"layer{i}.weight"], h)

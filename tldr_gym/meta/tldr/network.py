@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from tldr_gym.meta.nets import NumpyMLP, init_mlp, layer_sizes, mlp_hidden, mlp_hidden_t
+from tldr_gym.meta.nets import NumpyMLP, init_mlp, layer_sizes, mlp_hidden, mlp_hidden_t, torch_activation
 from tldr_gym.meta.tldr.config import TLDRConfig
 
 
@@ -132,13 +132,11 @@ class FeatureNetwork:
         every block's monomial (the constant first) times every last hidden feature (the constant
         first), ``P = blocks * (1 + hidden[-1])``: the network's columns are linear in it (see
         :meth:`set_head`)."""
-        act = {"tanh": torch.tanh, "relu": torch.relu, "softplus": torch.nn.functional.softplus}
+        act = torch_activation(self.config.activation)
         last = self.last_layer()
         h = Xt[: self.net_inputs]
         for i in range(last):
-            h = act[self.config.activation](
-                torch.addmm(self.params[f"layer{i}.bias"][:, None], self.params[f"layer{i}.weight"], h)
-            )
+            h = act(torch.addmm(self.params[f"layer{i}.bias"][:, None], self.params[f"layer{i}.weight"], h))
         ones = torch.ones(1, h.shape[1], dtype=torch.float64)
         h = torch.cat([ones, h.to(torch.float64)])
         if self.structured_inputs == 0:
