@@ -707,7 +707,7 @@ def batched_policy(
     arguments, same checks), then batched: oracle, nominal, pd, regressor, every task-linear
     learner (TLDR) and the gradient learners (MAML, ANIL, CoDA) as one
     :class:`BatchedControllerPolicy`; SAC and PPO as one
-    :class:`~tldr_gym.evaluation.batched_learned.BatchedRLPolicy`; any other method (random, a
+    :class:`~tldr_gym.evaluation.batched_learned.BatchedHistoryRLPolicy`; any other method (random, a
     user's own) as :class:`PerEpisodePolicies`. ``seed``: one seed for every episode's policy, or
     one per sub-env (what the episodes' policies get run one at a time).
     """

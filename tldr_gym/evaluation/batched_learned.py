@@ -10,8 +10,6 @@ ANIL, CoDA, SAC and PPO run per episode:
   the contexts' Adam steps over the batch), with the guard's fallbacks per episode; a candidate
   replaces an episode's model only if it fits that support set at least as well; the N
   episodes' networks predict in one NumPy pass over stacked weights.
-- :class:`BatchedRLPolicy`: :class:`~tldr_gym.evaluation.policy.RLPolicy` for ``n`` episodes,
-  the whole batch in one ``predict`` call, non-finite actions counted per episode.
 - :class:`BatchedHistoryRLPolicy`: :class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` (the
   SAC/PPO baselines with their history observation, residual or not) for ``n`` episodes: the
   histories and nominal torques batched, the network one episode's row at a time.
@@ -38,10 +36,10 @@ from tldr_gym.evaluation.batched import (
     BatchedPolicy,
     BatchedTrackingController,
 )
-from tldr_gym.evaluation.policy import ControllerPolicy, RLPolicy
+from tldr_gym.evaluation.policy import ControllerPolicy
 from tldr_gym.meta.gradient_common import NetworkBatch, NetworkPredictor
 
-__all__ = ["BatchedGradientModel", "BatchedHistoryRLPolicy", "BatchedRLPolicy", "batched_learned_policy"]
+__all__ = ["BatchedGradientModel", "BatchedHistoryRLPolicy", "batched_learned_policy"]
 
 
 def _check_count(name: str, value: Any) -> int:
@@ -171,51 +169,13 @@ class BatchedGradientModel(BatchedModel):
             self._adapted[group] = True
 
 
-class BatchedRLPolicy:
-    """:class:`~tldr_gym.evaluation.policy.RLPolicy` for ``n`` episodes: one
-    ``model.predict(obs_batch, deterministic=True)`` per step; an episode whose action is not
-    finite gets zero torque and a fallback counted for it alone; actions clipped to the limits."""
-
-    def __init__(self, model: Any, limits: np.ndarray, n: int):
-        self.model = model
-        self.limits = np.asarray(limits, dtype=np.float64)
-        self.n = _check_count("n", n)
-        self.fallbacks = np.zeros(self.n, dtype=np.int64)
-        shape = getattr(getattr(model, "observation_space", None), "shape", None)
-        self.obs_shape: tuple[int, ...] | None = tuple(shape) if shape is not None else None
-
-    def reset(self, infos: Mapping[str, Any]) -> None:
-        self.fallbacks = np.zeros(self.n, dtype=np.int64)
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float32)
-        if obs.ndim < 1 or obs.shape[0] != self.n or (self.obs_shape is not None and obs.shape[1:] != self.obs_shape):
-            expected = (self.n, *(self.obs_shape or ("obs_dim",)))
-            raise ValueError(f"observations must have shape {expected} (one row per sub-env), got {obs.shape}")
-        action, _ = self.model.predict(obs, deterministic=True)
-        a = np.asarray(action, dtype=np.float64).reshape(self.n, *self.limits.shape)
-        bad = ~np.isfinite(a).reshape(self.n, -1).all(axis=1)
-        if bad.any():
-            self.fallbacks += bad
-            a[bad] = 0.0
-        return np.clip(a, -self.limits, self.limits)
-
-    def observe(self, infos: Mapping[str, Any]) -> None:
-        pass
-
-    def diagnostics(self) -> list[dict[str, Any]]:
-        return [{"fallbacks": int(f), "adapted": False} for f in self.fallbacks]
-
-
 def batched_learned_policy(policy: Any, n: int) -> BatchedPolicy | None:
     """The batched form, for ``n`` episodes, of a per-episode policy of a gradient learner (a
     :class:`~tldr_gym.evaluation.policy.ControllerPolicy` whose model is a
     :class:`~tldr_gym.controllers.adaptation.GradientModel` of MAML, ANIL or CoDA) or of an
-    :class:`~tldr_gym.evaluation.policy.RLPolicy`; None for any other policy."""
+    :class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` (the RL baselines); None for any other policy."""
     from tldr_gym.evaluation.rl_obs import HistoryRLPolicy
 
-    if type(policy) is RLPolicy:
-        return BatchedRLPolicy(policy.model, policy.limits, n)
     if type(policy) is HistoryRLPolicy:
         return BatchedHistoryRLPolicy(policy.model, policy.interface, policy.env, n)
     if isinstance(policy, ControllerPolicy) and isinstance(policy.controller.model, GradientModel):

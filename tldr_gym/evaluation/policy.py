@@ -158,26 +158,3 @@ class PerturbedPolicy(BasePolicy):
 
     def diagnostics(self) -> dict[str, Any]:
         return self.base.diagnostics() if self.base is not None else super().diagnostics()
-
-
-class RLPolicy(BasePolicy):
-    """A stable-baselines3 policy; a non-finite action becomes zero torque and is counted."""
-
-    def __init__(self, model: Any, limits: np.ndarray):
-        self.model = model
-        self.limits = np.asarray(limits, dtype=np.float64)
-        self.fallbacks = 0
-
-    def reset(self, info: Mapping[str, Any]) -> None:
-        self.fallbacks = 0
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        action, _ = self.model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
-        a = np.asarray(action, dtype=np.float64).reshape(self.limits.shape)
-        if not np.all(np.isfinite(a)):
-            self.fallbacks += 1
-            return np.zeros_like(self.limits)
-        return np.clip(a, -self.limits, self.limits)
-
-    def diagnostics(self) -> dict[str, Any]:
-        return {"fallbacks": self.fallbacks, "adapted": False}
