@@ -380,23 +380,31 @@ def designed_states(
     independently, and their labels ``y`` (n, n_dof): MuJoCo's ``mj_inverse`` on the env's current
     model (every joint, the passive ones too); with ``friction`` coefficients (n_dof,), the actuator
     torques (the rigid-body force plus what overcomes friction), as :func:`off_manifold_labels`."""
-    import mujoco
-
-    from tldr_gym.envs.simulation import inverse_dynamics
-
     check_designed(n, *box)
     k = env.n_dof
     angle, velocity, acceleration = box
     q = rng.uniform(-angle, angle, size=(n, k))
     qd = rng.uniform(-velocity, velocity, size=(n, k))
     qdd = rng.uniform(-acceleration, acceleration, size=(n, k))
+    return np.concatenate([np.sin(q), np.cos(q), qd, qdd], axis=1), _inverse_labels(env, q, qd, qdd, friction)
+
+
+def _inverse_labels(env: Any, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, friction: Any) -> np.ndarray:
+    """(N, n_dof): MuJoCo's ``mj_inverse`` at the states ``(q, q', q'')`` on the env's current
+    model (every joint, the passive ones too); with ``friction`` coefficients (n_dof,), the actuator
+    torques: the rigid-body force plus what overcomes friction."""
+    import mujoco
+
+    from tldr_gym.envs.simulation import inverse_dynamics
+
     scratch = mujoco.MjData(env.model)
-    y = np.array([inverse_dynamics(env.model, scratch, a, b, c) for a, b, c in zip(q, qd, qdd)]).reshape(n, k)
+    y = np.array([inverse_dynamics(env.model, scratch, a, b, c) for a, b, c in zip(q, qd, qdd)])
+    y = y.reshape(len(q), env.n_dof)
     if friction is not None:
         from tldr_gym.envs.scenarios import friction_torque
 
         y = y - friction_torque(qd, friction)
-    return np.concatenate([np.sin(q), np.cos(q), qd, qdd], axis=1), y
+    return y
 
 
 def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any, friction: Any = None) -> tuple[Any, Any]:
@@ -404,18 +412,8 @@ def off_manifold_labels(env: Any, x: Any, scale: float, rng: Any, friction: Any 
     per-joint standard deviation, and the generalised forces MuJoCo's ``mj_inverse`` gives there
     (every joint, the passive ones too) at the env's current parameters; with ``friction``
     coefficients (n,), the actuator torques: the rigid-body force plus what overcomes friction."""
-    import mujoco
-
-    from tldr_gym.envs.simulation import inverse_dynamics
-
     n = env.n_dof
     q = np.arctan2(x[:, :n], x[:, n : 2 * n])
     qd, qdd = x[:, 2 * n : 3 * n], x[:, 3 * n :]
     qdd_new = qdd + scale * qdd.std(axis=0) * rng.standard_normal(qdd.shape)
-    scratch = mujoco.MjData(env.model)
-    y = np.array([inverse_dynamics(env.model, scratch, a, b, c) for a, b, c in zip(q, qd, qdd_new)])
-    if friction is not None:
-        from tldr_gym.envs.scenarios import friction_torque
-
-        y = y - friction_torque(qd, friction)
-    return np.concatenate([x[:, : 3 * n], qdd_new], axis=1), y
+    return np.concatenate([x[:, : 3 * n], qdd_new], axis=1), _inverse_labels(env, q, qd, qdd_new, friction)
