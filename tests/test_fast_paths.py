@@ -1,6 +1,6 @@
 """The control loop's fast paths equal the plain computations they replace.
 
-Closed-form innovation inverses against ``np.linalg``; a network's one-point forward pass against
+The RLS kernel's innovation inverses against ``np.linalg``; a network's one-point forward pass against
 its batch of one; TLDR's features and bias in one pass against separate calls; RLS with the
 features shared between the score and the update against the textbook recursion on
 ``np.linalg.solve``; the controller's float arithmetic against the NumPy law; the batched RLS's
@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from tldr_gym.controllers import LinearPredictor, LinearRLSModel
-from tldr_gym.controllers.adaptation import _innovation_inverse_one, innovation_inverse
 from tldr_gym.controllers.baselines import classical_controller
+from tldr_gym.controllers.rls import innovation_inverse
 from tldr_gym.evaluation.batched import BatchedLinearRLS
 from tldr_gym.meta.nets import NumpyMLP, init_mlp, mlp_forward
 from tldr_gym.meta.tldr import TLDR, TLDRConfig
@@ -22,30 +22,26 @@ from tldr_gym.meta.tldr import TLDR, TLDRConfig
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 
 
-# -- closed-form innovation inverses ---------------------------------------------------------------
-@pytest.mark.parametrize("m", [1, 2, 3])
+# -- the RLS kernel's innovation inverses ----------------------------------------------------------
+@pytest.mark.parametrize("m", [1, 2, 3, 5])
 def test_innovation_inverse_matches_linalg(m):
     rng = np.random.default_rng(m)
     a = rng.normal(size=(40, m, m))
     vpv = a @ np.swapaxes(a, -1, -2)  # V P V^T is symmetric positive semi-definite
     e = rng.normal(size=(40, m))
-    s_inv, nis = innovation_inverse(vpv, e, 0.99)
     s = vpv + 0.99 * np.eye(m)
-    np.testing.assert_allclose(s_inv, np.linalg.inv(s), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(nis, np.einsum("bi,bi->b", e, np.linalg.solve(s, e[:, :, None])[:, :, 0]), rtol=1e-12)
-    # one episode in Python floats: the batch's arithmetic, bit for bit
     for i in range(40):
-        one_inv, one_nis = _innovation_inverse_one(vpv[i], e[i], 0.99)
-        assert np.array_equal(one_inv, s_inv[i]) and one_nis == nis[i]
+        s_inv = np.empty((m, m))
+        nis = innovation_inverse(vpv[i], e[i], 0.99, s_inv)
+        np.testing.assert_allclose(s_inv, np.linalg.inv(s[i]), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(nis, e[i] @ np.linalg.solve(s[i], e[i]), rtol=1e-10)
 
 
-@pytest.mark.parametrize("m", [1, 2])
+@pytest.mark.parametrize("m", [1, 2, 3])
 def test_singular_innovation_gives_nan_not_an_error(m):
-    vpv = np.zeros((1, m, m))
-    s_inv, nis = innovation_inverse(vpv, np.ones((1, m)), 0.0)  # S = 0
-    assert not np.isfinite(s_inv).all() and not np.isfinite(nis).all()
-    one_inv, one_nis = _innovation_inverse_one(vpv[0], np.ones(m), 0.0)
-    assert not np.isfinite(one_inv).all() and not np.isfinite(one_nis)
+    s_inv = np.empty((m, m))
+    nis = innovation_inverse(np.zeros((m, m)), np.ones(m), 0.0, s_inv)  # S = 0
+    assert not np.isfinite(s_inv).all() and not np.isfinite(nis)
 
 
 # -- one-point forward passes --------------------------------------------------------------------

@@ -36,65 +36,8 @@ from typing import Any
 import numpy as np
 
 from tldr_gym.controllers.models import FeatureMap, LinearPredictor
+from tldr_gym.controllers.rls import RLSState
 from tldr_gym.meta.base import Predictor
-
-
-def innovation_inverse(vpv: np.ndarray, innovation: np.ndarray, forgetting: float) -> tuple[np.ndarray, np.ndarray]:
-    """RLS's ``S^-1`` and ``e^T S^-1 e`` for ``S = lambda I + V P V^T``, over a batch.
-
-    ``vpv`` is ``V P V^T`` (B, m, m), ``innovation`` is ``e`` (B, m); returns ``S^-1`` (B, m, m)
-    and ``e^T S^-1 e`` (B,). Closed forms for m = 1 and m = 2 (one or two joint torques, where
-    ``np.linalg``'s per-call overhead would be most of the cost; :func:`_innovation_inverse_one`
-    is the same arithmetic for one episode), ``np.linalg.inv`` otherwise. A singular ``S`` gives
-    inf or NaN (the callers' finiteness checks reject the update) instead of raising.
-    """
-    m = vpv.shape[-1]
-    e = innovation
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        if m == 1:
-            i00 = 1.0 / (vpv[:, 0, 0] + forgetting)
-            return i00[:, None, None], e[:, 0] * (i00 * e[:, 0])
-        if m == 2:
-            a, b = vpv[:, 0, 0] + forgetting, vpv[:, 0, 1]
-            c, d = vpv[:, 1, 0], vpv[:, 1, 1] + forgetting
-            det = a * d - b * c
-            s_inv = np.empty_like(vpv)
-            i00 = s_inv[:, 0, 0] = d / det
-            i01 = s_inv[:, 0, 1] = -b / det
-            i10 = s_inv[:, 1, 0] = -c / det
-            i11 = s_inv[:, 1, 1] = a / det
-            e0, e1 = e[:, 0], e[:, 1]
-            return s_inv, e0 * (i00 * e0 + i01 * e1) + e1 * (i10 * e0 + i11 * e1)
-        s = vpv + forgetting * np.eye(m)
-        try:
-            s_inv = np.linalg.inv(s)
-        except np.linalg.LinAlgError:
-            s_inv = np.full_like(s, np.nan)
-        return s_inv, np.einsum("bi,bij,bj->b", e, s_inv, e)
-
-
-def _innovation_inverse_one(vpv: np.ndarray, innovation: np.ndarray, forgetting: float) -> tuple[np.ndarray, float]:
-    """:func:`innovation_inverse` of one episode: ``vpv`` (m, m), ``innovation`` (m,). For m <= 2
-    in Python floats (the same IEEE operations in the same order, without a dozen NumPy calls on
-    scalars, which cost about 1 us each)."""
-    m = vpv.shape[0]
-    if m == 2:
-        (a, b), (c, d) = vpv.tolist()
-        e0, e1 = innovation.tolist()
-        a, d = a + forgetting, d + forgetting
-        det = a * d - b * c
-        if det == 0.0:
-            det = math.nan  # singular: NaN everywhere, the update is rejected
-        i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
-        nis = e0 * (i00 * e0 + i01 * e1) + e1 * (i10 * e0 + i11 * e1)
-        return np.array([[i00, i01], [i10, i11]]), nis
-    if m == 1:
-        a = float(vpv[0, 0]) + forgetting
-        e0 = float(innovation[0])
-        i00 = 1.0 / a if a != 0.0 else math.nan
-        return np.array([[i00]]), e0 * (i00 * e0)
-    s_inv, nis = innovation_inverse(vpv[None], innovation[None], forgetting)
-    return s_inv[0], float(nis[0])
 
 
 def _features_of(features: FeatureMap, x: np.ndarray) -> np.ndarray:
@@ -102,6 +45,9 @@ def _features_of(features: FeatureMap, x: np.ndarray) -> np.ndarray:
     closed-form regressor evaluated on NumPy scalars rounds its powers differently (by an ulp)
     than on arrays, and batches of episodes evaluate it on arrays."""
     return features(x) if x.ndim > 1 else features(x[None])[0]
+
+
+_FIRST = np.zeros(1, dtype=np.int64)  # the rows of a batch of one
 
 
 def _check_shots(shots: int) -> int:
@@ -310,16 +256,40 @@ class LinearRLSModel(OnlineModel):
         """The current weight covariance (N^-2 m^-2 scaled back to ``noise_var`` units)."""
         return self._p * self.noise_var
 
+    def rls_state(self, n: int) -> RLSState:
+        """A fresh :class:`~tldr_gym.controllers.rls.RLSState` of ``n`` episodes at this model's prior."""
+        return RLSState(
+            self.prior_weights,
+            self._p_prior,
+            n,
+            self.forgetting,
+            self.noise_var,
+            self.reset_factor,
+            self.shots,
+            self._max_trace,
+        )
+
+    @property
+    def _p(self) -> np.ndarray:
+        """The weight covariance in units of ``noise_var`` (r, r)."""
+        return self._state.p[0]
+
+    @property
+    def n_updates(self) -> int:
+        """Fits and RLS steps taken this episode."""
+        return int(self._state.n_updates[0])
+
+    @property
+    def n_resets(self) -> int:
+        """Covariance resets this episode."""
+        return int(self._state.n_resets[0])
+
     def reset(self, info: Mapping[str, Any] | None = None) -> None:
         self._model.weights = self.prior_weights.copy()
-        self._p = self._p_prior.copy()
+        self._state = self.rls_state(1)
         self._xs: list[np.ndarray] = []
         self._ys: list[np.ndarray] = []
         self._adapted = False
-        self.n_updates = 0
-        self.n_resets = 0
-        self._nis_mean: float | None = None
-        self._since_reset = 0
 
     # -- one point: the control loop's calls -------------------------------------------------
     def _features_and_bias(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -390,43 +360,17 @@ class LinearRLSModel(OnlineModel):
             return
         if np.all(np.isfinite(w)):
             self._model.weights = w
-            self._p = 0.5 * (p + p.T)
+            self._state.fitted(0, w, p)
             self._adapted = True
-            self.n_updates += 1
 
     def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:
-        """One RLS step on ``V(x)`` (m, r) and the innovation ``y - b(x) - V(x) w`` (m,)."""
-        lam = self.forgetting
-        p = self._p
-        pv = p @ v.T
-        s_inv, nis = _innovation_inverse_one(v @ pv, innovation, lam)
-        nis /= self.noise_var
-        self._since_reset += 1
-        if self.reset_factor is not None and math.isfinite(nis):
-            if (
-                self._nis_mean is not None
-                and self._since_reset > self.shots
-                and nis > self.reset_factor * max(self._nis_mean, float(v.shape[0]))
-            ):
-                p = self._p_prior
-                pv = p @ v.T
-                s_inv, _ = _innovation_inverse_one(v @ pv, innovation, lam)
-                self.n_resets += 1
-                self._since_reset = 0
-            else:
-                self._nis_mean = nis if self._nis_mean is None else 0.98 * self._nis_mean + 0.02 * nis
-        k = pv @ s_inv  # P V^T S^-1 (r, m)
-        w = self._model.weights + k @ innovation
-        p = p - k @ pv.T
-        p = p + p.T  # symmetric against round-off, scaled by 1/2 with the forgetting's 1/lambda
-        p *= 0.5 / lam
-        tr = p.trace()
-        if tr > self._max_trace:
-            p *= self._max_trace / tr
-        if np.isfinite(w).all() and np.isfinite(p).all():
-            self._model.assign_weights(w)
-            self._p = p
-            self.n_updates += 1
+        """One RLS step on ``V(x)`` (m, r) and the innovation ``y - b(x) - V(x) w`` (m,): the
+        batch of one of :meth:`RLSState.step`."""
+        state = self._state
+        before = state.n_updates[0]
+        state.step(_FIRST, v[None], innovation[None])
+        if state.n_updates[0] != before:  # a new array: a caller's earlier weights stay as they were
+            self._model.assign_weights(state.w[0].copy())
 
 
 def _support_mse(model: Predictor, x: np.ndarray, y: np.ndarray) -> float:

@@ -39,7 +39,6 @@ from tldr_gym.controllers.adaptation import (
     LinearRLSModel,
     OnlineModel,
     TrueModel,
-    innovation_inverse,
     true_weights_of,
 )
 from tldr_gym.controllers.tracking import TrackingController
@@ -175,11 +174,11 @@ class BatchedLinearRLS(BatchedModel):
 
     The same maths per episode: the regularised least-squares fit once an episode has ``shots``
     finite transitions (batched ``np.linalg.solve`` over the episodes due), then RLS with
-    forgetting, the trace bound and covariance resetting on the normalised-innovation test, as
-    batched linear algebra with per-episode masks (the 2 x 2 innovation covariances inverted in
-    closed form, :func:`~tldr_gym.controllers.adaptation.innovation_inverse`). Built from a
-    per-episode model, so both share one prior; its ``columns`` (a learner's features and bias
-    in one pass) serve the control loop's calls."""
+    forgetting, the trace bound and covariance resetting on the normalised-innovation test, in
+    the per-episode model's compiled kernel (:mod:`tldr_gym.controllers.rls`: an episode's RLS
+    steps are the same operations alone and in a batch). Built from a per-episode model, so both
+    share one prior; its ``columns`` (a learner's features and bias in one pass) serve the control
+    loop's calls."""
 
     def __init__(self, model: LinearRLSModel, n: int):
         self.n = n
@@ -190,14 +189,11 @@ class BatchedLinearRLS(BatchedModel):
         # evaluation (one pass through ``columns`` when it has them) serves the batch as it is
         self._features_and_bias = model._features_and_bias
         self.shots = model.shots
-        self.forgetting = model.forgetting
         self.noise_var = model.noise_var
-        self.reset_factor = model.reset_factor
         self.prior_weights = model.prior_weights.copy()
-        self._p_prior = model._p_prior.copy()
         self._precision_prior = model._precision_prior.copy()
         self._prior_rhs = self._precision_prior @ self.prior_weights
-        self._max_trace = model._max_trace
+        self._new_state = model.rls_state
         self.reset({})
 
     @property
@@ -207,22 +203,31 @@ class BatchedLinearRLS(BatchedModel):
     @property
     def covariance(self) -> np.ndarray:
         """(n, r, r): each episode's weight covariance (``noise_var`` units scaled back)."""
-        return self._p * self.noise_var
+        return self._state.p * self.noise_var
+
+    @property
+    def weights(self) -> np.ndarray:
+        """(n, r): each episode's current weights."""
+        return self._state.w
+
+    @property
+    def n_updates(self) -> np.ndarray:
+        """(n,): each episode's fits and RLS steps."""
+        return self._state.n_updates
+
+    @property
+    def n_resets(self) -> np.ndarray:
+        """(n,): each episode's covariance resets."""
+        return self._state.n_resets
 
     def reset(self, infos: Mapping[str, Any]) -> None:
-        n, r = self.n, self.prior_weights.shape[0]
-        self.weights = np.tile(self.prior_weights, (n, 1))
-        self._p = np.tile(self._p_prior, (n, 1, 1))
+        n = self.n
+        self._state = self._new_state(n)
+        self._all = np.arange(n)
         self._xs: np.ndarray | None = None  # (n, capacity, d), allocated at the first transition
         self._ys: np.ndarray | None = None
         self._count = np.zeros(n, dtype=np.int64)
         self._adapted = np.zeros(n, dtype=bool)
-        self.n_updates = np.zeros(n, dtype=np.int64)
-        self.n_resets = np.zeros(n, dtype=np.int64)
-        self._nis_mean = np.zeros(n)
-        self._has_mean = np.zeros(n, dtype=bool)
-        self._since_reset = np.zeros(n, dtype=np.int64)
-        assert self._p.shape == (n, r, r)
 
     def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         v, b = self._features_and_bias(np.asarray(x, dtype=np.float64))
@@ -282,7 +287,7 @@ class BatchedLinearRLS(BatchedModel):
         """The finite transitions of the episodes ``rows`` (None: all, in order): inputs ``x``,
         bias-free torques ``y``, and when already computed ``v = V(x)`` and ``linear = V(x) w``
         (None otherwise; ``v`` is needed once an episode has adapted)."""
-        idx = np.arange(self.n) if rows is None else rows
+        idx = self._all if rows is None else rows
         every = rows is None
         adapted = self._adapted[idx]  # before this step's fits: an episode fitted now updates from the next
         if not adapted.all():
@@ -299,7 +304,7 @@ class BatchedLinearRLS(BatchedModel):
         assert v is not None
         if linear is None:
             linear = (v @ (self.weights if every else self.weights[idx])[:, :, None])[:, :, 0]
-        self._rls(idx, v, y - linear, every)
+        self._rls(idx, v, y - linear)
 
     def _record(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
         if self._xs is None or self._ys is None:
@@ -340,65 +345,13 @@ class BatchedLinearRLS(BatchedModel):
                     except np.linalg.LinAlgError:
                         pass
             done = idx[ok]
-            self.weights[done] = w[ok]
-            self._p[done] = 0.5 * (p[ok] + _mT(p[ok]))
+            self._state.fitted(done, w[ok], p[ok])
             self._adapted[done] = True
-            self.n_updates[done] += 1
 
-    def _rls(self, idx: np.ndarray, v: np.ndarray, innovation: np.ndarray, every: bool) -> None:
-        """One RLS step of the episodes ``idx`` (every episode, in order, when ``every``): their
-        features ``v`` (B, m, r) and innovations ``y - b(x) - V(x) w`` (B, m)."""
-        lam = self.forgetting
-        m = v.shape[1]
-        vt = _mT(v)
-        p = self._p if every else self._p[idx]
-        pv = p @ vt
-        s_inv, nis = innovation_inverse(v @ pv, innovation, lam)
-        nis = nis / self.noise_var
-        since_reset = (self._since_reset if every else self._since_reset[idx]) + 1
-        if self.reset_factor is not None:
-            finite = np.isfinite(nis)
-            has_mean = self._has_mean if every else self._has_mean[idx]
-            mean = self._nis_mean if every else self._nis_mean[idx]
-            reset = (
-                finite & has_mean & (since_reset > self.shots) & (nis > self.reset_factor * np.maximum(mean, float(m)))
-            )
-            if reset.any():
-                p = p.copy()  # the episodes' own covariances are replaced below, not overwritten here
-                p[reset] = self._p_prior
-                pv[reset] = p[reset] @ vt[reset]
-                s_inv[reset] = innovation_inverse(v[reset] @ pv[reset], innovation[reset], lam)[0]
-                self.n_resets[idx[reset]] += 1
-                since_reset[reset] = 0
-            grow = finite & ~reset
-            running_mean = np.where(has_mean, 0.98 * mean + 0.02 * nis, nis)
-            if every and grow.all():
-                self._nis_mean, self._has_mean = running_mean, np.ones(self.n, dtype=bool)
-            else:
-                self._nis_mean[idx[grow]] = running_mean[grow]
-                self._has_mean[idx[grow]] = True
-        if every:
-            self._since_reset = since_reset
-        else:
-            self._since_reset[idx] = since_reset
-        k = pv @ s_inv  # P V^T S^-1 (B, r, m)
-        w_new = (self.weights if every else self.weights[idx]) + (k @ innovation[:, :, None])[:, :, 0]
-        p = p - k @ _mT(pv)
-        p = p + _mT(p)  # symmetric against round-off, scaled by 1/2 with the forgetting's 1/lambda
-        p *= 0.5 / lam
-        tr = p.trace(axis1=1, axis2=2)
-        over = tr > self._max_trace
-        if over.any():
-            p[over] *= (self._max_trace / tr[over])[:, None, None]
-        ok = np.isfinite(w_new).all(axis=1) & np.isfinite(p).all(axis=(1, 2))
-        if every and ok.all():
-            self.weights, self._p = w_new, p
-            self.n_updates += 1
-            return
-        done = idx[ok]
-        self.weights[done] = w_new[ok]
-        self._p[done] = p[ok]
-        self.n_updates[done] += 1
+    def _rls(self, idx: np.ndarray, v: np.ndarray, innovation: np.ndarray) -> None:
+        """One RLS step of the episodes ``idx``: their features ``v`` (B, m, r) and innovations
+        ``y - b(x) - V(x) w`` (B, m), in the per-episode model's compiled kernel."""
+        self._state.step(idx, v, innovation)
 
 
 def batched_model(model: OnlineModel | None, n: int) -> BatchedModel | None:

@@ -1,0 +1,235 @@
+"""The recursive least-squares step of :class:`~tldr_gym.controllers.adaptation.LinearRLSModel`,
+compiled with Numba.
+
+One kernel serves one episode and a batch of episodes alike (the per-episode model is a batch of
+one), so an episode's weights follow the same floating-point operations whether it runs alone or
+in lockstep with others. Compiled, a step costs about 2 us for one episode of rank 14 and two
+joint torques, where the same dozen NumPy calls on small matrices cost about 15 us (NumPy's
+per-call overhead, not arithmetic). The first call in a fresh checkout compiles the kernel (a few
+seconds) and caches it beside this file (Numba's ``cache=True``); later processes load it.
+
+The step, for an episode with covariance ``P`` (in units of the noise variance), features ``V``
+(m, r) and innovation ``e = y - b(x) - V w`` (m,)::
+
+    S = lambda I + V P V^T,   nis = e^T S^-1 e / noise_var
+    reset P to the prior when nis > reset_factor * max(running mean of nis, m)
+    K = P V^T S^-1,   w <- w + K e,   P <- sym(P - K V P) / lambda, trace(P) capped
+
+and an update that is not finite is dropped (the episode keeps its weights and covariance).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+
+class RLSState:
+    """The weights, covariances and counters of ``n`` episodes under one RLS configuration.
+
+    ``w`` (n, r) and ``p`` (n, r, r) (the covariance in units of ``noise_var``) start at the prior;
+    per episode, ``n_updates`` counts the fits and steps taken, ``n_resets`` the covariance resets,
+    and ``nis_mean`` (valid where ``has_mean``) is the running mean of the normalised innovation
+    that a reset is judged against. ``reset_factor`` None never resets."""
+
+    def __init__(
+        self,
+        prior_weights: np.ndarray,
+        p_prior: np.ndarray,
+        n: int,
+        forgetting: float,
+        noise_var: float,
+        reset_factor: float | None,
+        shots: int,
+        max_trace: float,
+    ):
+        self.w = np.tile(np.asarray(prior_weights, dtype=np.float64), (n, 1))
+        self.p = np.tile(np.asarray(p_prior, dtype=np.float64), (n, 1, 1))
+        self.p_prior = np.ascontiguousarray(p_prior, dtype=np.float64)
+        self.forgetting = float(forgetting)
+        self.noise_var = float(noise_var)
+        self.reset_factor = 0.0 if reset_factor is None else float(reset_factor)
+        self.shots = int(shots)
+        self.max_trace = float(max_trace)
+        self.nis_mean = np.zeros(n)
+        self.has_mean = np.zeros(n, dtype=bool)
+        self.since_reset = np.zeros(n, dtype=np.int64)
+        self.n_resets = np.zeros(n, dtype=np.int64)
+        self.n_updates = np.zeros(n, dtype=np.int64)
+
+    def fitted(self, rows: np.ndarray | int, w: np.ndarray, p: np.ndarray) -> None:
+        """The least-squares fit's weights ``w`` and covariance ``p`` (symmetrised here) for ``rows``."""
+        self.w[rows] = w
+        self.p[rows] = 0.5 * (p + np.swapaxes(p, -1, -2))
+        self.n_updates[rows] += 1
+
+    def step(self, rows: np.ndarray, v: np.ndarray, innovation: np.ndarray) -> None:
+        """One RLS step of the episodes ``rows`` (int64, B) with features ``v`` (B, m, r) and
+        innovations ``y - b(x) - V(x) w`` (B, m); an update that is not finite is dropped."""
+        _rls_kernel(
+            self.p,
+            self.w,
+            np.ascontiguousarray(v, dtype=np.float64),
+            np.ascontiguousarray(innovation, dtype=np.float64),
+            rows,
+            self.forgetting,
+            self.noise_var,
+            self.reset_factor,
+            self.shots,
+            self.p_prior,
+            self.max_trace,
+            self.nis_mean,
+            self.has_mean,
+            self.since_reset,
+            self.n_resets,
+            self.n_updates,
+        )
+
+
+@njit(cache=True)
+def innovation_inverse(vpv: Any, e: Any, forgetting: float, s_inv: Any) -> float:
+    """``S^-1`` of ``S = vpv + lambda I`` into ``s_inv`` (m, m); returns ``e^T S^-1 e``. Closed
+    forms for one and two torques, Gauss-Jordan elimination otherwise (``S`` is symmetric
+    positive definite: no pivoting). A singular ``S`` gives NaN, which rejects the update."""
+    m = vpv.shape[0]
+    if m == 1:
+        a = vpv[0, 0] + forgetting
+        i00 = 1.0 / a if a != 0.0 else math.nan
+        s_inv[0, 0] = i00
+        return e[0] * (i00 * e[0])
+    if m == 2:
+        a, b = vpv[0, 0] + forgetting, vpv[0, 1]
+        c, d = vpv[1, 0], vpv[1, 1] + forgetting
+        det = a * d - b * c
+        if det == 0.0:
+            det = math.nan
+        i00, i01, i10, i11 = d / det, -b / det, -c / det, a / det
+        s_inv[0, 0], s_inv[0, 1], s_inv[1, 0], s_inv[1, 1] = i00, i01, i10, i11
+        e0, e1 = e[0], e[1]
+        return e0 * (i00 * e0 + i01 * e1) + e1 * (i10 * e0 + i11 * e1)
+    s = np.empty((m, m))
+    for i in range(m):
+        for j in range(m):
+            s[i, j] = vpv[i, j]
+            s_inv[i, j] = 1.0 if i == j else 0.0
+        s[i, i] += forgetting
+    for i in range(m):
+        pivot = s[i, i]
+        if pivot == 0.0 or not math.isfinite(pivot):
+            pivot = math.nan
+        for j in range(m):
+            s[i, j] /= pivot
+            s_inv[i, j] /= pivot
+        for k in range(m):
+            if k != i:
+                f = s[k, i]
+                for j in range(m):
+                    s[k, j] -= f * s[i, j]
+                    s_inv[k, j] -= f * s_inv[i, j]
+    nis = 0.0
+    for i in range(m):
+        row = 0.0
+        for j in range(m):
+            row += s_inv[i, j] * e[j]
+        nis += e[i] * row
+    return nis
+
+
+@njit(cache=True)
+def _pv_and_vpv(p: Any, v: Any, pv: Any, vpv: Any) -> None:
+    """``P V^T`` (r, m) into ``pv`` and ``V P V^T`` (m, m) into ``vpv``."""
+    m, r = v.shape
+    for a in range(r):
+        for c in range(m):
+            s = 0.0
+            for j in range(r):
+                s += p[a, j] * v[c, j]
+            pv[a, c] = s
+    for a in range(m):
+        for c in range(m):
+            s = 0.0
+            for j in range(r):
+                s += v[a, j] * pv[j, c]
+            vpv[a, c] = s
+
+
+@njit(cache=True)
+def _rls_kernel(
+    P: Any,
+    W: Any,
+    V: Any,
+    E: Any,
+    rows: Any,
+    forgetting: float,
+    noise_var: float,
+    reset_factor: float,
+    shots: int,
+    p_prior: Any,
+    max_trace: float,
+    nis_mean: Any,
+    has_mean: Any,
+    since_reset: Any,
+    n_resets: Any,
+    n_updates: Any,
+) -> None:
+    m, r = V.shape[1], V.shape[2]
+    pv, vpv, s_inv, k = np.empty((r, m)), np.empty((m, m)), np.empty((m, m)), np.empty((r, m))
+    w_new, p_new = np.empty(r), np.empty((r, r))
+    scale = 0.5 / forgetting
+    for b in range(rows.shape[0]):
+        i = rows[b]
+        v, e, p = V[b], E[b], P[i]
+        _pv_and_vpv(p, v, pv, vpv)
+        nis = innovation_inverse(vpv, e, forgetting, s_inv) / noise_var
+        since_reset[i] += 1
+        if reset_factor > 0.0 and math.isfinite(nis):
+            if has_mean[i] and since_reset[i] > shots and nis > reset_factor * max(nis_mean[i], float(m)):
+                p = p_prior  # an abrupt change: start again from the prior covariance
+                _pv_and_vpv(p, v, pv, vpv)
+                innovation_inverse(vpv, e, forgetting, s_inv)
+                n_resets[i] += 1
+                since_reset[i] = 0
+            else:
+                nis_mean[i] = 0.98 * nis_mean[i] + 0.02 * nis if has_mean[i] else nis
+                has_mean[i] = True
+        for a in range(r):
+            for c in range(m):
+                s = 0.0
+                for j in range(m):
+                    s += pv[a, j] * s_inv[j, c]
+                k[a, c] = s
+        finite = True
+        for a in range(r):
+            s = 0.0
+            for c in range(m):
+                s += k[a, c] * e[c]
+            w_new[a] = W[i, a] + s
+            finite = finite and math.isfinite(w_new[a])
+        for a in range(r):
+            for c in range(r):
+                s = 0.0
+                for j in range(m):
+                    s += k[a, j] * pv[c, j]
+                p_new[a, c] = p[a, c] - s
+        trace = 0.0
+        for a in range(r):  # symmetric against round-off, halved with the forgetting's 1/lambda
+            for c in range(a, r):
+                x = (p_new[a, c] + p_new[c, a]) * scale
+                p_new[a, c] = x
+                p_new[c, a] = x
+            trace += p_new[a, a]
+        if trace > max_trace:  # no wind-up when the excitation fades
+            f = max_trace / trace
+            for a in range(r):
+                for c in range(r):
+                    p_new[a, c] *= f
+        for a in range(r):
+            for c in range(r):
+                finite = finite and math.isfinite(p_new[a, c])
+        if finite:
+            W[i, :] = w_new
+            P[i, :, :] = p_new
+            n_updates[i] += 1
