@@ -89,7 +89,7 @@ class RLSState:
         )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def innovation_inverse(vpv: Any, e: Any, forgetting: float, s_inv: Any) -> float:
     """``S^-1`` of ``S = vpv + lambda I`` into ``s_inv`` (m, m); returns ``e^T S^-1 e``. Closed
     forms for one and two torques, Gauss-Jordan elimination otherwise (``S`` is symmetric
@@ -138,25 +138,27 @@ def innovation_inverse(vpv: Any, e: Any, forgetting: float, s_inv: Any) -> float
     return nis
 
 
-@njit(cache=True)
-def _pv_and_vpv(p: Any, v: Any, pv: Any, vpv: Any) -> None:
-    """``P V^T`` (r, m) into ``pv`` and ``V P V^T`` (m, m) into ``vpv``."""
+@njit(cache=True, error_model="numpy")
+def _pv_and_vpv(p: Any, v: Any, pvt: Any, vpv: Any) -> None:
+    """``(P V^T)^T = V P`` (m, r) into ``pvt`` and ``V P V^T`` (m, m) into ``vpv``, for a symmetric
+    ``P`` (rows of ``P`` in the inner loop: axpy loops that the compiler vectorises)."""
     m, r = v.shape
-    for a in range(r):
-        for c in range(m):
-            s = 0.0
-            for j in range(r):
-                s += p[a, j] * v[c, j]
-            pv[a, c] = s
+    for c in range(m):
+        for a in range(r):
+            pvt[c, a] = 0.0
+        for j in range(r):
+            vcj = v[c, j]
+            for a in range(r):
+                pvt[c, a] += vcj * p[j, a]
     for a in range(m):
         for c in range(m):
             s = 0.0
             for j in range(r):
-                s += v[a, j] * pv[j, c]
+                s += v[a, j] * pvt[c, j]
             vpv[a, c] = s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rls_kernel(
     P: Any,
     W: Any,
@@ -175,61 +177,62 @@ def _rls_kernel(
     n_resets: Any,
     n_updates: Any,
 ) -> None:
+    # Every covariance is exactly symmetric (the prior and the fits are symmetrised, each step
+    # mirrors its upper triangle), which lets P's rows stand for its columns.
     m, r = V.shape[1], V.shape[2]
-    pv, vpv, s_inv, k = np.empty((r, m)), np.empty((m, m)), np.empty((m, m)), np.empty((r, m))
+    pvt, vpv, s_inv, kt = np.empty((m, r)), np.empty((m, m)), np.empty((m, m)), np.empty((m, r))
     w_new, p_new = np.empty(r), np.empty((r, r))
-    scale = 0.5 / forgetting
+    inv_lam = 1.0 / forgetting
     for b in range(rows.shape[0]):
         i = rows[b]
         v, e, p = V[b], E[b], P[i]
-        _pv_and_vpv(p, v, pv, vpv)
+        _pv_and_vpv(p, v, pvt, vpv)
         nis = innovation_inverse(vpv, e, forgetting, s_inv) / noise_var
         since_reset[i] += 1
         if reset_factor > 0.0 and math.isfinite(nis):
             if has_mean[i] and since_reset[i] > shots and nis > reset_factor * max(nis_mean[i], float(m)):
                 p = p_prior  # an abrupt change: start again from the prior covariance
-                _pv_and_vpv(p, v, pv, vpv)
+                _pv_and_vpv(p, v, pvt, vpv)
                 innovation_inverse(vpv, e, forgetting, s_inv)
                 n_resets[i] += 1
                 since_reset[i] = 0
             else:
                 nis_mean[i] = 0.98 * nis_mean[i] + 0.02 * nis if has_mean[i] else nis
                 has_mean[i] = True
+        # K^T = S^-1 (P V^T)^T (m, r), w + K e, then P - K V P on the upper triangle, mirrored
+        for c in range(m):
+            for a in range(r):
+                kt[c, a] = 0.0
+            for j in range(m):
+                s = s_inv[c, j]
+                for a in range(r):
+                    kt[c, a] += s * pvt[j, a]
+        check = 0.0  # x - x is NaN exactly when x is not finite: one test for the whole update
         for a in range(r):
-            for c in range(m):
-                s = 0.0
-                for j in range(m):
-                    s += pv[a, j] * s_inv[j, c]
-                k[a, c] = s
-        finite = True
+            w_new[a] = W[i, a]
+        for c in range(m):
+            ec = e[c]
+            for a in range(r):
+                w_new[a] += kt[c, a] * ec
         for a in range(r):
-            s = 0.0
-            for c in range(m):
-                s += k[a, c] * e[c]
-            w_new[a] = W[i, a] + s
-            finite = finite and math.isfinite(w_new[a])
-        for a in range(r):
-            for c in range(r):
-                s = 0.0
-                for j in range(m):
-                    s += k[a, j] * pv[c, j]
-                p_new[a, c] = p[a, c] - s
+            check += w_new[a] - w_new[a]
         trace = 0.0
-        for a in range(r):  # symmetric against round-off, halved with the forgetting's 1/lambda
+        for a in range(r):
             for c in range(a, r):
-                x = (p_new[a, c] + p_new[c, a]) * scale
+                x = p[a, c]
+                for j in range(m):
+                    x -= kt[j, a] * pvt[j, c]
+                x *= inv_lam
                 p_new[a, c] = x
                 p_new[c, a] = x
+                check += x - x
             trace += p_new[a, a]
         if trace > max_trace:  # no wind-up when the excitation fades
             f = max_trace / trace
             for a in range(r):
                 for c in range(r):
                     p_new[a, c] *= f
-        for a in range(r):
-            for c in range(r):
-                finite = finite and math.isfinite(p_new[a, c])
-        if finite:
+        if math.isfinite(check) and math.isfinite(trace):
             W[i, :] = w_new
             P[i, :, :] = p_new
             n_updates[i] += 1
