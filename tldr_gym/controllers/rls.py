@@ -88,6 +88,33 @@ class RLSState:
             self.n_updates,
         )
 
+    def predict_and_step(self, v: np.ndarray, y: np.ndarray, x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Every episode's prediction ``V(x) w`` (n, m) from ``v`` (n, m, r), then one RLS step
+        towards ``y`` (n, m) for the episodes whose transition is data: in ``mask`` (n,) with a
+        finite input ``x`` (n, d) and ``y``; the others' predictions are NaN and they do not learn."""
+        pred = np.empty(y.shape)
+        _predict_and_step_kernel(
+            self.p,
+            self.w,
+            np.ascontiguousarray(v, dtype=np.float64),
+            np.ascontiguousarray(y, dtype=np.float64),
+            np.ascontiguousarray(x, dtype=np.float64),
+            np.ascontiguousarray(mask, dtype=np.bool_),
+            pred,
+            self.forgetting,
+            self.noise_var,
+            self.reset_factor,
+            self.shots,
+            self.p_prior,
+            self.max_trace,
+            self.nis_mean,
+            self.has_mean,
+            self.since_reset,
+            self.n_resets,
+            self.n_updates,
+        )
+        return pred
+
 
 @njit(cache=True, error_model="numpy")
 def innovation_inverse(vpv: Any, e: Any, forgetting: float, s_inv: Any) -> float:
@@ -177,62 +204,136 @@ def _rls_kernel(
     n_resets: Any,
     n_updates: Any,
 ) -> None:
-    # Every covariance is exactly symmetric (the prior and the fits are symmetrised, each step
-    # mirrors its upper triangle), which lets P's rows stand for its columns.
     m, r = V.shape[1], V.shape[2]
-    pvt, vpv, s_inv, kt = np.empty((m, r)), np.empty((m, m)), np.empty((m, m)), np.empty((m, r))
-    w_new, p_new = np.empty(r), np.empty((r, r))
-    inv_lam = 1.0 / forgetting
+    scratch = (np.empty((m, r)), np.empty((m, m)), np.empty((m, m)), np.empty((m, r)), np.empty(r), np.empty((r, r)))
     for b in range(rows.shape[0]):
         i = rows[b]
-        v, e, p = V[b], E[b], P[i]
-        _pv_and_vpv(p, v, pvt, vpv)
-        nis = innovation_inverse(vpv, e, forgetting, s_inv) / noise_var
-        since_reset[i] += 1
-        if reset_factor > 0.0 and math.isfinite(nis):
-            if has_mean[i] and since_reset[i] > shots and nis > reset_factor * max(nis_mean[i], float(m)):
-                p = p_prior  # an abrupt change: start again from the prior covariance
-                _pv_and_vpv(p, v, pvt, vpv)
-                innovation_inverse(vpv, e, forgetting, s_inv)
-                n_resets[i] += 1
-                since_reset[i] = 0
-            else:
-                nis_mean[i] = 0.98 * nis_mean[i] + 0.02 * nis if has_mean[i] else nis
-                has_mean[i] = True
-        # K^T = S^-1 (P V^T)^T (m, r), w + K e, then P - K V P on the upper triangle, mirrored
+        _step_one(
+            P, W, i, V[b], E[b], forgetting, noise_var, reset_factor, shots, p_prior, max_trace,
+            nis_mean, has_mean, since_reset, n_resets, n_updates, scratch,
+        )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _predict_and_step_kernel(
+    P: Any,
+    W: Any,
+    V: Any,
+    Y: Any,
+    X: Any,
+    mask: Any,
+    pred: Any,
+    forgetting: float,
+    noise_var: float,
+    reset_factor: float,
+    shots: int,
+    p_prior: Any,
+    max_trace: float,
+    nis_mean: Any,
+    has_mean: Any,
+    since_reset: Any,
+    n_resets: Any,
+    n_updates: Any,
+) -> None:
+    n, m, r = V.shape
+    scratch = (np.empty((m, r)), np.empty((m, m)), np.empty((m, m)), np.empty((m, r)), np.empty(r), np.empty((r, r)))
+    e = np.empty(m)
+    for i in range(n):
+        valid = mask[i]
+        for j in range(X.shape[1]):
+            valid = valid and math.isfinite(X[i, j])
         for c in range(m):
+            valid = valid and math.isfinite(Y[i, c])
+        if not valid:  # not data: no prediction, no update
+            for c in range(m):
+                pred[i, c] = math.nan
+            continue
+        for c in range(m):
+            s = 0.0
             for a in range(r):
-                kt[c, a] = 0.0
+                s += V[i, c, a] * W[i, a]
+            pred[i, c] = s
+            e[c] = Y[i, c] - s
+        _step_one(
+            P, W, i, V[i], e, forgetting, noise_var, reset_factor, shots, p_prior, max_trace,
+            nis_mean, has_mean, since_reset, n_resets, n_updates, scratch,
+        )  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def _step_one(
+    P: Any,
+    W: Any,
+    i: int,
+    v: Any,
+    e: Any,
+    forgetting: float,
+    noise_var: float,
+    reset_factor: float,
+    shots: int,
+    p_prior: Any,
+    max_trace: float,
+    nis_mean: Any,
+    has_mean: Any,
+    since_reset: Any,
+    n_resets: Any,
+    n_updates: Any,
+    scratch: Any,
+) -> None:
+    """One episode's step: row ``i`` of the state, features ``v`` (m, r), innovation ``e`` (m,)."""
+    # Every covariance is exactly symmetric (the prior and the fits are symmetrised, each step
+    # mirrors its upper triangle), which lets P's rows stand for its columns.
+    m, r = v.shape
+    pvt, vpv, s_inv, kt, w_new, p_new = scratch
+    inv_lam = 1.0 / forgetting
+    p = P[i]
+    _pv_and_vpv(p, v, pvt, vpv)
+    nis = innovation_inverse(vpv, e, forgetting, s_inv) / noise_var
+    since_reset[i] += 1
+    if reset_factor > 0.0 and math.isfinite(nis):
+        if has_mean[i] and since_reset[i] > shots and nis > reset_factor * max(nis_mean[i], float(m)):
+            p = p_prior  # an abrupt change: start again from the prior covariance
+            _pv_and_vpv(p, v, pvt, vpv)
+            innovation_inverse(vpv, e, forgetting, s_inv)
+            n_resets[i] += 1
+            since_reset[i] = 0
+        else:
+            nis_mean[i] = 0.98 * nis_mean[i] + 0.02 * nis if has_mean[i] else nis
+            has_mean[i] = True
+    # K^T = S^-1 (P V^T)^T (m, r), w + K e, then P - K V P on the upper triangle, mirrored
+    for c in range(m):
+        for a in range(r):
+            kt[c, a] = 0.0
+        for j in range(m):
+            s = s_inv[c, j]
+            for a in range(r):
+                kt[c, a] += s * pvt[j, a]
+    check = 0.0  # x - x is NaN exactly when x is not finite: one test for the whole update
+    for a in range(r):
+        w_new[a] = W[i, a]
+    for c in range(m):
+        ec = e[c]
+        for a in range(r):
+            w_new[a] += kt[c, a] * ec
+    for a in range(r):
+        check += w_new[a] - w_new[a]
+    trace = 0.0
+    for a in range(r):
+        for c in range(a, r):
+            x = p[a, c]
             for j in range(m):
-                s = s_inv[c, j]
-                for a in range(r):
-                    kt[c, a] += s * pvt[j, a]
-        check = 0.0  # x - x is NaN exactly when x is not finite: one test for the whole update
+                x -= kt[j, a] * pvt[j, c]
+            x *= inv_lam
+            p_new[a, c] = x
+            p_new[c, a] = x
+            check += x - x
+        trace += p_new[a, a]
+    if trace > max_trace:  # no wind-up when the excitation fades
+        f = max_trace / trace
         for a in range(r):
-            w_new[a] = W[i, a]
-        for c in range(m):
-            ec = e[c]
-            for a in range(r):
-                w_new[a] += kt[c, a] * ec
-        for a in range(r):
-            check += w_new[a] - w_new[a]
-        trace = 0.0
-        for a in range(r):
-            for c in range(a, r):
-                x = p[a, c]
-                for j in range(m):
-                    x -= kt[j, a] * pvt[j, c]
-                x *= inv_lam
-                p_new[a, c] = x
-                p_new[c, a] = x
-                check += x - x
-            trace += p_new[a, a]
-        if trace > max_trace:  # no wind-up when the excitation fades
-            f = max_trace / trace
-            for a in range(r):
-                for c in range(r):
-                    p_new[a, c] *= f
-        if math.isfinite(check) and math.isfinite(trace):
-            W[i, :] = w_new
-            P[i, :, :] = p_new
-            n_updates[i] += 1
+            for c in range(r):
+                p_new[a, c] *= f
+    if math.isfinite(check) and math.isfinite(trace):
+        W[i, :] = w_new
+        P[i, :, :] = p_new
+        n_updates[i] += 1

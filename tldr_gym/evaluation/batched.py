@@ -43,6 +43,7 @@ from tldr_gym.controllers.adaptation import (
 )
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
+from tldr_gym.evaluation.batched_kernels import fallback_and_clip, tracking_terms
 from tldr_gym.evaluation.policy import ControllerPolicy, Policy
 from tldr_gym.evaluation.rollout import RECORDABLE, Episode, Event
 from tldr_gym.meta.base import Predictor
@@ -61,10 +62,6 @@ __all__ = [
     "batched_policy",
     "rollout_batch",
 ]
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def _mT(a: np.ndarray) -> np.ndarray:
@@ -228,6 +225,7 @@ class BatchedLinearRLS(BatchedModel):
         self._ys: np.ndarray | None = None
         self._count = np.zeros(n, dtype=np.int64)
         self._adapted = np.zeros(n, dtype=bool)
+        self._all_adapted = False
 
     def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         v, b = self._features_and_bias(np.asarray(x, dtype=np.float64))
@@ -251,6 +249,14 @@ class BatchedLinearRLS(BatchedModel):
     ) -> np.ndarray:
         """:meth:`BatchedModel.predict_and_observe` with one evaluation of the features and the
         bias for both (rows outside ``mask`` or not finite: NaN)."""
+        if self._all_adapted:  # the common step: every episode learns by RLS, in one kernel call
+            x = np.asarray(x, dtype=np.float64)
+            y = np.asarray(y, dtype=np.float64)
+            with np.errstate(all="ignore"):  # a row that is not data is evaluated too, and then ignored
+                v, b = self._features_and_bias(x)
+                if b is None:
+                    return self._state.predict_and_step(v, y, x, mask)
+                return self._state.predict_and_step(v, y - b, x, mask) + b
         x, y, rows = self._valid_rows(x, y, mask)
         pred = np.full(y.shape, np.nan)
         if rows is not None and not rows.size:
@@ -347,6 +353,7 @@ class BatchedLinearRLS(BatchedModel):
             done = idx[ok]
             self._state.fitted(done, w[ok], p[ok])
             self._adapted[done] = True
+            self._all_adapted = bool(self._adapted.all())
 
     def _rls(self, idx: np.ndarray, v: np.ndarray, innovation: np.ndarray) -> None:
         """One RLS step of the episodes ``idx``: their features ``v`` (B, m, r) and innovations
@@ -397,7 +404,9 @@ class BatchedTrackingController:
         self.sample_time = controller.sample_time
         self.obs_dim = 3 * self.n_dof + 3 * len(self.tracked)
         self._rows = np.arange(self.n)
-        self._tracks_all = self.tracked == list(range(self.n_dof))  # no gathers on the fully actuated arm
+        self._tracked = np.array(self.tracked, dtype=np.int64)
+        gains = (self.kp, self.kd, self.pd_kp, self.pd_kd)
+        self._gains = tuple(np.ascontiguousarray(g, dtype=np.float64) for g in gains)
         self._actuates_all = self.actuated == list(range(self.n_dof))
         self.reset({})
 
@@ -427,36 +436,26 @@ class BatchedTrackingController:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Torques (n, n_actions) for observations (n, obs_dim) ``(cos q, sin q, q', reference)``."""
-        obs = np.asarray(obs, dtype=np.float64)
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
         if obs.shape != (self.n, self.obs_dim):
             raise ValueError(f"observations must have shape (n, obs_dim) = {(self.n, self.obs_dim)}, got {obs.shape}")
-        finite = np.isfinite(obs).all(axis=1)
-        if not finite.all():
-            i = int(np.flatnonzero(~finite)[0])
-            raise ValueError(f"the observation of sub-env {i} must be finite, got obs[{i}] = {obs[i].tolist()}")
         n, k = self.n_dof, len(self.tracked)
-        q = np.arctan2(obs[:, n : 2 * n], obs[:, :n])
-        qd = obs[:, 2 * n : 3 * n]
-        ref = obs[:, 3 * n :].reshape(self.n, 3, k)
-        q_tracked, qd_tracked = (q, qd) if self._tracks_all else (q[:, self.tracked], qd[:, self.tracked])
-        err = _wrap(ref[:, 0] - q_tracked)
-        derr = ref[:, 1] - (0.5 * self.sample_time) * ref[:, 2] - qd_tracked
-        pd = self.pd_kp * err + self.pd_kd * derr
+        q, pd, v = np.empty((self.n, n)), np.empty((self.n, k)), np.empty((self.n, k))
+        bad_row = tracking_terms(obs, n, self._tracked, 0.5 * self.sample_time, *self._gains, q, pd, v)
+        if bad_row >= 0:
+            raise ValueError(
+                f"the observation of sub-env {bad_row} must be finite, got obs[{bad_row}] = {obs[bad_row].tolist()}"
+            )
+        out = np.empty((self.n, len(self.actuated)))
         if self.model is None:
-            return self._clip(pd)
-        v = ref[:, 2] + self.kd * derr + self.kp * err
+            fallback_and_clip(pd, pd, self.limits, self.fallbacks, out)
+            return out
+        qd = obs[:, 2 * n : 3 * n]
         tau = self._pfl(q, qd, v) if self.law == "pfl" else self._computed_torque(q, qd, v)
-        bad = ~np.isfinite(tau).all(axis=1)
-        if bad.any():
-            self.fallbacks += bad
-            tau[bad] = pd[bad]
-        return self._clip(tau)
+        fallback_and_clip(np.ascontiguousarray(tau, dtype=np.float64), pd, self.limits, self.fallbacks, out)
+        return out
 
     __call__ = act
-
-    def _clip(self, tau: np.ndarray) -> np.ndarray:
-        # np.clip's values, through its two ufuncs directly (np.clip's wrapper costs a few us)
-        return np.minimum(np.maximum(tau, -self.limits), self.limits)
 
     def _predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         assert self.model is not None
