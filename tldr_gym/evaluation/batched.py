@@ -441,7 +441,8 @@ class BatchedTrackingController:
             raise ValueError(f"observations must have shape (n, obs_dim) = {(self.n, self.obs_dim)}, got {obs.shape}")
         n, k = self.n_dof, len(self.tracked)
         q, pd, v = np.empty((self.n, n)), np.empty((self.n, k)), np.empty((self.n, k))
-        bad_row = tracking_terms(obs, n, self._tracked, 0.5 * self.sample_time, *self._gains, q, pd, v)
+        kp, kd, pd_kp, pd_kd = self._gains
+        bad_row = tracking_terms(obs, n, self._tracked, 0.5 * self.sample_time, kp, kd, pd_kp, pd_kd, q, pd, v)
         if bad_row >= 0:
             raise ValueError(
                 f"the observation of sub-env {bad_row} must be finite, got obs[{bad_row}] = {obs[bad_row].tolist()}"
