@@ -7,21 +7,21 @@ a single env does. The stepping is batched: MuJoCo's :class:`mujoco.batch.Batch`
 steps every sub-env's own model from one ``(n, nstate)`` array of states, bit-identical to
 ``mj_step`` on each model (its documented guarantee, checked here by the tests), and keeps each
 simulation's warning counters, which the divergence test reads. ``mujoco.rollout`` runs many models
-too, but on one scratch ``MjData`` per thread, so it cannot tell which model warned. The clipping,
-divergence tests, rewards, observations and ``info`` are one NumPy pass over the batch; the
-references are tabulated per sub-env in blocks of :data:`~tldr_gym.envs.tracking_env.REFERENCE_BLOCK`
-steps, as the single env does.
+too, but on one scratch ``MjData`` per thread, so it cannot tell which model warned. The clipping
+and ``info`` are a few NumPy calls on the batch; the divergence tests, errors, rewards, model inputs
+and observations one pass of a Numba kernel (:mod:`tldr_gym.envs.vector_kernels`); the references
+are tabulated per sub-env in blocks of :data:`~tldr_gym.envs.tracking_env.REFERENCE_BLOCK` steps, as
+the single env does.
 
 The arithmetic repeats :meth:`TrackingEnv.step`'s operation by operation, so the two agree to the
-last bit: NumPy's ``sin``, ``cos``, ``remainder`` and ``float_power(x, 2.0)`` give what Python's
-``math.sin``, ``math.cos``, ``%`` and ``x ** 2`` give (``tests/test_vector_env.py`` checks that too,
-on samples and on trajectories of every registered env).
+last bit: the kernel calls the same ``math.sin``, ``math.cos`` and ``%``, and NumPy's
+``float_power(x, 2.0)`` gives what Python's ``x ** 2`` gives (``tests/test_vector_env.py`` checks
+that too, on samples and on trajectories of every registered env).
 """
 
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -44,6 +44,7 @@ from tldr_gym.envs.tracking_env import (
     TrackingEnv,
 )
 from tldr_gym.envs.two_link import AcrobotEnv, TwoLinkArmEnv
+from tldr_gym.envs.vector_kernels import task_step
 from tldr_gym.physics.parameters import PhysicalParams
 
 _STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # what a step depends on: time, qpos, qvel, ctrl, warm start, ...
@@ -207,9 +208,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._actuated = list(first.system.actuated)
         self._fully_actuated = self._actuated == list(range(n))
         tracked = list(first.tracked_joints)
-        self._tracked_qv: slice | list[int] = tracked + [n + j for j in tracked]
-        if self._tracked_qv == list(range(2 * n)):
-            self._tracked_qv = slice(None)
+        self._tracked = np.array(tracked, dtype=np.int64)
         # the every-row mask of a step's info keys: one read-only array shared by all of them
         self._all = np.ones(self.num_envs, dtype=bool)
         self._all.flags.writeable = False
@@ -230,6 +229,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._limit_in = 0
         self._params = np.full(self.num_envs, None, dtype=object)
         self._weights = np.zeros((self.num_envs, len(first.system.weight_names)))
+        self._shared_truth: tuple[np.ndarray, np.ndarray] | None = None
         self._ended = np.zeros(self.num_envs, dtype=bool)  # terminated or truncated at the last step
         self._init_scenarios(first)
         self._any_ended = False
@@ -261,8 +261,18 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._params[i] = env.params
         assert env.true_weights is not None
         self._weights[i] = env.true_weights
+        self._shared_truth = None  # stale: rebuilt at the next step
         self._gains[i] = env.actuator_gain
         self._coefs[i] = env.friction_coef
+
+    def _truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """Read-only copies of every sub-env's params and true weights, made once per change (a
+        step's info shares them, as it shares the ``_key`` masks)."""
+        if self._shared_truth is None:
+            params, weights = self._params.copy(), self._weights.copy()
+            params.flags.writeable = weights.flags.writeable = False
+            self._shared_truth = params, weights
+        return self._shared_truth
 
     def _pull(self, i: int) -> TrackingEnv:
         """Sub-env ``i`` brought up to the batch's state (for rendering, reading, set_params)."""
@@ -398,20 +408,11 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             self._batch.step()
             self._steps += 1
             self._ref_pos += 1
-        qpos, qvel = self._qpos, self._qvel
-        qacc = (qvel - v0) * self._inv_dt
-        # TrackingEnv.step's test: |q'| <= max_velocity (_bounds holds the next float above it), q finite,
-        # no instability warning. Python's max(map(abs, v1)) there would skip a NaN after the first
-        # joint; a NaN velocity makes its angle NaN too (the position update adds dt * q'), so both
-        # flag the same steps.
-        ok = (np.abs(x) < self._bounds).all(axis=1)
-        ok &= warnings @ select == warned
-        all_ok = bool(ok.all())
-        diverged = ~ok
-        if not all_ok:  # keep the last finite state
-            x[diverged] = x0[diverged]
-
-        # -- the task: references, errors, rewards and observations, one pass over the batch
+        # -- the task: references, then (one kernel pass) the divergence test, errors, rewards,
+        # model inputs and observations. TrackingEnv.step's test: |q'| <= max_velocity (_bounds
+        # holds the next float above it), q finite, no instability warning. Python's
+        # max(map(abs, v1)) there would skip a NaN after the first joint; a NaN velocity makes its
+        # angle NaN too (the position update adds dt * q'), so both flag the same steps.
         steps = self._steps
         self._headroom -= 1
         if self._headroom < 0:
@@ -419,33 +420,21 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         flat_ref = self._ref_flat[self._ref_pos]  # (q_ref, qd_ref, qdd_ref) of the tracked joints
         ref = flat_ref.reshape(num, 3, k)
         old = self._obs
-        if self._sensor is None:
-            model_input = np.concatenate((old[:, n : 2 * n], old[:, :n], v0, qacc), axis=1)
+        plain = self._sensor is None
+        effort = np.float_power(tau / lim, 2.0)  # Python's u ** 2 (C pow), not u * u
+        diverged, qacc = np.empty(num, dtype=bool), np.empty((num, n))
+        err, rewards = np.empty((num, k)), np.empty(num)
+        model_input, obs = np.empty((num, 4 * n)), np.empty_like(old)
+        all_ok = task_step(
+            x, x0, warned, warnings, select, self._bounds, flat_ref, self._tracked, old, effort, self._inv_dt,
+            VELOCITY_WEIGHT, EFFORT_WEIGHT, plain, diverged, qacc, err, rewards, model_input, obs,
+        )  # fmt: skip
+        if plain:
+            scenario_common = self._scenario_episode_info() if self._scenario else {}
         else:  # the observation holds measurements: the regression input is the truth
             model_input = np.concatenate((self._true_sc, v0, qacc), axis=1)
-        diff = x[:, self._tracked_qv] - flat_ref[:, : 2 * k]
-        err = np.remainder(diff[:, :k] + math.pi, 2 * math.pi) - math.pi
-        verr = diff[:, k:]
-        # the sums of TrackingEnv.step, term by term in its order
-        e2, v2 = err * err, verr * verr
-        cost, vcost = e2[:, 0], v2[:, 0]
-        for j in range(1, k):
-            cost = cost + e2[:, j]
-            vcost = vcost + v2[:, j]
-        effort = np.float_power(tau / lim, 2.0)  # Python's u ** 2 (C pow), not u * u
-        ecost = effort[:, 0]
-        for j in range(1, effort.shape[1]):
-            ecost = ecost + effort[:, j]
-        rewards = -(cost + VELOCITY_WEIGHT * vcost + EFFORT_WEIGHT * ecost)
-        obs = np.empty_like(old)
-        if self._sensor is None:
-            np.cos(qpos, out=obs[:, :n])
-            np.sin(qpos, out=obs[:, n : 2 * n])
-            obs[:, 2 * n : 3 * n] = qvel
-            scenario_common = self._scenario_episode_info() if self._scenario else {}
-        else:
-            scenario_common = self._measure(qpos, qvel, obs)
-        obs[:, 3 * n :] = flat_ref
+            scenario_common = self._measure(self._qpos, self._qvel, obs)
+            obs[:, 3 * n :] = flat_ref
         self._obs = obs
         if self._fully_actuated:
             joint_torque = applied.copy()
@@ -474,10 +463,11 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             self._ended = truncations.copy()
             self._any_ended = any_ended
             every = self._all
+            params, weights = self._truth()
             info = {
-                "params": self._params.copy(),
+                "params": params,
                 "_params": every,
-                "true_weights": self._weights.copy(),
+                "true_weights": weights,
                 "_true_weights": every,
                 "reference": ref,
                 "_reference": every,
