@@ -48,6 +48,7 @@ def _features_of(features: FeatureMap, x: np.ndarray) -> np.ndarray:
 
 
 _FIRST = np.zeros(1, dtype=np.int64)  # the rows of a batch of one
+_DATA = np.ones(1, dtype=bool)  # its mask: the transition is fed
 
 
 def _check_shots(shots: int) -> int:
@@ -316,6 +317,15 @@ class LinearRLSModel(OnlineModel):
         y = np.asarray(y, dtype=np.float64)
         if not all(map(math.isfinite, x.ravel().tolist() + y.ravel().tolist())):
             return np.full(y.shape, math.nan)  # no prediction of a transition that is not data
+        if self._adapted and x.ndim == 1 and y.ndim == 1:  # the control loop's step: one kernel call, as a batch's
+            state = self._state
+            before = state.n_updates[0]
+            with np.errstate(all="ignore"):
+                v, b = self._features_and_bias(x)
+                pred = state.predict_and_step(v[None], (y if b is None else y - b)[None], x[None], _DATA)[0]
+            if state.n_updates[0] != before:  # a new array: a caller's earlier weights stay as they were
+                self._model.assign_weights(state.w[0].copy())
+            return pred if b is None else pred + b
         with np.errstate(all="ignore"):
             v, b = self._features_and_bias(x)
             linear = v @ self._model.weights
