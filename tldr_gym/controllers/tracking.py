@@ -31,6 +31,7 @@ import numpy as np
 
 from tldr_gym.controllers.adaptation import OnlineModel
 from tldr_gym.controllers.gains import Gains, design_gains
+from tldr_gym.controllers.law_kernels import fallback_and_clip, tracking_terms
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.physics.system import DynamicalSystem
 
@@ -70,15 +71,6 @@ def get_law(name: str) -> ControlLaw:
     if name not in LAWS:
         raise ValueError(f"unknown control law {name!r}; valid laws are {', '.join(LAWS)}")
     return LAWS[name]
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
-def _wrap_float(a: float) -> float:
-    """:func:`_wrap` of one float (Python's ``%`` is NumPy's ``remainder``, bit for bit)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def default_pd_gains(system: DynamicalSystem, gains: Gains, joints: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -161,6 +153,7 @@ class TrackingController:
         if pd_gains is None:
             pd_gains = default_pd_gains(system, self.gains, self.actuated)
         self.pd_kp, self.pd_kd = (np.asarray(g, dtype=np.float64).reshape(len(self.actuated)) for g in pd_gains)
+        self._tracked = np.array(self.tracked, dtype=np.int64)
         self.newton_steps = int(newton_steps)
         if sample_time is not None and not (np.isfinite(sample_time) and sample_time >= 0):
             raise ValueError(f"sample_time = {sample_time!r} is invalid; valid range is [0, inf) s or None")
@@ -173,8 +166,11 @@ class TrackingController:
         weights from the reset ``info``), counters to zero."""
         if self.model is not None:
             self.model.reset(info)
-        self.fallbacks = 0
+        self._fallbacks = np.zeros(1, dtype=np.int64)
         self.steps = 0
+        # the gains as the kernels take them (read at every reset: a changed gains attribute counts)
+        every_gain = (self.gains.kp, self.gains.kd, self.pd_kp, self.pd_kd)
+        self._kernel_gains = tuple(np.ascontiguousarray(g, dtype=np.float64).reshape(-1) for g in every_gain)
         self._a1 = 0.0
 
     def observe(self, info: Mapping[str, Any], predict: bool = False) -> np.ndarray | None:
@@ -203,59 +199,46 @@ class TrackingController:
         k = len(self.tracked)
         if ref.shape != (3, k):
             raise ValueError(f"reference must have shape (3, {k}), got {ref.shape}")
-        if not (np.isfinite(q).all() and np.isfinite(qd).all() and np.isfinite(ref).all()):
-            raise ValueError("state and reference must be finite")
-        return self._act(q.tolist(), qd.tolist(), ref.tolist())
+        # the observation's layout (cos q, sin q, q', reference), with q itself beside it
+        obs = np.concatenate([np.cos(q), np.sin(q), qd, ref.reshape(-1)])
+        return self._act(obs, q)
 
     def act_observation(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`act` from an env observation ``(cos q, sin q, q', q_ref, q'_ref, q''_ref)``."""
-        obs = np.asarray(obs, dtype=np.float64)
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
         n, k = self.n_dof, len(self.tracked)
         if obs.shape != (3 * n + 3 * k,):
             raise ValueError(f"observation must have shape ({3 * n + 3 * k},), got {obs.shape}")
-        values = obs.tolist()
-        if not all(map(math.isfinite, values)):
-            raise ValueError("state and reference must be finite")
-        q = np.arctan2(obs[n : 2 * n], obs[:n]).tolist()  # NumPy's arctan2 is not always math.atan2's
-        ref = values[3 * n :]
-        return self._act(q, values[2 * n : 3 * n], [ref[:k], ref[k : 2 * k], ref[2 * k :]])
+        return self._act(obs, np.arctan2(obs[n : 2 * n], obs[:n]))  # NumPy's arctan2 is not always math.atan2's
 
     __call__ = act_observation
 
-    def _act(self, q: list[float], qd: list[float], ref: list[list[float]]) -> np.ndarray:
-        """:meth:`act` on checked Python floats. The chains have one or two joints: float
-        arithmetic beats a NumPy call (~1 us) per operation, with the same IEEE results."""
+    def _act(self, obs: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The torques for an observation ``obs`` (obs_dim,) and its angles ``q`` (n_dof,): the
+        tracking terms and the fallback in :mod:`~tldr_gym.controllers.law_kernels`, the batched
+        controller's arithmetic on a batch of one."""
         self.steps += 1
-        tracked = self.tracked
-        err = [_wrap_float(r - q[j]) for r, j in zip(ref[0], tracked)]
-        # semi-implicit Euler advances q with the end-of-step velocity: track the velocity
-        # reference half a step back, so the sampled loop follows q_ref to O(dt^3) per step
-        half_dt = 0.5 * self.sample_time
-        derr = [rv - half_dt * ra - qd[j] for rv, ra, j in zip(ref[1], ref[2], tracked)]
+        n, k = self.n_dof, len(self.tracked)
+        pd, v = np.empty((1, k)), np.empty((1, k))
+        kp, kd, pd_kp, pd_kd = self._kernel_gains
+        bad = tracking_terms(obs[None], q[None], self._tracked, 0.5 * self.sample_time, kp, kd, pd_kp, pd_kd, pd, v)
+        if bad >= 0:
+            raise ValueError("state and reference must be finite")
+        out = np.empty((1, len(self.actuated)))
         if not self._law.needs_model:
-            return self._clip_floats(self._pd_floats(err, derr))
-        kp, kd = self.gains.kp.tolist(), self.gains.kd.tolist()
-        v = [ra + g_d * de + g_p * e for ra, g_p, g_d, e, de in zip(ref[2], kp, kd, err, derr)]
-        tau = self._law.torque(self, np.array(q), np.array(qd), np.array(v))
-        torques = None if tau is None else np.asarray(tau, dtype=np.float64).tolist()
-        if torques is None or not all(map(math.isfinite, torques)):
-            self.fallbacks += 1
-            torques = self._pd_floats(err, derr)
-        return self._clip_floats(torques)
+            fallback_and_clip(pd, pd, self.limits, self._fallbacks, out)
+            return out[0]
+        tau = self._law.torque(self, q, obs[2 * n : 3 * n], v[0])
+        torques = np.full(out.shape, math.nan) if tau is None else np.asarray(tau, dtype=np.float64).reshape(1, -1)
+        if torques.shape != out.shape:
+            raise ValueError(f"the law must give {out.shape[1]} actuated torques, got {torques.shape[1]}")
+        fallback_and_clip(torques, pd, self.limits, self._fallbacks, out)
+        return out[0]
 
-    def _pd_floats(self, err: list[float], derr: list[float]) -> list[float]:
-        """The PD law's torques ``kp e + kd e'`` on floats."""
-        return [kp * e + kd * de for kp, kd, e, de in zip(self.pd_kp.tolist(), self.pd_kd.tolist(), err, derr)]
-
-    def _clip(self, tau: np.ndarray) -> np.ndarray:
-        return np.clip(tau, -self.limits, self.limits)
-
-    def _clip_floats(self, tau: list[float]) -> np.ndarray:
-        """:meth:`_clip` of the actuated joints' torques as floats: min/max are ``np.clip``'s."""
-        limits = self.limits.tolist()
-        if len(tau) != len(limits):
-            raise ValueError(f"the law must give {len(limits)} actuated torques, got {len(tau)}")
-        return np.array([min(max(u, -lim), lim) for u, lim in zip(tau, limits)])
+    @property
+    def fallbacks(self) -> int:
+        """PD fallbacks this episode (a model output that is not finite, or a PFL solve that failed)."""
+        return int(self._fallbacks[0])
 
     def _inputs(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         return np.concatenate([np.sin(q), np.cos(q), qd, qdd], axis=-1)

@@ -41,9 +41,9 @@ from tldr_gym.controllers.adaptation import (
     TrueModel,
     true_weights_of,
 )
+from tldr_gym.controllers.law_kernels import fallback_and_clip, tracking_terms
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
-from tldr_gym.evaluation.batched_kernels import fallback_and_clip, tracking_terms
 from tldr_gym.evaluation.policy import ControllerPolicy, Policy
 from tldr_gym.evaluation.rollout import RECORDABLE, Episode, Event
 from tldr_gym.meta.base import Predictor
@@ -440,9 +440,10 @@ class BatchedTrackingController:
         if obs.shape != (self.n, self.obs_dim):
             raise ValueError(f"observations must have shape (n, obs_dim) = {(self.n, self.obs_dim)}, got {obs.shape}")
         n, k = self.n_dof, len(self.tracked)
-        q, pd, v = np.empty((self.n, n)), np.empty((self.n, k)), np.empty((self.n, k))
+        q = np.arctan2(obs[:, n : 2 * n], obs[:, :n])  # NumPy's arctan2 is not always math.atan2's
+        pd, v = np.empty((self.n, k)), np.empty((self.n, k))
         kp, kd, pd_kp, pd_kd = self._gains
-        bad_row = tracking_terms(obs, n, self._tracked, 0.5 * self.sample_time, kp, kd, pd_kp, pd_kd, q, pd, v)
+        bad_row = tracking_terms(obs, q, self._tracked, 0.5 * self.sample_time, kp, kd, pd_kp, pd_kd, pd, v)
         if bad_row >= 0:
             raise ValueError(
                 f"the observation of sub-env {bad_row} must be finite, got obs[{bad_row}] = {obs[bad_row].tolist()}"

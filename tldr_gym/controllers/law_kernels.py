@@ -1,8 +1,7 @@
-"""Numba kernels of :class:`~tldr_gym.evaluation.batched.BatchedTrackingController`: the tracking
-terms before the control law and the PD fallback and torque limits after it, one pass over the
-batch each, where NumPy would take a few dozen calls on (n, 2) arrays (about 1 us of overhead
-each). The arithmetic is the per-episode controller's
-(:meth:`~tldr_gym.controllers.tracking.TrackingController._act`), operation for operation."""
+"""Numba kernels of the tracking controllers: the tracking terms before the control law, and the
+PD fallback and torque limits after it, one pass over a batch of episodes each (a single episode is
+a batch of one). NumPy would take a few dozen calls on (n, 2) arrays, about 1 us of overhead each;
+the per-episode and the batched controllers share these, so they do the same arithmetic."""
 
 from __future__ import annotations
 
@@ -15,29 +14,32 @@ from numba import njit
 @njit(cache=True, error_model="numpy")
 def tracking_terms(
     obs: Any,
-    n_dof: int,
+    q: Any,
     tracked: Any,
     half_dt: float,
     kp: Any,
     kd: Any,
     pd_kp: Any,
     pd_kd: Any,
-    q: Any,
     pd: Any,
     v: Any,
 ) -> int:
-    """From observations ``(cos q, sin q, q', q_ref, q'_ref, q''_ref)`` (n, obs_dim): the angles
-    ``q`` (n, n_dof), the PD law's torques ``pd`` (n, k) and the commanded accelerations ``v``
-    (n, k) of the ``tracked`` joints (k,). Returns the first sub-env whose observation is not
-    finite (the outputs are then incomplete), or -1."""
-    num, k = obs.shape[0], tracked.shape[0]
-    n = n_dof
+    """The PD law's torques ``pd`` (N, k) and the commanded accelerations ``v`` (N, k) of the
+    ``tracked`` joints (k,), from observations ``(cos q, sin q, q', q_ref, q'_ref, q''_ref)``
+    (N, obs_dim) and their angles ``q`` (N, n_dof). Returns the first row whose observation or
+    angle is not finite (the outputs are then incomplete), or -1.
+
+    The velocity reference is taken ``half_dt`` back (``q'_ref - dt/2 q''_ref``: semi-implicit
+    Euler advances q with the end-of-step velocity, so the sampled loop then follows ``q_ref`` to
+    ``O(dt^3)`` per step)."""
+    num, n, k = obs.shape[0], q.shape[1], tracked.shape[0]
     for i in range(num):
         for j in range(obs.shape[1]):
             if not math.isfinite(obs[i, j]):
                 return i
         for j in range(n):
-            q[i, j] = math.atan2(obs[i, n + j], obs[i, j])
+            if not math.isfinite(q[i, j]):
+                return i
         for t in range(k):
             j = tracked[t]
             r, rv, ra = obs[i, 3 * n + t], obs[i, 3 * n + k + t], obs[i, 3 * n + 2 * k + t]
@@ -50,7 +52,7 @@ def tracking_terms(
 
 @njit(cache=True, error_model="numpy")
 def fallback_and_clip(tau: Any, pd: Any, limits: Any, fallbacks: Any, out: Any) -> None:
-    """``out`` (n, a): each row of the law's torques ``tau`` clipped to ``limits``, or the PD
+    """``out`` (N, a): each row of the law's torques ``tau`` clipped to ``limits``, or the PD
     law's row ``pd`` where ``tau``'s is not finite (counted in ``fallbacks``)."""
     num, a = tau.shape
     for i in range(num):
