@@ -96,7 +96,7 @@ def mlp_hidden(params: Mapping[str, torch.Tensor], h: torch.Tensor, activation: 
 
 
 class NumpyMLP:
-    """A frozen NumPy copy of an MLP: the same maths as :func:`mlp_forward`, no torch."""
+    """A frozen NumPy copy of an MLP: the same maths as :func:`mlp_forward` (times ``output_scale``), no torch."""
 
     def __init__(
         self,
@@ -104,6 +104,7 @@ class NumpyMLP:
         activation: str,
         input_mean: np.ndarray,
         input_std: np.ndarray,
+        output_scale: float = 1.0,
     ):
         k = n_layers(params)
         as_np = lambda t: (
@@ -116,7 +117,8 @@ class NumpyMLP:
         self.input_mean = np.asarray(as_np(input_mean), np.float64).copy()
         self.inv_std = 1.0 / np.asarray(as_np(input_std), np.float64)
         self._hidden = tuple(zip(self.weights[:-1], self.biases[:-1]))
-        self._out_weight, self._out_bias = self.weights[-1], self.biases[-1]
+        # the output's scale folded into the last layer: one multiplication fewer per call
+        self._out_weight, self._out_bias = self.weights[-1] * output_scale, self.biases[-1] * output_scale
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """The output (N, output_dim) for inputs ``x`` (N, d), or (output_dim,) for one point (d,).

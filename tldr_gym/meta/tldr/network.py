@@ -41,6 +41,7 @@ class FeatureNetwork:
     def set_normalisation(self, input_mean: torch.Tensor, input_std: torch.Tensor, output_scale: float) -> None:
         self.input_mean, self.input_std, self.output_scale = input_mean, input_std, output_scale
         self.invalidate()
+        self.invalidate()
 
     def invalidate(self) -> None:
         """Drop the NumPy copy (after the parameters or the normalisation change)."""
@@ -165,7 +166,9 @@ class FeatureNetwork:
         if self._np is None:
             d = self.net_inputs
             mean, std = self.input_mean.numpy().astype(np.float64), self.input_std.numpy().astype(np.float64)
-            self._np = NumpyMLP(self.params, self.config.activation, mean[:d], std[:d])
+            self._np = NumpyMLP(self.params, self.config.activation, mean[:d], std[:d], float(self.output_scale))
+            self._np_plain = not (self.config.velocity_inputs or self.structured_inputs)
+            self._np_columns = (self.n_outputs, self.n_columns())
             self._np_accel = (mean[d:], 1.0 / std[d:])
             # the monomials 1, a, v, v_j v_k as products z'[first] z'[second] of z' = (1, v, a)
             kv, ka = self.config.velocity_inputs, self.config.acceleration_inputs
@@ -177,7 +180,9 @@ class FeatureNetwork:
     def numpy_columns(self, x: np.ndarray) -> np.ndarray:
         """The columns (N, m, c) at raw inputs ``x`` (N, d), or (m, c) at one point (d,), in NumPy
         float64 (unchecked). One point costs about half as a (d,) vector as a (1, d) batch."""
-        net = self._numpy_net()
+        net = self._np if self._np is not None else self._numpy_net()
+        if self._np_plain:  # the control loop's common case: the network alone
+            return net(x).reshape(*x.shape[:-1], *self._np_columns)
         if self.config.velocity_inputs:
             # the monomials (the constant first) times the blocks, as one matrix product
             d = self.net_inputs
@@ -196,7 +201,6 @@ class FeatureNetwork:
             out = self.combine(net(x[..., :d]), (x[..., d:] - mean) * inv_std)
         else:
             out = net(x)
-        out *= self.output_scale  # in place: the network's output is a fresh array
         return out.reshape(*x.shape[:-1], self.n_outputs, self.n_columns())
 
     def head_square_norm(self) -> torch.Tensor:
