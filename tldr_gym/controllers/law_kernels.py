@@ -64,3 +64,21 @@ def fallback_and_clip(tau: Any, pd: Any, limits: Any, fallbacks: Any, out: Any) 
             fallbacks[i] += 1
         for j in range(a):
             out[i, j] = min(max(src[i, j], -limits[j]), limits[j])
+
+
+@njit(cache=True, error_model="numpy")
+def accumulate_score(pred: Any, y: Any, mask: Any, sq_error: Any, sq_torque: Any) -> None:
+    """The closed-loop score's sums: for each row in ``mask`` (N,), add ``|pred - y|^2`` to
+    ``sq_error`` and ``|y|^2`` to ``sq_torque`` (a prediction that is not finite makes its
+    episode's score NaN: the torque error is then unknown)."""
+    num, m = y.shape
+    for i in range(num):
+        if not mask[i]:
+            continue
+        e, t = 0.0, 0.0
+        for j in range(m):
+            d = pred[i, j] - y[i, j]
+            e += d * d
+            t += y[i, j] * y[i, j]
+        sq_error[i] += e
+        sq_torque[i] += t

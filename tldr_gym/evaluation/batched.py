@@ -41,7 +41,7 @@ from tldr_gym.controllers.adaptation import (
     TrueModel,
     true_weights_of,
 )
-from tldr_gym.controllers.law_kernels import fallback_and_clip, tracking_terms
+from tldr_gym.controllers.law_kernels import accumulate_score, fallback_and_clip, tracking_terms
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.evaluation.policy import ControllerPolicy, Policy
@@ -578,18 +578,12 @@ class BatchedControllerPolicy:
         # evaluation; a diverged step is not scored (nor learnt from)
         pred = self.controller.observe(infos, predict=True)
         mask = _row_mask(infos, "joint_torque", self.n) & ~np.asarray(infos.get("diverged", False), dtype=bool)
-        if pred is None or not mask.any():
+        if pred is None:
             return
-        y = np.asarray(infos["joint_torque"], dtype=np.float64)
-        with np.errstate(all="ignore"):
-            sq_error = ((pred.reshape(y.shape) - y) ** 2).sum(axis=1)
-        sq_torque = (y**2).sum(axis=1)
-        if mask.all():
-            self._sq_error += sq_error
-            self._sq_torque += sq_torque
-        else:
-            self._sq_error[mask] += sq_error[mask]
-            self._sq_torque[mask] += sq_torque[mask]
+        y = np.ascontiguousarray(infos["joint_torque"], dtype=np.float64)
+        accumulate_score(
+            np.ascontiguousarray(pred, dtype=np.float64).reshape(y.shape), y, mask, self._sq_error, self._sq_torque
+        )
 
     def diagnostics(self) -> list[dict[str, Any]]:
         model = self.controller.model
@@ -811,9 +805,11 @@ def rollout_batch(
                 recorded[name] = np.zeros((int(max_steps), *first.shape), dtype=first.dtype)
             recorded[name][t] = info[name]
         all_rewards[t] = reward
-        stopped = np.asarray(terminated) | np.asarray(truncated)
-        ended = running & stopped
         diverged |= running & np.asarray(info["diverged"], dtype=bool)
+        stopped = np.asarray(terminated) | np.asarray(truncated)
+        if not stopped.any():
+            continue
+        ended = running & stopped
         if ended.any():
             now = policy.diagnostics()
             for i in np.flatnonzero(ended):
@@ -822,8 +818,8 @@ def rollout_batch(
             running &= ~ended
             if not running.any():
                 break
-        if stopped.any():  # restart what stopped (rows already ended included), so the batch can step on
-            obs, _ = vector_env.reset(options={"reset_mask": stopped})
+        # restart what stopped (rows already ended included), so the batch can step on
+        obs, _ = vector_env.reset(options={"reset_mask": stopped})
     final = policy.diagnostics()
     return [
         BatchedEpisode(
