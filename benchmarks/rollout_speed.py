@@ -9,7 +9,9 @@ per episode); ``batched`` (N = episodes) runs them in lockstep through
 on one :class:`~tldr_gym.envs.vector.TrackingVectorEnv`; ``mj_step`` writes stored controls and calls
 ``mujoco.mj_step`` on the episodes' own models, the floor. Each time covers env steps, ``act`` and
 ``observe`` (resets included); rounds go round-robin over the contenders so machine noise hits all
-alike, and the median round counts. ``ratio`` is sequential over batched (the batch's speed-up).
+alike, and each contender's fastest round counts (on these shared machines a round is slowed by
+the neighbours, never sped up: the minimum is the cost, and the ratios to ``mj_step`` compare
+minima). ``ratio`` is sequential over batched (the batch's speed-up).
 Learners and the PPO baselines are the shipped pretrained checkpoints (MAML, ANIL, CoDA adapt in
 batches: their ``adapt_batch``). An RL method with no shipped policy (``sac``, ``sac-residual``) is
 trained here with :func:`tldr_gym.evaluation.rl.train_rl` for ``--rl-steps`` steps (default 2000)
@@ -162,7 +164,7 @@ def main() -> None:
         print(f"round {r + 1}/{args.rounds} done", flush=True)
 
     def us(env_id: str, name: str) -> float:
-        return 1e6 * float(np.median(times[env_id, name])) / (args.episodes * args.steps)
+        return 1e6 * float(np.min(times[env_id, name])) / (args.episodes * args.steps)
 
     cases = []
     for env_id in args.envs:
@@ -182,7 +184,7 @@ def main() -> None:
                 }
             )
     print(
-        f"\nmicroseconds per episode-step, median of {args.rounds} rounds, {args.episodes} episodes x "
+        f"\nmicroseconds per episode-step, fastest of {args.rounds} rounds, {args.episodes} episodes x "
         f"{args.steps} steps (ratio: sequential / batched; x mj_step: per episode-step over raw mj_step)\n"
     )
     n = args.episodes

@@ -69,24 +69,8 @@ class RLSState:
     def step(self, rows: np.ndarray, v: np.ndarray, innovation: np.ndarray) -> None:
         """One RLS step of the episodes ``rows`` (int64, B) with features ``v`` (B, m, r) and
         innovations ``y - b(x) - V(x) w`` (B, m); an update that is not finite is dropped."""
-        _rls_kernel(
-            self.p,
-            self.w,
-            np.ascontiguousarray(v, dtype=np.float64),
-            np.ascontiguousarray(innovation, dtype=np.float64),
-            rows,
-            self.forgetting,
-            self.noise_var,
-            self.reset_factor,
-            self.shots,
-            self.p_prior,
-            self.max_trace,
-            self.nis_mean,
-            self.has_mean,
-            self.since_reset,
-            self.n_resets,
-            self.n_updates,
-        )
+        v = np.ascontiguousarray(v, dtype=np.float64)
+        _rls_kernel(self.p, self.w, v, np.ascontiguousarray(innovation, dtype=np.float64), rows, self._kernel_state())
 
     def predict_and_step(self, v: np.ndarray, y: np.ndarray, x: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Every episode's prediction ``V(x) w`` (n, m) from ``v`` (n, m, r), then one RLS step
@@ -101,6 +85,13 @@ class RLSState:
             np.ascontiguousarray(x, dtype=np.float64),
             np.ascontiguousarray(mask, dtype=np.bool_),
             pred,
+            self._kernel_state(),
+        )
+        return pred
+
+    def _kernel_state(self) -> tuple[Any, ...]:
+        """The configuration and the per-episode state arrays, in the kernels' order."""
+        return (
             self.forgetting,
             self.noise_var,
             self.reset_factor,
@@ -113,7 +104,6 @@ class RLSState:
             self.n_resets,
             self.n_updates,
         )
-        return pred
 
 
 @njit(cache=True, error_model="numpy")
@@ -186,55 +176,15 @@ def _pv_and_vpv(p: Any, v: Any, pvt: Any, vpv: Any) -> None:
 
 
 @njit(cache=True, error_model="numpy")
-def _rls_kernel(
-    P: Any,
-    W: Any,
-    V: Any,
-    E: Any,
-    rows: Any,
-    forgetting: float,
-    noise_var: float,
-    reset_factor: float,
-    shots: int,
-    p_prior: Any,
-    max_trace: float,
-    nis_mean: Any,
-    has_mean: Any,
-    since_reset: Any,
-    n_resets: Any,
-    n_updates: Any,
-) -> None:
+def _rls_kernel(P: Any, W: Any, V: Any, E: Any, rows: Any, state: Any) -> None:
     m, r = V.shape[1], V.shape[2]
     scratch = (np.empty((m, r)), np.empty((m, m)), np.empty((m, m)), np.empty((m, r)), np.empty(r), np.empty((r, r)))
     for b in range(rows.shape[0]):
-        i = rows[b]
-        _step_one(
-            P, W, i, V[b], E[b], forgetting, noise_var, reset_factor, shots, p_prior, max_trace,
-            nis_mean, has_mean, since_reset, n_resets, n_updates, scratch,
-        )  # fmt: skip
+        _step_one(P, W, rows[b], V[b], E[b], state, scratch)
 
 
 @njit(cache=True, error_model="numpy")
-def _predict_and_step_kernel(
-    P: Any,
-    W: Any,
-    V: Any,
-    Y: Any,
-    X: Any,
-    mask: Any,
-    pred: Any,
-    forgetting: float,
-    noise_var: float,
-    reset_factor: float,
-    shots: int,
-    p_prior: Any,
-    max_trace: float,
-    nis_mean: Any,
-    has_mean: Any,
-    since_reset: Any,
-    n_resets: Any,
-    n_updates: Any,
-) -> None:
+def _predict_and_step_kernel(P: Any, W: Any, V: Any, Y: Any, X: Any, mask: Any, pred: Any, state: Any) -> None:
     n, m, r = V.shape
     scratch = (np.empty((m, r)), np.empty((m, m)), np.empty((m, m)), np.empty((m, r)), np.empty(r), np.empty((r, r)))
     e = np.empty(m)
@@ -254,33 +204,15 @@ def _predict_and_step_kernel(
                 s += V[i, c, a] * W[i, a]
             pred[i, c] = s
             e[c] = Y[i, c] - s
-        _step_one(
-            P, W, i, V[i], e, forgetting, noise_var, reset_factor, shots, p_prior, max_trace,
-            nis_mean, has_mean, since_reset, n_resets, n_updates, scratch,
-        )  # fmt: skip
+        _step_one(P, W, i, V[i], e, state, scratch)
 
 
 @njit(cache=True, error_model="numpy")
-def _step_one(
-    P: Any,
-    W: Any,
-    i: int,
-    v: Any,
-    e: Any,
-    forgetting: float,
-    noise_var: float,
-    reset_factor: float,
-    shots: int,
-    p_prior: Any,
-    max_trace: float,
-    nis_mean: Any,
-    has_mean: Any,
-    since_reset: Any,
-    n_resets: Any,
-    n_updates: Any,
-    scratch: Any,
-) -> None:
-    """One episode's step: row ``i`` of the state, features ``v`` (m, r), innovation ``e`` (m,)."""
+def _step_one(P: Any, W: Any, i: int, v: Any, e: Any, state: Any, scratch: Any) -> None:
+    """One episode's step: row ``i`` of the state, features ``v`` (m, r), innovation ``e`` (m,);
+    ``state`` is :meth:`RLSState._kernel_state`'s tuple."""
+    forgetting, noise_var, reset_factor, shots, p_prior, max_trace = state[:6]
+    nis_mean, has_mean, since_reset, n_resets, n_updates = state[6:]
     # Every covariance is exactly symmetric (the prior and the fits are symmetrised, each step
     # mirrors its upper triangle), which lets P's rows stand for its columns.
     m, r = v.shape
