@@ -315,9 +315,14 @@ class LinearRLSModel(OnlineModel):
     def predict_and_observe(self, x, y, info=None) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
-        if not all(map(math.isfinite, x.ravel().tolist() + y.ravel().tolist())):
+        # the control loop's step: one kernel call, as a batch's, which checks that the transition
+        # is data (columns take any input; a feature map may refuse one that is not finite)
+        one_point = self._adapted and x.ndim == 1 and y.ndim == 1
+        if not (one_point and self.columns is not None) and not all(
+            map(math.isfinite, x.ravel().tolist() + y.ravel().tolist())
+        ):
             return np.full(y.shape, math.nan)  # no prediction of a transition that is not data
-        if self._adapted and x.ndim == 1 and y.ndim == 1:  # the control loop's step: one kernel call, as a batch's
+        if one_point:
             state = self._state
             before = state.n_updates[0]
             with np.errstate(all="ignore"):
