@@ -156,17 +156,24 @@ def innovation_inverse(vpv: Any, e: Any, forgetting: float, s_inv: Any) -> float
 
 
 @njit(cache=True, error_model="numpy")
+def _product(a: Any, b: Any, out: Any) -> None:
+    """``out = a @ b`` for small matrices, row by row: rows of ``b`` in the inner loop (axpy loops
+    that the compiler vectorises)."""
+    for c in range(a.shape[0]):
+        for k in range(b.shape[1]):
+            out[c, k] = 0.0
+        for j in range(a.shape[1]):
+            acj = a[c, j]
+            for k in range(b.shape[1]):
+                out[c, k] += acj * b[j, k]
+
+
+@njit(cache=True, error_model="numpy")
 def _pv_and_vpv(p: Any, v: Any, pvt: Any, vpv: Any) -> None:
     """``(P V^T)^T = V P`` (m, r) into ``pvt`` and ``V P V^T`` (m, m) into ``vpv``, for a symmetric
-    ``P`` (rows of ``P`` in the inner loop: axpy loops that the compiler vectorises)."""
+    ``P``."""
     m, r = v.shape
-    for c in range(m):
-        for a in range(r):
-            pvt[c, a] = 0.0
-        for j in range(r):
-            vcj = v[c, j]
-            for a in range(r):
-                pvt[c, a] += vcj * p[j, a]
+    _product(v, p, pvt)
     for a in range(m):
         for c in range(m):
             s = 0.0
@@ -233,13 +240,7 @@ def _step_one(P: Any, W: Any, i: int, v: Any, e: Any, state: Any, scratch: Any) 
             nis_mean[i] = 0.98 * nis_mean[i] + 0.02 * nis if has_mean[i] else nis
             has_mean[i] = True
     # K^T = S^-1 (P V^T)^T (m, r), w + K e, then P - K V P on the upper triangle, mirrored
-    for c in range(m):
-        for a in range(r):
-            kt[c, a] = 0.0
-        for j in range(m):
-            s = s_inv[c, j]
-            for a in range(r):
-                kt[c, a] += s * pvt[j, a]
+    _product(s_inv, pvt, kt)
     check = 0.0  # x - x is NaN exactly when x is not finite: one test for the whole update
     for a in range(r):
         w_new[a] = W[i, a]
