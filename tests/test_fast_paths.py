@@ -3,7 +3,7 @@
 The RLS kernel's innovation inverses against ``np.linalg``; a network's one-point forward pass against
 its batch of one; TLDR's features and bias in one pass against separate calls; RLS with the
 features shared between the score and the update against the textbook recursion on
-``np.linalg.solve``; the controller's float arithmetic against the NumPy law; the batched RLS's
+``np.linalg.solve``; the controller's kernels against the NumPy law; the batched RLS's
 fused call against the per-episode models.
 """
 
@@ -147,9 +147,9 @@ def test_assign_weights_takes_the_vector_and_the_setter_still_checks():
         predictor.weights = np.array([np.nan, 0.0])
 
 
-# -- the controller's float arithmetic ------------------------------------------------------------
+# -- the controller's kernels ----------------------------------------------------------------------
 def numpy_law(controller, obs):
-    """The computed-torque law in NumPy (what the controller computed before its float path)."""
+    """The computed-torque law in NumPy (what the controller computed before its fast paths)."""
     n = controller.n_dof
     q = np.arctan2(obs[n : 2 * n], obs[:n])
     qd, ref = obs[2 * n : 3 * n], obs[3 * n :].reshape(3, n)
@@ -165,7 +165,7 @@ def numpy_law(controller, obs):
 
 
 @pytest.mark.parametrize("method", ["oracle", "pd", "regressor"])
-def test_controller_float_path_equals_the_numpy_law(method):
+def test_controller_kernels_equal_the_numpy_law(method):
     env = gym.make("tldr_gym/TwoLinkArm-v0")
     controller = classical_controller(method, env)
     obs, info = env.reset(seed=3)
