@@ -41,7 +41,6 @@ class FeatureNetwork:
     def set_normalisation(self, input_mean: torch.Tensor, input_std: torch.Tensor, output_scale: float) -> None:
         self.input_mean, self.input_std, self.output_scale = input_mean, input_std, output_scale
         self.invalidate()
-        self.invalidate()
 
     def invalidate(self) -> None:
         """Drop the NumPy copy (after the parameters or the normalisation change)."""
