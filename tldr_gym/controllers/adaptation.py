@@ -323,14 +323,12 @@ class LinearRLSModel(OnlineModel):
         ):
             return np.full(y.shape, math.nan)  # no prediction of a transition that is not data
         if one_point:
-            state = self._state
-            before = state.n_updates[0]
+            before = self.n_updates
             with np.errstate(all="ignore"):
                 v, b = self._features_and_bias(x)
-                pred = state.predict_and_step(v[None], (y if b is None else y - b)[None], x[None], _DATA)[0]
-            if state.n_updates[0] != before:  # a new array: a caller's earlier weights stay as they were
-                self._model.assign_weights(state.w[0].copy())
-            return pred if b is None else pred + b
+                pred = self._state.predict_and_step(v[None], y[None], x[None], _DATA, None if b is None else b[None])
+            self._hand_over_weights(before)
+            return pred[0]
         with np.errstate(all="ignore"):
             v, b = self._features_and_bias(x)
             linear = v @ self._model.weights
@@ -381,11 +379,15 @@ class LinearRLSModel(OnlineModel):
     def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:
         """One RLS step on ``V(x)`` (m, r) and the innovation ``y - b(x) - V(x) w`` (m,): the
         batch of one of :meth:`RLSState.step`."""
-        state = self._state
-        before = state.n_updates[0]
-        state.step(_FIRST, v[None], innovation[None])
-        if state.n_updates[0] != before:  # a new array: a caller's earlier weights stay as they were
-            self._model.assign_weights(state.w[0].copy())
+        before = self.n_updates
+        self._state.step(_FIRST, v[None], innovation[None])
+        self._hand_over_weights(before)
+
+    def _hand_over_weights(self, updates_before: int) -> None:
+        """After a kernel step, the predictor takes the state's weights if they changed: as a new
+        array, so that a caller's earlier weights stay as they were."""
+        if self.n_updates != updates_before:
+            self._model.assign_weights(self._state.w[0].copy())
 
 
 def _support_mse(model: Predictor, x: np.ndarray, y: np.ndarray) -> float:

@@ -59,39 +59,9 @@ class RLSState:
         self.since_reset = np.zeros(n, dtype=np.int64)
         self.n_resets = np.zeros(n, dtype=np.int64)
         self.n_updates = np.zeros(n, dtype=np.int64)
-
-    def fitted(self, rows: np.ndarray | int, w: np.ndarray, p: np.ndarray) -> None:
-        """The least-squares fit's weights ``w`` and covariance ``p`` (symmetrised here) for ``rows``."""
-        self.w[rows] = w
-        self.p[rows] = 0.5 * (p + np.swapaxes(p, -1, -2))
-        self.n_updates[rows] += 1
-
-    def step(self, rows: np.ndarray, v: np.ndarray, innovation: np.ndarray) -> None:
-        """One RLS step of the episodes ``rows`` (int64, B) with features ``v`` (B, m, r) and
-        innovations ``y - b(x) - V(x) w`` (B, m); an update that is not finite is dropped."""
-        v = np.ascontiguousarray(v, dtype=np.float64)
-        _rls_kernel(self.p, self.w, v, np.ascontiguousarray(innovation, dtype=np.float64), rows, self._kernel_state())
-
-    def predict_and_step(self, v: np.ndarray, y: np.ndarray, x: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Every episode's prediction ``V(x) w`` (n, m) from ``v`` (n, m, r), then one RLS step
-        towards ``y`` (n, m) for the episodes whose transition is data: in ``mask`` (n,) with a
-        finite input ``x`` (n, d) and ``y``; the others' predictions are NaN and they do not learn."""
-        pred = np.empty(y.shape)
-        _predict_and_step_kernel(
-            self.p,
-            self.w,
-            np.ascontiguousarray(v, dtype=np.float64),
-            np.ascontiguousarray(y, dtype=np.float64),
-            np.ascontiguousarray(x, dtype=np.float64),
-            np.ascontiguousarray(mask, dtype=np.bool_),
-            pred,
-            self._kernel_state(),
-        )
-        return pred
-
-    def _kernel_state(self) -> tuple[Any, ...]:
-        """The configuration and the per-episode state arrays, in the kernels' order."""
-        return (
+        # the configuration and the per-episode arrays in the kernels' order (the arrays change in
+        # place, never replaced: the tuple stays valid)
+        self._kernel_state = (
             self.forgetting,
             self.noise_var,
             self.reset_factor,
@@ -104,6 +74,38 @@ class RLSState:
             self.n_resets,
             self.n_updates,
         )
+
+    def fitted(self, rows: np.ndarray | int, w: np.ndarray, p: np.ndarray) -> None:
+        """The least-squares fit's weights ``w`` and covariance ``p`` (symmetrised here) for ``rows``."""
+        self.w[rows] = w
+        self.p[rows] = 0.5 * (p + np.swapaxes(p, -1, -2))
+        self.n_updates[rows] += 1
+
+    def step(self, rows: np.ndarray, v: np.ndarray, innovation: np.ndarray) -> None:
+        """One RLS step of the episodes ``rows`` (int64, B) with features ``v`` (B, m, r) and
+        innovations ``y - b(x) - V(x) w`` (B, m); an update that is not finite is dropped."""
+        v = np.ascontiguousarray(v, dtype=np.float64)
+        _rls_kernel(self.p, self.w, v, np.ascontiguousarray(innovation, dtype=np.float64), rows, self._kernel_state)
+
+    def predict_and_step(
+        self, v: np.ndarray, y: np.ndarray, x: np.ndarray, mask: np.ndarray, bias: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Every episode's prediction ``V(x) w (+ b(x))`` (n, m) from ``v`` (n, m, r) and the
+        optional ``bias`` ``b(x)`` (n, m), then one RLS step towards ``y`` (n, m) for the episodes
+        whose transition is data: in ``mask`` (n,) with a finite input ``x`` (n, d) and ``y``; the
+        others' predictions are NaN and they do not learn."""
+        pred = np.empty(y.shape)
+        _predict_and_step_kernel(
+            self.p,
+            self.w,
+            np.ascontiguousarray(v, dtype=np.float64),
+            np.ascontiguousarray(y if bias is None else y - bias, dtype=np.float64),
+            np.ascontiguousarray(x, dtype=np.float64),
+            np.ascontiguousarray(mask, dtype=np.bool_),
+            pred,
+            self._kernel_state,
+        )
+        return pred if bias is None else pred + bias
 
 
 @njit(cache=True, error_model="numpy")
@@ -217,7 +219,7 @@ def _predict_and_step_kernel(P: Any, W: Any, V: Any, Y: Any, X: Any, mask: Any, 
 @njit(cache=True, error_model="numpy")
 def _step_one(P: Any, W: Any, i: int, v: Any, e: Any, state: Any, scratch: Any) -> None:
     """One episode's step: row ``i`` of the state, features ``v`` (m, r), innovation ``e`` (m,);
-    ``state`` is :meth:`RLSState._kernel_state`'s tuple."""
+    ``state`` is :attr:`RLSState._kernel_state`."""
     forgetting, noise_var, reset_factor, shots, p_prior, max_trace = state[:6]
     nis_mean, has_mean, since_reset, n_resets, n_updates = state[6:]
     # Every covariance is exactly symmetric (the prior and the fits are symmetrised, each step

@@ -254,9 +254,7 @@ class BatchedLinearRLS(BatchedModel):
             y = np.asarray(y, dtype=np.float64)
             with np.errstate(all="ignore"):  # a row that is not data is evaluated too, and then ignored
                 v, b = self._features_and_bias(x)
-                if b is None:
-                    return self._state.predict_and_step(v, y, x, mask)
-                return self._state.predict_and_step(v, y - b, x, mask) + b
+                return self._state.predict_and_step(v, y, x, mask, b)
         x, y, rows = self._valid_rows(x, y, mask)
         pred = np.full(y.shape, np.nan)
         if rows is not None and not rows.size:
@@ -310,7 +308,7 @@ class BatchedLinearRLS(BatchedModel):
         assert v is not None
         if linear is None:
             linear = (v @ (self.weights if every else self.weights[idx])[:, :, None])[:, :, 0]
-        self._rls(idx, v, y - linear)
+        self._state.step(idx, v, y - linear)  # the per-episode model's compiled RLS step
 
     def _record(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
         if self._xs is None or self._ys is None:
@@ -354,11 +352,6 @@ class BatchedLinearRLS(BatchedModel):
             self._state.fitted(done, w[ok], p[ok])
             self._adapted[done] = True
             self._all_adapted = bool(self._adapted.all())
-
-    def _rls(self, idx: np.ndarray, v: np.ndarray, innovation: np.ndarray) -> None:
-        """One RLS step of the episodes ``idx``: their features ``v`` (B, m, r) and innovations
-        ``y - b(x) - V(x) w`` (B, m), in the per-episode model's compiled kernel."""
-        self._state.step(idx, v, innovation)
 
 
 def batched_model(model: OnlineModel | None, n: int) -> BatchedModel | None:
