@@ -8,7 +8,31 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 from numba import njit
+
+
+def kernel_gains(*gains: Any) -> tuple[np.ndarray, ...]:
+    """Gain vectors as the kernels take them: contiguous float64 (k,)."""
+    return tuple(np.ascontiguousarray(g, dtype=np.float64).reshape(-1) for g in gains)
+
+
+def commands(
+    obs: np.ndarray, q: np.ndarray, tracked: np.ndarray, half_dt: float, gains: tuple[np.ndarray, ...]
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`tracking_terms` with its outputs allocated: ``pd``, ``v`` and the first row that is
+    not finite (-1: none); ``gains`` are ``kp, kd, pd_kp, pd_kd`` from :func:`kernel_gains`."""
+    num, k = obs.shape[0], tracked.shape[0]
+    pd, v = np.empty((num, k)), np.empty((num, k))
+    kp, kd, pd_kp, pd_kd = gains
+    return pd, v, tracking_terms(obs, q, tracked, half_dt, kp, kd, pd_kp, pd_kd, pd, v)
+
+
+def limited(tau: np.ndarray, pd: np.ndarray, limits: np.ndarray, fallbacks: np.ndarray) -> np.ndarray:
+    """:func:`fallback_and_clip` into a fresh (N, a) array of torques."""
+    out = np.empty((pd.shape[0], limits.shape[0]))
+    fallback_and_clip(np.ascontiguousarray(tau, dtype=np.float64), pd, limits, fallbacks, out)
+    return out
 
 
 @njit(cache=True, error_model="numpy")

@@ -31,7 +31,7 @@ import numpy as np
 
 from tldr_gym.controllers.adaptation import OnlineModel
 from tldr_gym.controllers.gains import Gains, design_gains
-from tldr_gym.controllers.law_kernels import fallback_and_clip, tracking_terms
+from tldr_gym.controllers.law_kernels import commands, kernel_gains, limited
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.physics.system import DynamicalSystem
 
@@ -169,8 +169,7 @@ class TrackingController:
         self._fallbacks = np.zeros(1, dtype=np.int64)
         self.steps = 0
         # the gains as the kernels take them (read at every reset: a changed gains attribute counts)
-        every_gain = (self.gains.kp, self.gains.kd, self.pd_kp, self.pd_kd)
-        self._kernel_gains = tuple(np.ascontiguousarray(g, dtype=np.float64).reshape(-1) for g in every_gain)
+        self._kernel_gains = kernel_gains(self.gains.kp, self.gains.kd, self.pd_kp, self.pd_kd)
         self._a1 = 0.0
 
     def observe(self, info: Mapping[str, Any], predict: bool = False) -> np.ndarray | None:
@@ -218,22 +217,17 @@ class TrackingController:
         tracking terms and the fallback in :mod:`~tldr_gym.controllers.law_kernels`, the batched
         controller's arithmetic on a batch of one."""
         self.steps += 1
-        n, k = self.n_dof, len(self.tracked)
-        pd, v = np.empty((1, k)), np.empty((1, k))
-        kp, kd, pd_kp, pd_kd = self._kernel_gains
-        bad = tracking_terms(obs[None], q[None], self._tracked, 0.5 * self.sample_time, kp, kd, pd_kp, pd_kd, pd, v)
+        n, m = self.n_dof, len(self.actuated)
+        pd, v, bad = commands(obs[None], q[None], self._tracked, 0.5 * self.sample_time, self._kernel_gains)
         if bad >= 0:
             raise ValueError("state and reference must be finite")
-        out = np.empty((1, len(self.actuated)))
         if not self._law.needs_model:
-            fallback_and_clip(pd, pd, self.limits, self._fallbacks, out)
-            return out[0]
+            return limited(pd, pd, self.limits, self._fallbacks)[0]
         tau = self._law.torque(self, q, obs[2 * n : 3 * n], v[0])
-        torques = np.full(out.shape, math.nan) if tau is None else np.asarray(tau, dtype=np.float64).reshape(1, -1)
-        if torques.shape != out.shape:
-            raise ValueError(f"the law must give {out.shape[1]} actuated torques, got {torques.shape[1]}")
-        fallback_and_clip(torques, pd, self.limits, self._fallbacks, out)
-        return out[0]
+        torques = np.full((1, m), math.nan) if tau is None else np.asarray(tau, dtype=np.float64).reshape(1, -1)
+        if torques.shape != (1, m):
+            raise ValueError(f"the law must give {m} actuated torques, got {torques.shape[1]}")
+        return limited(torques, pd, self.limits, self._fallbacks)[0]
 
     @property
     def fallbacks(self) -> int:

@@ -41,7 +41,7 @@ from tldr_gym.controllers.adaptation import (
     TrueModel,
     true_weights_of,
 )
-from tldr_gym.controllers.law_kernels import accumulate_score, fallback_and_clip, tracking_terms
+from tldr_gym.controllers.law_kernels import accumulate_score, commands, kernel_gains, limited
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.evaluation.policy import ControllerPolicy, Policy
@@ -398,8 +398,7 @@ class BatchedTrackingController:
         self.obs_dim = 3 * self.n_dof + 3 * len(self.tracked)
         self._rows = np.arange(self.n)
         self._tracked = np.array(self.tracked, dtype=np.int64)
-        gains = (self.kp, self.kd, self.pd_kp, self.pd_kd)
-        self._gains = tuple(np.ascontiguousarray(g, dtype=np.float64) for g in gains)
+        self._gains = kernel_gains(self.kp, self.kd, self.pd_kp, self.pd_kd)
         self._actuates_all = self.actuated == list(range(self.n_dof))
         self.reset({})
 
@@ -432,23 +431,18 @@ class BatchedTrackingController:
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         if obs.shape != (self.n, self.obs_dim):
             raise ValueError(f"observations must have shape (n, obs_dim) = {(self.n, self.obs_dim)}, got {obs.shape}")
-        n, k = self.n_dof, len(self.tracked)
+        n = self.n_dof
         q = np.arctan2(obs[:, n : 2 * n], obs[:, :n])  # NumPy's arctan2 is not always math.atan2's
-        pd, v = np.empty((self.n, k)), np.empty((self.n, k))
-        kp, kd, pd_kp, pd_kd = self._gains
-        bad_row = tracking_terms(obs, q, self._tracked, 0.5 * self.sample_time, kp, kd, pd_kp, pd_kd, pd, v)
+        pd, v, bad_row = commands(obs, q, self._tracked, 0.5 * self.sample_time, self._gains)
         if bad_row >= 0:
             raise ValueError(
                 f"the observation of sub-env {bad_row} must be finite, got obs[{bad_row}] = {obs[bad_row].tolist()}"
             )
-        out = np.empty((self.n, len(self.actuated)))
         if self.model is None:
-            fallback_and_clip(pd, pd, self.limits, self.fallbacks, out)
-            return out
+            return limited(pd, pd, self.limits, self.fallbacks)
         qd = obs[:, 2 * n : 3 * n]
         tau = self._pfl(q, qd, v) if self.law == "pfl" else self._computed_torque(q, qd, v)
-        fallback_and_clip(np.ascontiguousarray(tau, dtype=np.float64), pd, self.limits, self.fallbacks, out)
-        return out
+        return limited(tau, pd, self.limits, self.fallbacks)
 
     __call__ = act
 
