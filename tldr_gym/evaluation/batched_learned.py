@@ -212,16 +212,7 @@ class BatchedHistoryRLPolicy:
                 f"observations must have shape {(self.n, self.state.env_obs_dim)} (one row per sub-env), "
                 f"got {obs.shape}"
             )
-        if self._last is None:
-            self.state.start(obs)
-        else:
-            self.state.advance(obs, self._last)
-        features = self.state.features(obs)
-        # one row per call, as each episode alone: a batched float32 product rounds differently, and
-        # the policy's closed loop (its own torques are in its observation) amplified that to 5.7e-3
-        # rad on the acrobot over 300 steps
-        action = np.concatenate([self.model.predict(features[i : i + 1], deterministic=True)[0] for i in range(self.n)])
-        self._last = self.state.torque(action, obs)
+        self._last = self.state.act(self.model, obs, self._last)
         return self._last.copy()
 
     def observe(self, infos: Mapping[str, Any]) -> None:

@@ -212,6 +212,21 @@ class RLInterfaceState:
             tau = tau + self.nominal.act(self._check(obs))
         return np.minimum(np.maximum(tau, -self.limits), self.limits)
 
+    def act(self, model: Any, obs: np.ndarray, last: np.ndarray | None) -> np.ndarray:
+        """One control step of a stable-baselines3 ``model`` for observations ``obs`` (n, obs_dim):
+        the history advanced by the torques ``last`` sent at the previous step (None: the episode
+        starts), ``model.predict(features, deterministic=True)`` one episode's row at a time, the
+        torques (n, m). Row by row, each episode acts bit for bit as it does alone: a batched
+        float32 product rounds differently, and the policy's closed loop (its own torques are in
+        its observation) amplified that to 5.7e-3 rad on the acrobot over 300 steps."""
+        if last is None:
+            self.start(obs)
+        else:
+            self.advance(obs, last)
+        features = self.features(obs)
+        action = np.concatenate([model.predict(features[i : i + 1], deterministic=True)[0] for i in range(self.n)])
+        return self.torque(action, obs)
+
 
 class RLObservation(gym.Wrapper):
     """The env as an RL baseline sees it (:class:`RLInterface`): actions in ``[-1, 1]^m``,
@@ -259,13 +274,7 @@ class HistoryRLPolicy(BasePolicy):
         self.state.fallbacks = np.zeros(1, dtype=np.int64)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        o = np.asarray(obs, dtype=np.float64)[None]
-        if self._last is None:
-            self.state.start(o)
-        else:
-            self.state.advance(o, self._last)
-        action, _ = self.model.predict(self.state.features(o), deterministic=True)
-        self._last = self.state.torque(action, o)
+        self._last = self.state.act(self.model, np.asarray(obs, dtype=np.float64)[None], self._last)
         return self._last[0].copy()
 
     def diagnostics(self) -> dict[str, Any]:
