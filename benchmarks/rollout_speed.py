@@ -126,6 +126,30 @@ def mj_step_runner(env_id: str, seeds: list[int], steps: int) -> Callable[[], fl
     return run
 
 
+def markdown_rows(cases: list[dict[str, Any]]) -> list[str]:
+    """The table's rows, one per case; per env, the best method of each column in bold (the
+    fewest microseconds and ratios to ``mj_step``, the largest batching speed-up; ``mj_step``
+    itself is the floor, the same for every method, and not ranked)."""
+    columns: list[tuple[Callable[[dict[str, Any]], float], Callable[..., float] | None, str]] = [
+        (lambda c: c["sequential_us"], min, "{:.1f}"),
+        (lambda c: c["batched_us"], min, "{:.1f}"),
+        (lambda c: c["ratio"], max, "{:.1f}"),
+        (lambda c: c["mj_step_us"], None, "{:.2f}"),
+        (lambda c: c["sequential_us"] / c["mj_step_us"], min, "{:.0f}"),
+        (lambda c: c["batched_us"] / c["mj_step_us"], min, "{:.1f}"),
+    ]
+    rows = []
+    for c in cases:
+        same_env = [d for d in cases if d["env"] == c["env"]]
+        cells = []
+        for value, best, fmt in columns:
+            text = fmt.format(value(c))
+            bold = best is not None and value(c) == best(value(d) for d in same_env)
+            cells.append(f"**{text}**" if bold else text)
+        rows.append(f"| {c['env'].split('/')[-1]} | {c['method']} | " + " | ".join(cells) + " |")
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", nargs="+", default=list(ENV_IDS))
@@ -190,12 +214,7 @@ def main() -> None:
     n = args.episodes
     print(f"| env | method | N = 1 (us) | N = {n} (us) | ratio | mj_step (us) | N = 1 x mj_step | batch x mj_step |")
     print("|---|---|---:|---:|---:|---:|---:|---:|")
-    for c in cases:
-        print(
-            f"| {c['env'].split('/')[-1]} | {c['method']} | {c['sequential_us']:.1f} | {c['batched_us']:.1f} | "
-            f"{c['ratio']:.1f} | {c['mj_step_us']:.2f} | {c['sequential_us'] / c['mj_step_us']:.0f} | "
-            f"{c['batched_us'] / c['mj_step_us']:.1f} |"
-        )
+    print("\n".join(markdown_rows(cases)))
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         meta = {
