@@ -1,7 +1,7 @@
 """The control loop's fast paths equal the plain computations they replace.
 
-The RLS kernel's innovation inverses against ``np.linalg``; a network's one-point forward pass against
-its batch of one; TLDR's features and bias in one pass against separate calls; RLS with the
+The RLS kernel's innovation inverses against ``np.linalg``; a network's compiled one-point forward
+pass against its batch of one; TLDR's features and bias in one pass against separate calls; RLS with the
 features shared between the score and the update against the textbook recursion on
 ``np.linalg.solve``; the controller's kernels against the NumPy law; the batched RLS's
 fused call against the per-episode models.
@@ -46,16 +46,25 @@ def test_singular_innovation_gives_nan_not_an_error(m):
 
 # -- one-point forward passes --------------------------------------------------------------------
 @pytest.mark.parametrize("activation", ["tanh", "relu", "softplus"])
-def test_mlp_one_point_equals_its_batch_of_one_bit_for_bit(activation):
+def test_mlp_one_point_equals_its_batch_of_one(activation):
     params = init_mlp([5, 16, 16, 7], torch.Generator().manual_seed(0))
+    # biases away from zero, so that every activation's branches are taken
+    shift = torch.Generator().manual_seed(1)
+    params = {k: v + 0.3 * torch.randn(v.shape, generator=shift, dtype=v.dtype) for k, v in params.items()}
     mean, std = np.linspace(-1, 1, 5), np.linspace(0.5, 2, 5)
-    net = NumpyMLP(params, activation, mean, std)
+    net = NumpyMLP(params, activation, mean, std, output_scale=2.5)
     x = np.random.default_rng(0).normal(size=(50, 5))
-    one = np.stack([net(row) for row in x])
+    one = np.stack([net(row) for row in x])  # the compiled pass
     assert one.shape == (50, 7)
-    assert np.array_equal(one, np.concatenate([net(row[None]) for row in x]))
-    expected = mlp_forward(params, torch.from_numpy(x), activation, torch.from_numpy(mean), torch.from_numpy(std))
+    np.testing.assert_allclose(one, np.concatenate([net(row[None]) for row in x]), rtol=1e-13, atol=1e-13)
+    expected = 2.5 * mlp_forward(params, torch.from_numpy(x), activation, torch.from_numpy(mean), torch.from_numpy(std))
     np.testing.assert_allclose(one, expected.numpy(), rtol=1e-12, atol=1e-12)
+    # what is not a number stays so, as in NumPy: no output of a NaN input is finite
+    bad = x[0].copy()
+    bad[2] = np.nan
+    assert np.isnan(net(bad)).all()
+    with np.errstate(invalid="ignore"):  # NumPy's softplus (logaddexp) warns of a NaN
+        assert np.isnan(net(bad[None])).all()
 
 
 @pytest.mark.parametrize("acceleration_inputs", [0, 2])
@@ -68,8 +77,8 @@ def test_tldr_columns_are_features_and_bias_in_one_pass(acceleration_inputs):
     np.testing.assert_array_equal(cols[..., :3], learner.features(x))
     assert learner.bias_feature is not None
     np.testing.assert_array_equal(cols[..., 3], learner.bias_feature(x))
-    for i in range(6):  # one point as a vector: the same columns, bit for bit
-        assert np.array_equal(learner.columns(x[i]), learner.columns(x[i : i + 1])[0])
+    for i in range(6):  # one point as a vector (the compiled pass): the same columns to round-off
+        np.testing.assert_allclose(learner.columns(x[i]), learner.columns(x[i : i + 1])[0], rtol=1e-13, atol=1e-13)
 
 
 # -- RLS -------------------------------------------------------------------------------------------

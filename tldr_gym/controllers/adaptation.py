@@ -288,6 +288,7 @@ class LinearRLSModel(OnlineModel):
     def reset(self, info: Mapping[str, Any] | None = None) -> None:
         self._model.weights = self.prior_weights.copy()
         self._state = self.rls_state(1)
+        self._handed_over = 0  # the state's n_updates when the predictor last took its weights
         self._xs: list[np.ndarray] = []
         self._ys: list[np.ndarray] = []
         self._adapted = False
@@ -323,11 +324,10 @@ class LinearRLSModel(OnlineModel):
         ):
             return np.full(y.shape, math.nan)  # no prediction of a transition that is not data
         if one_point:
-            before = self.n_updates
             with np.errstate(all="ignore"):
                 v, b = self._features_and_bias(x)
                 pred = self._state.predict_and_step(v[None], y[None], x[None], _DATA, None if b is None else b[None])
-            self._hand_over_weights(before)
+            self._hand_over_weights()
             return pred[0]
         with np.errstate(all="ignore"):
             v, b = self._features_and_bias(x)
@@ -379,14 +379,15 @@ class LinearRLSModel(OnlineModel):
     def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:
         """One RLS step on ``V(x)`` (m, r) and the innovation ``y - b(x) - V(x) w`` (m,): the
         batch of one of :meth:`RLSState.step`."""
-        before = self.n_updates
         self._state.step(_FIRST, v[None], innovation[None])
-        self._hand_over_weights(before)
+        self._hand_over_weights()
 
-    def _hand_over_weights(self, updates_before: int) -> None:
+    def _hand_over_weights(self) -> None:
         """After a kernel step, the predictor takes the state's weights if they changed: as a new
         array, so that a caller's earlier weights stay as they were."""
-        if self.n_updates != updates_before:
+        updates = self._state.n_updates[0]
+        if updates != self._handed_over:
+            self._handed_over = updates
             self._model.assign_weights(self._state.w[0].copy())
 
 

@@ -28,6 +28,14 @@ def commands(
     return pd, v, tracking_terms(obs, q, tracked, half_dt, kp, kd, pd_kp, pd_kd, pd, v)
 
 
+def model_inputs(q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The inverse-dynamics model's inputs ``(sin q, cos q, q', v)`` (N, 3 n_dof + k) from angles
+    ``q`` and velocities ``qd`` (N, n_dof) and accelerations ``v`` (N, k)."""
+    out = np.empty((q.shape[0], 3 * q.shape[1] + v.shape[1]))
+    _model_inputs(q, qd, v, out)
+    return out
+
+
 def limited(tau: np.ndarray, pd: np.ndarray, limits: np.ndarray, fallbacks: np.ndarray) -> np.ndarray:
     """:func:`fallback_and_clip` into a fresh (N, a) array of torques."""
     out = np.empty((pd.shape[0], limits.shape[0]))
@@ -72,6 +80,18 @@ def tracking_terms(
             pd[i, t] = pd_kp[t] * err + pd_kd[t] * derr
             v[i, t] = ra + kd[t] * derr + kp[t] * err
     return -1
+
+
+@njit(cache=True, error_model="numpy")
+def _model_inputs(q: Any, qd: Any, v: Any, out: Any) -> None:
+    num, n = q.shape
+    for i in range(num):
+        for j in range(n):
+            out[i, j] = math.sin(q[i, j])
+            out[i, n + j] = math.cos(q[i, j])
+            out[i, 2 * n + j] = qd[i, j]
+        for j in range(v.shape[1]):
+            out[i, 3 * n + j] = v[i, j]
 
 
 @njit(cache=True, error_model="numpy")

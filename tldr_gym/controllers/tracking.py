@@ -31,7 +31,7 @@ import numpy as np
 
 from tldr_gym.controllers.adaptation import OnlineModel
 from tldr_gym.controllers.gains import Gains, design_gains
-from tldr_gym.controllers.law_kernels import commands, kernel_gains, limited
+from tldr_gym.controllers.law_kernels import commands, kernel_gains, limited, model_inputs
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.physics.system import DynamicalSystem
 
@@ -234,12 +234,10 @@ class TrackingController:
         """PD fallbacks this episode (a model output that is not finite, or a PFL solve that failed)."""
         return int(self._fallbacks[0])
 
-    def _inputs(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        return np.concatenate([np.sin(q), np.cos(q), qd, qdd], axis=-1)
-
     def _computed_torque(self, q, qd, v) -> np.ndarray | None:
+        x = model_inputs(q[None], qd[None], v[None])[0]
         with np.errstate(all="ignore"):
-            y = self.model.predict_unchecked(self._inputs(q, qd, v))  # type: ignore[union-attr]
+            y = self.model.predict_unchecked(x)  # type: ignore[union-attr]
         if y.shape != (self.n_dof,):
             raise ValueError(f"the model must predict {self.n_dof} joint torques, got shape {y.shape}")
         return y if self._all_actuated else y[list(self.actuated)]

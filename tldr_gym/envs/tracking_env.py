@@ -337,9 +337,14 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         ref_q, ref_qd = ref[0].tolist(), ref[1].tolist()
         tracked = self._tracked
         err = [(q - r + math.pi) % (2 * math.pi) - math.pi for q, r in zip(q1[tracked], ref_q)]
-        verr = [qd - r for qd, r in zip(v1[tracked], ref_qd)]
-        cost = sum(e * e for e in err) + VELOCITY_WEIGHT * sum(e * e for e in verr)
-        cost += EFFORT_WEIGHT * sum((u / lim) ** 2 for u, lim in zip(tau, self._limit_list))
+        sq_err = sq_verr = sq_effort = 0.0  # sums in loops: Python's sum() of a generator costs more
+        for e in err:
+            sq_err += e * e
+        for qd, r in zip(v1[tracked], ref_qd):
+            sq_verr += (qd - r) * (qd - r)
+        for u, lim in zip(tau, self._limit_list):
+            sq_effort += (u / lim) ** 2
+        cost = sq_err + VELOCITY_WEIGHT * sq_verr + EFFORT_WEIGHT * sq_effort
         if extra is None or self.sensor is None:
             obs = self._observation(ref, q1, v1)
         else:

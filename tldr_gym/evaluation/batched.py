@@ -41,7 +41,7 @@ from tldr_gym.controllers.adaptation import (
     TrueModel,
     true_weights_of,
 )
-from tldr_gym.controllers.law_kernels import accumulate_score, commands, kernel_gains, limited
+from tldr_gym.controllers.law_kernels import accumulate_score, commands, kernel_gains, limited, model_inputs
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.evaluation.policy import ControllerPolicy, Policy
@@ -452,7 +452,7 @@ class BatchedTrackingController:
             return np.asarray(self.model.predict(x, rows), dtype=np.float64)
 
     def _computed_torque(self, q: np.ndarray, qd: np.ndarray, v: np.ndarray) -> np.ndarray:
-        y = self._predict(np.concatenate([np.sin(q), np.cos(q), qd, v], axis=-1), self._rows)
+        y = self._predict(model_inputs(q, qd, v), self._rows)
         if y.shape != (self.n, self.n_dof):
             raise ValueError(f"the model must predict {self.n_dof} joint torques per episode, got shape {y.shape}")
         return y if self._actuates_all else y[:, self.actuated]

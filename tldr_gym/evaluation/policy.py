@@ -87,9 +87,13 @@ class ControllerPolicy(BasePolicy):
         # evaluation (the controller skips a diverged step, which is not scored either)
         pred = self.controller.observe(info, predict=True)
         if pred is not None:  # sums of one or two squares: Python floats, NumPy's arithmetic
-            y = np.asarray(info["joint_torque"], dtype=np.float64).tolist()
-            self._sq_error += sum((p - t) * (p - t) for p, t in zip(pred.reshape(-1).tolist(), y))
-            self._sq_torque += sum(t * t for t in y)
+            sq_error = sq_torque = 0.0
+            for p, t in zip(pred.reshape(-1).tolist(), np.asarray(info["joint_torque"], dtype=np.float64).tolist()):
+                d = p - t
+                sq_error += d * d
+                sq_torque += t * t
+            self._sq_error += sq_error
+            self._sq_torque += sq_torque
 
     def diagnostics(self) -> dict[str, Any]:
         model = self.controller.model

@@ -8,10 +8,13 @@ identical NumPy forward pass for control loops. Inputs are standardised by fixed
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
+from numba import njit
 
 ACTIVATIONS = ("tanh", "relu", "softplus")
 
@@ -96,7 +99,11 @@ def mlp_hidden(params: Mapping[str, torch.Tensor], h: torch.Tensor, activation: 
 
 
 class NumpyMLP:
-    """A frozen NumPy copy of an MLP: the same maths as :func:`mlp_forward` (times ``output_scale``), no torch."""
+    """A frozen NumPy copy of an MLP: the same maths as :func:`mlp_forward` (times ``output_scale``), no torch.
+
+    A batch (N, d) runs as NumPy matrix products; one point (d,), a control loop's call, runs as
+    one compiled pass (:func:`_point_forward`), equal to the batch of one to round-off: a dozen
+    NumPy calls on vectors cost about 5 us, the compiled pass about 2."""
 
     def __init__(
         self,
@@ -119,13 +126,29 @@ class NumpyMLP:
         self._hidden = tuple(zip(self.weights[:-1], self.biases[:-1]))
         # the output's scale folded into the last layer: one multiplication fewer per call
         self._out_weight, self._out_bias = self.weights[-1] * output_scale, self.biases[-1] * output_scale
+        # the one-point pass's parameters in one array: the standardisation, then each layer's
+        # transposed weight (outputs, inputs) and bias, at the offsets of ``_layout``
+        layers = [*self._hidden, (self._out_weight, self._out_bias)]
+        parts, layout, offset = [self.input_mean, self.inv_std], [], 2 * self.input_mean.shape[0]
+        for w, b in layers:
+            layout.append((w.shape[1], w.shape[0], offset))  # outputs, inputs
+            parts += [w.T.ravel(), b]
+            offset += w.size + b.size
+        self._packed = np.concatenate(parts)
+        self._layout = np.array(layout, dtype=np.int64)
+        self._activation_code = ACTIVATIONS.index(self.activation)
+        self._out_dim = self._out_bias.shape[0]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """The output (N, output_dim) for inputs ``x`` (N, d), or (output_dim,) for one point (d,).
 
-        One point is best passed as a (d,) vector: NumPy's vector-matrix ``dot`` costs about half
-        of the (1, d) matrix product, with the same result bit for bit (a control loop's call).
+        One point is best passed as a (d,) float64 vector: the compiled pass, less than half the
+        cost of a batch of one.
         """
+        if x.ndim == 1:
+            out = np.empty(self._out_dim)
+            _point_forward(x, self._packed, self._layout, self._activation_code, out)
+            return out
         h = (x - self.input_mean) * self.inv_std
         product = np.dot if h.ndim == 1 else np.matmul
         act = self._act
@@ -136,6 +159,49 @@ class NumpyMLP:
         h = product(h, self._out_weight)
         h += self._out_bias
         return h
+
+
+# reassociated sums (vectorised dot products), fused multiply-adds; NaN and infinity propagate as
+# in NumPy (no fast-math assumption that they are absent)
+@njit(cache=True, error_model="numpy", fastmath={"reassoc", "contract"})
+def _point_forward(x: Any, packed: Any, layout: Any, activation: int, out: Any) -> None:
+    """:class:`NumpyMLP` at one point ``x`` (d,) into ``out`` (output_dim,); ``packed`` and
+    ``layout`` as the class builds them, ``activation`` the index in :data:`ACTIVATIONS`."""
+    d = x.shape[0]
+    h = np.empty(d)
+    for i in range(d):
+        h[i] = (x[i] - packed[i]) * packed[d + i]
+    last = layout.shape[0] - 1
+    for layer in range(last + 1):
+        n_out, n_in, offset = layout[layer, 0], layout[layer, 1], layout[layer, 2]
+        end = offset + n_out * n_in
+        w, b = packed[offset:end].reshape((n_out, n_in)), packed[end : end + n_out]  # views
+        g = out if layer == last else np.empty(n_out)
+        for j in range(n_out):
+            s = 0.0
+            for i in range(n_in):
+                s += h[i] * w[j, i]
+            g[j] = s + b[j]
+        if layer < last:
+            for j in range(n_out):
+                g[j] = _activate(g[j], activation)
+            h = g
+
+
+@njit(cache=True, error_model="numpy")
+def _activate(z: float, activation: int) -> float:
+    if activation == 0:
+        return math.tanh(z)
+    if activation == 1:
+        return z if z > 0.0 or z != z else 0.0  # NumPy's maximum(z, 0.0): NaN stays NaN
+    # softplus as NumPy's logaddexp(0, z)
+    if z == 0.0:
+        return math.log(2.0)
+    if z > 0.0:
+        return z + math.log1p(math.exp(-z))
+    if z < 0.0:
+        return math.log1p(math.exp(z))
+    return z  # NaN
 
 
 def mlp_hidden_t(params: Mapping[str, torch.Tensor], h: torch.Tensor, activation: str) -> torch.Tensor:

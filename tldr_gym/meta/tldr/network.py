@@ -181,7 +181,7 @@ class FeatureNetwork:
         float64 (unchecked). One point costs about half as a (d,) vector as a (1, d) batch."""
         net = self._np if self._np is not None else self._numpy_net()
         if self._np_plain:  # the control loop's common case: the network alone
-            return net(x).reshape(*x.shape[:-1], *self._np_columns)
+            return net(x).reshape(x.shape[:-1] + self._np_columns)
         if self.config.velocity_inputs:
             # the monomials (the constant first) times the blocks, as one matrix product
             d = self.net_inputs
