@@ -154,6 +154,8 @@ class TrackingController:
             pd_gains = default_pd_gains(system, self.gains, self.actuated)
         self.pd_kp, self.pd_kd = (np.asarray(g, dtype=np.float64).reshape(len(self.actuated)) for g in pd_gains)
         self._tracked = np.array(self.tracked, dtype=np.int64)
+        self._obs_shape = (3 * self.n_dof + 3 * len(self.tracked),)
+        self._no_torques = np.full((1, len(self.actuated)), math.nan)  # a law that gives none: the PD fallback
         self.newton_steps = int(newton_steps)
         if sample_time is not None and not (np.isfinite(sample_time) and sample_time >= 0):
             raise ValueError(f"sample_time = {sample_time!r} is invalid; valid range is [0, inf) s or None")
@@ -168,8 +170,10 @@ class TrackingController:
             self.model.reset(info)
         self._fallbacks = np.zeros(1, dtype=np.int64)
         self.steps = 0
-        # the gains as the kernels take them (read at every reset: a changed gains attribute counts)
+        # the gains and half the sample time as the kernels take them (read at every reset: a
+        # changed attribute counts)
         self._kernel_gains = kernel_gains(self.gains.kp, self.gains.kd, self.pd_kp, self.pd_kd)
+        self._half_dt = 0.5 * self.sample_time
         self._a1 = 0.0
 
     def observe(self, info: Mapping[str, Any], predict: bool = False) -> np.ndarray | None:
@@ -205,9 +209,9 @@ class TrackingController:
     def act_observation(self, obs: np.ndarray) -> np.ndarray:
         """:meth:`act` from an env observation ``(cos q, sin q, q', q_ref, q'_ref, q''_ref)``."""
         obs = np.ascontiguousarray(obs, dtype=np.float64)
-        n, k = self.n_dof, len(self.tracked)
-        if obs.shape != (3 * n + 3 * k,):
-            raise ValueError(f"observation must have shape ({3 * n + 3 * k},), got {obs.shape}")
+        if obs.shape != self._obs_shape:
+            raise ValueError(f"observation must have shape {self._obs_shape}, got {obs.shape}")
+        n = self.n_dof
         return self._act(obs, np.arctan2(obs[n : 2 * n], obs[:n]))  # NumPy's arctan2 is not always math.atan2's
 
     __call__ = act_observation
@@ -217,16 +221,19 @@ class TrackingController:
         tracking terms and the fallback in :mod:`~tldr_gym.controllers.law_kernels`, the batched
         controller's arithmetic on a batch of one."""
         self.steps += 1
-        n, m = self.n_dof, len(self.actuated)
-        pd, v, bad = commands(obs[None], q[None], self._tracked, 0.5 * self.sample_time, self._kernel_gains)
+        pd, v, bad = commands(obs[None], q[None], self._tracked, self._half_dt, self._kernel_gains)
         if bad >= 0:
             raise ValueError("state and reference must be finite")
-        if not self._law.needs_model:
+        law = self._law
+        if not law.needs_model:
             return limited(pd, pd, self.limits, self._fallbacks)[0]
-        tau = self._law.torque(self, q, obs[2 * n : 3 * n], v[0])
-        torques = np.full((1, m), math.nan) if tau is None else np.asarray(tau, dtype=np.float64).reshape(1, -1)
-        if torques.shape != (1, m):
-            raise ValueError(f"the law must give {m} actuated torques, got {torques.shape[1]}")
+        n = self.n_dof
+        tau = law.torque(self, q, obs[2 * n : 3 * n], v[0])
+        if tau is None:
+            return limited(self._no_torques, pd, self.limits, self._fallbacks)[0]
+        torques = np.asarray(tau, dtype=np.float64).reshape(1, -1)
+        if torques.shape != self._no_torques.shape:
+            raise ValueError(f"the law must give {self._no_torques.shape[1]} actuated torques, got {torques.shape[1]}")
         return limited(torques, pd, self.limits, self._fallbacks)[0]
 
     @property
