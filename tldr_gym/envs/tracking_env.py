@@ -428,10 +428,14 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
 
     def _reference_at(self, step: int) -> np.ndarray:
         block, i = divmod(step, REFERENCE_BLOCK)
+        return self._reference_block(block)[i]
+
+    def _reference_block(self, block: int) -> np.ndarray:
+        """:meth:`reference_table`, kept for the block the episode is in (a reset tabulates block 0)."""
         if block != self._ref_block:
             self._ref_table = self.reference_table(block)
             self._ref_block = block
-        return self._ref_table[i]
+        return self._ref_table
 
     def _observation(self, ref: np.ndarray, q: list[float], qd: list[float]) -> np.ndarray:
         self._sin, self._cos = [math.sin(a) for a in q], [math.cos(a) for a in q]

@@ -288,7 +288,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._push(i)
         self._obs[i] = obs
         self._steps[i] = 0
-        self._ref_tables[i] = env.reference_table(0)
+        self._ref_tables[i] = env._reference_block(0)  # tabulated by the reset
         if self._scenario:
             self._scn_tables[i] = env._scenario_table(0)
             self._pending[i] = 0.0

@@ -775,6 +775,7 @@ def rollout_batch(
     diverged = np.zeros(num, dtype=bool)
     steps = np.full(num, int(max_steps), dtype=np.int64)
     running = np.ones(num, dtype=bool)
+    all_running = True
     diagnostics: list[dict[str, Any] | None] = [None] * num
     zeros = np.zeros((num, *base.single_action_space.shape))
     for t in range(int(max_steps)):
@@ -782,7 +783,7 @@ def rollout_batch(
             for i in np.flatnonzero(running):
                 event.apply(_SubEnv(base, int(i)))
         action = policy.act(obs)
-        if not running.all():
+        if not all_running:
             action = np.where(running[:, None], action, zeros)  # ended sub-envs run on, ignored
         obs, reward, terminated, truncated, info = vector_env.step(action)
         policy.observe(info)
@@ -792,10 +793,10 @@ def rollout_batch(
                 recorded[name] = np.zeros((int(max_steps), *first.shape), dtype=first.dtype)
             recorded[name][t] = info[name]
         all_rewards[t] = reward
-        diverged |= running & np.asarray(info["diverged"], dtype=bool)
         stopped = np.asarray(terminated) | np.asarray(truncated)
-        if not stopped.any():
+        if not stopped.any():  # nothing diverged either: a diverged step truncates its episode
             continue
+        diverged |= running & np.asarray(info["diverged"], dtype=bool)
         ended = running & stopped
         if ended.any():
             now = policy.diagnostics()
@@ -803,6 +804,7 @@ def rollout_batch(
                 diagnostics[i] = now[i]
                 steps[i] = t + 1
             running &= ~ended
+            all_running = False
             if not running.any():
                 break
         # restart what stopped (rows already ended included), so the batch can step on
