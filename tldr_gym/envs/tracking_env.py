@@ -334,7 +334,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
             mujoco.mj_forward(self.model, self.data)
             q1, v1 = q0, v0
         ref = self._reference_at(self._step_count)
-        ref_q, ref_qd = ref[0].tolist(), ref[1].tolist()
+        ref_rows = ref.tolist()
+        ref_q, ref_qd = ref_rows[0], ref_rows[1]
         tracked = self._tracked
         err = [(q - r + math.pi) % (2 * math.pi) - math.pi for q, r in zip(q1[tracked], ref_q)]
         sq_err = sq_verr = sq_effort = 0.0  # sums in loops: Python's sum() of a generator costs more
@@ -346,16 +347,19 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
             sq_effort += (u / lim) ** 2
         cost = sq_err + VELOCITY_WEIGHT * sq_verr + EFFORT_WEIGHT * sq_effort
         if extra is None or self.sensor is None:
-            obs = self._observation(ref, q1, v1)
+            obs = self._observation(ref, q1, v1, ref_rows)
         else:
             obs = self._measured_observation(ref, q1, v1, extra)
-        joint_torque = [0.0] * self.n_dof
-        for j, u in zip(self._actuated, applied):
-            joint_torque[j] = u
         info = self._info(ref, diverged)
         info["qacc"] = np.array(qacc)
-        info["applied_torque"] = np.array(applied)
-        info["joint_torque"] = np.array(joint_torque)
+        info["applied_torque"] = applied_torque = np.array(applied)
+        if self._fully_actuated:
+            info["joint_torque"] = applied_torque.copy()
+        else:
+            joint_torque = [0.0] * self.n_dof
+            for j, u in zip(self._actuated, applied):
+                joint_torque[j] = u
+            info["joint_torque"] = np.array(joint_torque)
         info["model_input"] = np.array(sin0 + cos0 + v0 + qacc)
         info["tracking_error"] = np.array(err)
         if extra is not None:
@@ -428,7 +432,9 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
 
     def _reference_at(self, step: int) -> np.ndarray:
         block, i = divmod(step, REFERENCE_BLOCK)
-        return self._reference_block(block)[i]
+        if block != self._ref_block:
+            self._reference_block(block)
+        return self._ref_table[i]
 
     def _reference_block(self, block: int) -> np.ndarray:
         """:meth:`reference_table`, kept for the block the episode is in (a reset tabulates block 0)."""
@@ -437,9 +443,13 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
             self._ref_block = block
         return self._ref_table
 
-    def _observation(self, ref: np.ndarray, q: list[float], qd: list[float]) -> np.ndarray:
+    def _observation(
+        self, ref: np.ndarray, q: list[float], qd: list[float], ref_rows: list[list[float]] | None = None
+    ) -> np.ndarray:
+        """``(cos q, sin q, q', reference)``; ``ref_rows`` is ``ref.tolist()`` when the caller has it."""
         self._sin, self._cos = [math.sin(a) for a in q], [math.cos(a) for a in q]
-        return np.array(self._cos + self._sin + qd + ref.ravel().tolist())
+        rows = ref.tolist() if ref_rows is None else ref_rows
+        return np.array(self._cos + self._sin + qd + rows[0] + rows[1] + rows[2])
 
     def _info(self, ref: np.ndarray, diverged: bool) -> dict[str, Any]:
         assert self.true_weights is not None  # set with the params, at every reset
