@@ -65,6 +65,10 @@ def test_mlp_one_point_equals_its_batch_of_one(activation):
     assert np.isnan(net(bad)).all()
     with np.errstate(invalid="ignore"):  # NumPy's softplus (logaddexp) warns of a NaN
         assert np.isnan(net(bad[None])).all()
+    # a point of the wrong width is NumPy's error, never a read past the compiled pass's inputs
+    with pytest.raises(ValueError, match="broadcast"):
+        net(np.zeros(4))
+    np.testing.assert_allclose(net(x[0].astype(np.float32)), net(x[:1].astype(np.float32))[0], rtol=1e-12)
 
 
 @pytest.mark.parametrize("acceleration_inputs", [0, 2])

@@ -17,6 +17,7 @@ import torch
 from numba import njit
 
 ACTIVATIONS = ("tanh", "relu", "softplus")
+_FLOAT64 = np.dtype(np.float64)
 
 
 def check_activation(name: str) -> str:
@@ -138,14 +139,15 @@ class NumpyMLP:
         self._layout = np.array(layout, dtype=np.int64)
         self._activation_code = ACTIVATIONS.index(self.activation)
         self._out_dim = self._out_bias.shape[0]
+        self._point_shape = self.input_mean.shape
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """The output (N, output_dim) for inputs ``x`` (N, d), or (output_dim,) for one point (d,).
 
         One point is best passed as a (d,) float64 vector: the compiled pass, less than half the
-        cost of a batch of one.
+        cost of a batch of one (another dtype or width takes NumPy's path, and its errors).
         """
-        if x.ndim == 1:
+        if x.ndim == 1 and x.dtype is _FLOAT64 and x.shape == self._point_shape:
             out = np.empty(self._out_dim)
             _point_forward(x, self._packed, self._layout, self._activation_code, out)
             return out
