@@ -97,3 +97,17 @@ def test_console_script_and_env_benchmark_run(tmp_path):
     )
     result = json.loads((tmp_path / "env_speed.json").read_text())
     assert {row["env"] for row in result["results"]} >= set(ALL_ENV_IDS) | {"Acrobot-v1"}
+
+
+def test_train_rl_patience_and_evaluations_can_be_switched_off(capsys):
+    from tldr_gym.cli import build_parser
+
+    base = ["train-rl", "--env", "tldr_gym/Pendulum-v0", "--steps", "10", "--out", "unused"]
+    args = build_parser().parse_args([*base, "--patience", "none", "--eval-every", "None"])
+    assert args.patience is None and args.eval_every is None
+    args = build_parser().parse_args([*base, "--patience", "3"])
+    assert args.patience == 3 and args.eval_every is None  # the RLConfig defaults otherwise
+    with pytest.raises(SystemExit) as exit_info:
+        build_parser().parse_args([*base, "--patience", "maybe"])
+    assert exit_info.value.code == 2
+    assert "expected an integer or 'none', got 'maybe'" in capsys.readouterr().err

@@ -6,7 +6,7 @@ import argparse
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    from tldr_gym.cli.options import add_field
+    from tldr_gym.cli.options import add_field, optional_int
     from tldr_gym.envs import env_ids
     from tldr_gym.evaluation.harness import BACKENDS, EvaluateConfig
     from tldr_gym.evaluation.methods import method_names
@@ -64,9 +64,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, R, "action_fraction", type=float)
     add_field(p, R, "episode_steps")
     add_field(p, R, "reward_scale", type=float)
-    add_field(p, R, "eval_every", type=int)
+    add_field(p, R, "eval_every", type=optional_int, metavar="N|none")
     add_field(p, R, "eval_episodes")
-    add_field(p, R, "patience", type=int)
+    add_field(p, R, "patience", type=optional_int, metavar="N|none")
     add_field(p, R, "plateau_tol")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=train_rl_command)

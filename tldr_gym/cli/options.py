@@ -66,6 +66,16 @@ def add_field(
     return parser.add_argument(*flags, **kwargs)
 
 
+def optional_int(text: str) -> int | None:
+    """An integer option whose config field may be None: ``none`` gives None (switched off)."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or 'none', got {text!r}") from None
+
+
 def config_kwargs(args: argparse.Namespace, cls: type) -> dict[str, Any]:
     """The fields of ``cls`` that the parsed ``args`` hold (by destination name)."""
     names = {f.name for f in dataclasses.fields(cls)}
