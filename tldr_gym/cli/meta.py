@@ -35,7 +35,6 @@ def _env_option(p: argparse.ArgumentParser, what: str) -> None:
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-
     p = sub.add_parser(
         "train",
         help="meta-train one learner, for an env (the benchmark's model) or on a closed-form "

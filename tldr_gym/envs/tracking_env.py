@@ -342,7 +342,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         for e in err:
             sq_err += e * e
         for qd, r in zip(v1[tracked], ref_qd):
-            sq_verr += (qd - r) * (qd - r)
+            d = qd - r
+            sq_verr += d * d
         for u, lim in zip(tau, self._limit_list):
             sq_effort += (u / lim) ** 2
         cost = sq_err + VELOCITY_WEIGHT * sq_verr + EFFORT_WEIGHT * sq_effort
@@ -432,15 +433,14 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
 
     def _reference_at(self, step: int) -> np.ndarray:
         block, i = divmod(step, REFERENCE_BLOCK)
-        if block != self._ref_block:
-            self._reference_block(block)
+        if block != self._ref_block:  # the table of the block the episode is in, kept
+            self._ref_table = self.reference_table(block)
+            self._ref_block = block
         return self._ref_table[i]
 
     def _reference_block(self, block: int) -> np.ndarray:
-        """:meth:`reference_table`, kept for the block the episode is in (a reset tabulates block 0)."""
-        if block != self._ref_block:
-            self._ref_table = self.reference_table(block)
-            self._ref_block = block
+        """:meth:`reference_table`, the kept one when the episode is in ``block`` (a reset tabulates block 0)."""
+        self._reference_at(block * REFERENCE_BLOCK)
         return self._ref_table
 
     def _observation(

@@ -103,8 +103,9 @@ class NumpyMLP:
     """A frozen NumPy copy of an MLP: the same maths as :func:`mlp_forward` (times ``output_scale``), no torch.
 
     A batch (N, d) runs as NumPy matrix products; one point (d,), a control loop's call, runs as
-    one compiled pass (:func:`_point_forward`), equal to the batch of one to round-off: a dozen
-    NumPy calls on vectors cost about 5 us, the compiled pass about 2."""
+    one compiled pass (:func:`_point_forward`), equal to the batch of one to round-off: NumPy's
+    nine calls on vectors cost about 4.3 us for the arm's network, the compiled pass 2.8
+    (``benchmarks/network_point.py``)."""
 
     def __init__(
         self,

@@ -166,7 +166,7 @@ class FeatureNetwork:
             d = self.net_inputs
             mean, std = self.input_mean.numpy().astype(np.float64), self.input_std.numpy().astype(np.float64)
             self._np = NumpyMLP(self.params, self.config.activation, mean[:d], std[:d], float(self.output_scale))
-            self._np_plain = not (self.config.velocity_inputs or self.structured_inputs)
+            self._np_plain = self.structured_inputs == 0  # velocity inputs are structured ones too
             self._np_columns = (self.n_outputs, self.n_columns())
             self._np_accel = (mean[d:], 1.0 / std[d:])
             # the monomials 1, a, v, v_j v_k as products z'[first] z'[second] of z' = (1, v, a)
@@ -182,25 +182,20 @@ class FeatureNetwork:
         net = self._np if self._np is not None else self._numpy_net()
         if self._np_plain:  # the control loop's common case: the network alone
             return net(x).reshape(x.shape[:-1] + self._np_columns)
+        d = self.net_inputs
+        assert self._np_accel is not None and self._np_order is not None  # set beside _np
+        mean, inv_std = self._np_accel
         if self.config.velocity_inputs:
             # the monomials (the constant first) times the blocks, as one matrix product
-            d = self.net_inputs
-            assert self._np_accel is not None and self._np_order is not None  # set beside _np
-            mean, inv_std = self._np_accel
             first, second = self._np_order
             z = (x[..., d:] - mean) * inv_std
             z = np.concatenate((np.ones((*z.shape[:-1], 1)), z), axis=-1)
             mono = z[..., first] * z[..., second]  # every monomial as a product of two factors of (1, z)
             blocks = net(x[..., :d]).reshape(*x.shape[:-1], self.blocks, -1)
             out = (mono[..., None, :] @ blocks)[..., 0, :] if x.ndim > 1 else mono @ blocks
-        elif self.structured_inputs:
-            d = self.net_inputs
-            assert self._np_accel is not None  # set beside _np
-            mean, inv_std = self._np_accel
+        else:  # acceleration inputs only
             out = self.combine(net(x[..., :d]), (x[..., d:] - mean) * inv_std)
-        else:
-            out = net(x)
-        return out.reshape(*x.shape[:-1], self.n_outputs, self.n_columns())
+        return out.reshape(x.shape[:-1] + self._np_columns)
 
     def head_square_norm(self) -> torch.Tensor:
         """The squared norm of the last layer's rows that produce the r feature columns."""
