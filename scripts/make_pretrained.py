@@ -69,7 +69,8 @@ def main() -> None:
                 checkpoints=str(pretrained.ROOT / name),
                 n_jobs=1,
                 progress=False,
-            )
+            ),
+            checkpoints_may_change=True,  # retrained in place: their episodes rerun
         )
         row = doc["summary"][0]
         index[f"{name}/{method}"] = {

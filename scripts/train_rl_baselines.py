@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         t0 = time.perf_counter()
         meta = train_rl(cfg, progress=False)
-        wall = time.perf_counter() - t0
+        wall = meta["wall_time"] if meta.get("reused") else time.perf_counter() - t0  # reused: its training's
         refs = baselines(env_id, meta["validation_seeds"])
         write_curve(DOCS, meta["curve"], f"{method} on {name}", refs)
         shutil.move(DOCS / "learning_curve.csv", DOCS / f"{name}-{method}.csv")

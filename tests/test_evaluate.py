@@ -59,7 +59,9 @@ def test_rerun_skips_done_episodes_and_redoes_missing_ones(tmp_path):
     second = evaluate(small(tmp_path))
     assert second["ran"] == 1 and second["skipped"] == 7
     assert second["summary"] == first["summary"]
-    third = evaluate(small(tmp_path, bandwidth=7.0))  # another job: nothing reused
+    with pytest.raises(ValueError, match=r"\(bandwidth = 5.0 there, 7.0 here\); use another --out, or --overwrite"):
+        evaluate(small(tmp_path, bandwidth=7.0))  # another configuration: refused
+    third = evaluate(small(tmp_path, bandwidth=7.0, overwrite=True))  # replaced on purpose: nothing reused
     assert third["ran"] == 8
 
 

@@ -100,10 +100,14 @@ def test_a_changed_checkpoint_reruns_its_episodes(sac_checkpoint, tmp_path):
     )
     assert evaluate(cfg)["ran"] == 2
     assert evaluate(cfg)["ran"] == 0
-    assert (
-        main(["train-rl", "--env", ENV, "--algo", "sac", "--steps", "64", "--seed", "1", "--out", str(ck / "sac")]) == 0
-    )  # new weights in the same folder
-    again = evaluate(cfg)
+    argv = ["train-rl", "--env", ENV, "--algo", "sac", "--steps", "64", "--seed", "1", "--out", str(ck / "sac")]
+    assert main(argv) == 2  # a policy of another seed is there: refused
+    assert main([*argv, "--overwrite"]) == 0  # new weights in the same folder, on purpose
+    with pytest.raises(
+        ValueError, match=r"checkpoint_sha256.sac = '[0-9a-f]{15}\.\.\.' there, '[0-9a-f]{15}\.\.\.' here"
+    ):
+        evaluate(cfg)  # the folder's sac episodes are another model's
+    again = evaluate(cfg, checkpoints_may_change=True)  # the benchmark's way: the changed model's episodes rerun
     assert again["ran"] == 1 and again["skipped"] == 1
     shutil.rmtree(ck / "sac")
     with pytest.raises(ValueError, match="no checkpoint"):

@@ -144,7 +144,9 @@ def test_an_interrupted_search_resumes_where_it_stopped(tmp_path, quick_data):
 def test_a_search_with_another_setup_in_the_same_dir_is_refused(tmp_path, quick_data):
     out = tmp_path / "s"
     tune(_config(out, quick_data, 1))
-    with pytest.raises(ValueError, match=r"another setup \(differs in validation\)"):
+    with pytest.raises(
+        ValueError, match=r"another configuration \(validation.seeds = \[300000\] there, \[300000, 300001\]"
+    ):
         tune(_config(out, quick_data, 1, episodes=2))
 
 

@@ -22,7 +22,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, E, "split", help=f"parameter split: {', '.join(SPLITS)} (default test)")
     add_field(p, E, "shots", type=int, help="adaptation shots K (default K = r, r the env's true rank)")
     add_field(p, E, "sweep", type=int, nargs="*", metavar="K")
-    add_field(p, E, "out", required=True, help="output directory (rerun to resume)")
+    add_field(
+        p,
+        E,
+        "out",
+        required=True,
+        help="output directory, one configuration's: rerun to resume or to add methods, episodes or sweep "
+        "values; another configuration is refused (--overwrite replaces it)",
+    )
     add_field(
         p,
         E,
@@ -47,6 +54,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "Dask's transport unpickles what it receives)",
     )
     add_field(p, E, "batch_size", type=int)
+    add_field(p, E, "overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=evaluate_command)
 
@@ -68,6 +76,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, R, "eval_episodes")
     add_field(p, R, "patience", type=optional_int, metavar="N|none")
     add_field(p, R, "plateau_tol")
+    add_field(p, R, "overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=train_rl_command)
 
@@ -87,6 +96,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="the .zip is yours or from someone you trust: loading it runs cloudpickle, which can run code",
     )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace a policy in --out (without it only this file's import is)"
+    )
     p.set_defaults(func=import_rl_command)
 
     S = SuiteConfig
@@ -105,6 +117,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "seeds")
     add_field(p, S, "sensing", nargs="+", metavar="MODE")
     add_field(p, S, "scenarios", nargs="*", metavar="SCENARIO")
+    add_field(p, S, "overwrite", action="store_true")
     p.set_defaults(func=benchmark_command)
 
 
@@ -127,6 +140,9 @@ def train_rl_command(args: argparse.Namespace) -> int:
     from tldr_gym.evaluation.rl import RLConfig, train_rl
 
     meta = train_rl(RLConfig(**config_kwargs(args, RLConfig)), progress=not args.no_progress)
+    if meta.get("reused"):
+        print(f"reused {args.out}: it holds a policy trained with this config (--overwrite retrains it)")
+        return 0
     best = meta["selected_median_steady_rmse"]
     print(
         f"trained {meta['method']} on {args.env_id} for {meta['steps_trained']} steps ({meta['stopped']}) in "
@@ -145,7 +161,14 @@ def import_rl_command(args: argparse.Namespace) -> int:
     from tldr_gym.evaluation.rl import import_sb3_zip
 
     out = import_sb3_zip(
-        args.zip, args.out, args.env_id, args.method, args.history, args.action_fraction, trust_pickle=args.trust_pickle
+        args.zip,
+        args.out,
+        args.env_id,
+        args.method,
+        args.history,
+        args.action_fraction,
+        trust_pickle=args.trust_pickle,
+        overwrite=args.overwrite,
     )
     print(f"wrote {out}/policy.safetensors and {out}/config.json")
     return 0

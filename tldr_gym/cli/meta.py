@@ -18,13 +18,27 @@ def _learners() -> tuple[str, ...]:
     return learner_names()
 
 
-def _common(p: argparse.ArgumentParser, system_required: bool = True) -> None:
+#: ``--overwrite`` of ``train``
+TRAIN_OVERWRITE = (
+    "retrain and replace the checkpoint in --out; without it a checkpoint of the same method, env or system, "
+    "seed and config is reused, and one of another is refused"
+)
+
+
+def _common(p: argparse.ArgumentParser, system_required: bool = True, overwrite_help: str | None = None) -> None:
     p.add_argument("--system", required=system_required, choices=_systems(), help="closed-form system")
     p.add_argument("--out", required=True, help="output directory (JSON, CSV, PNG, checkpoints, configs)")
     p.add_argument("--seed", type=int, default=0, help="seed of the data and initialisation")
     p.add_argument("--steps", type=int, default=None, help="override the meta-training steps of the presets")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for these small nets)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help=overwrite_help
+        or "replace the results of another configuration in --out on purpose (deleted first); without it "
+        "they are refused (the same configuration is redone)",
+    )
 
 
 def _env_option(p: argparse.ArgumentParser, what: str) -> None:
@@ -40,7 +54,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="meta-train one learner, for an env (the benchmark's model) or on a closed-form "
         "system's training tasks, and write its checkpoint",
     )
-    _common(p, system_required=False)
+    _common(p, system_required=False, overwrite_help=TRAIN_OVERWRITE)
     _env_option(p, "train exactly the model the benchmark uses for this env (its data and preset)")
     p.add_argument("--method", required=True, choices=_learners(), help="meta-learner")
     p.add_argument("--data", default=None, help="--env: the training-data cache (default OUT/training_data.npz)")
@@ -111,11 +125,16 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=identify)
 
     p = sub.add_parser("paper", help="regenerate Figures 1-3 for the dipole and the acrobot into --out")
-    p.add_argument("--out", default="docs/results", help="output directory")
+    p.add_argument(
+        "--out",
+        default="runs/paper",
+        help="output directory (default runs/paper; scripts/reproduce_paper.py writes docs/results)",
+    )
     p.add_argument("--systems", nargs="+", default=["dipole", "acrobot"], choices=_systems())
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="replace the paper results in --out (deleted first)")
     p.set_defaults(func=paper)
 
 
@@ -162,13 +181,18 @@ def train(args) -> int:
     if args.env is not None:
         return train_env(args)
     from tldr_gym.meta import config_class
+    from tldr_gym.meta.checkpoints import claim_checkpoint
     from tldr_gym.meta.common import config_from_dict
-    from tldr_gym.meta.experiments import learner_config, train_learner
+    from tldr_gym.meta.experiments import learner_config, system_checkpoint_identity, train_learner
 
     overrides = _overrides(args.set)
     cfg = learner_config(args.system, args.method, overrides, args.steps)
     cfg.pop("rank", None)
     config_from_dict(config_class(args.method), {k: v for k, v in cfg.items()})  # validate before work
+    wanted = system_checkpoint_identity(args.system, args.method, args.seed, overrides, args.steps)
+    if claim_checkpoint(args.out, wanted, args.overwrite):
+        print(f"reused {args.out}: it holds this checkpoint (--overwrite retrains it)")
+        return 0
     learner, _ = train_learner(args.system, args.method, args.seed, not args.no_progress, overrides, args.steps)
     path = learner.save(Path(args.out), metadata={"system": args.system, "seed": args.seed})
     print(f"wrote {path}")
@@ -185,8 +209,13 @@ def train_env(args) -> int:
         raise ValueError("--set applies to --system; an --env model is the benchmark's (its preset and data)")
     if args.steps is not None:
         raise ValueError("--steps applies to --system; an --env model is the benchmark's (its preset and data)")
+    from tldr_gym.meta.checkpoints import claim_checkpoint
+
     spec = training_spec(args.env, args.method, seed=args.seed)
     out = Path(args.out)
+    if claim_checkpoint(out, {"method": args.method, "env_id": args.env, "training": spec}, args.overwrite):
+        print(f"reused {out}: it holds this checkpoint, trained with the same spec (--overwrite retrains it)")
+        return 0
     data = Path(args.data) if args.data else out / "training_data.npz"
     print(f"training {args.method} for {args.env}: rank {spec['rank']}, config {spec['config']}", flush=True)
     t0 = time.perf_counter()
@@ -216,7 +245,7 @@ def fewshot(args) -> int:
     )
     if args.draws < 1:
         raise ValueError(f"--draws = {args.draws} is invalid; valid range is integers >= 1")
-    payload = run_fewshot(cfg, args.out, progress=not args.no_progress)
+    payload = run_fewshot(cfg, args.out, progress=not args.no_progress, overwrite=args.overwrite)
     print("\n".join(summary_lines(fewshot=payload)))
     print(f"wrote {args.out}/fewshot.json, fewshot.csv, fewshot.png")
     return 0
@@ -260,7 +289,7 @@ def identify(args) -> int:
         overrides=_overrides(args.set),
         **({} if known is None else {"known_tasks": known}),
     )
-    payload = run_identify(cfg, args.out, progress=not args.no_progress)
+    payload = run_identify(cfg, args.out, progress=not args.no_progress, overwrite=args.overwrite)
     print("\n".join(summary_lines(ident=payload)))
     print(f"wrote {args.out}/identification.json, identification.csv, identification.png")
     return 0
@@ -284,7 +313,9 @@ def identify_env(args, known: tuple[int | str, ...] | None) -> int:
         cfg.known_tasks = known
     check_config(cfg)  # before any work or output
     _setup(args)
-    payload = run_env_identify(cfg, args.out, data_path=args.data, progress=not args.no_progress)
+    payload = run_env_identify(
+        cfg, args.out, data_path=args.data, progress=not args.no_progress, overwrite=args.overwrite
+    )
     for label, res in payload["settings"].items():
         errs = ", ".join(f"{n} {v['median']:.1e}" for n, v in res["test_relative_error_median"].items())
         print(
@@ -304,5 +335,7 @@ def paper(args) -> int:
     _setup(args)
     from tldr_gym.meta.experiments import reproduce_paper
 
-    reproduce_paper(args.out, tuple(args.systems), seed=args.seed, progress=not args.no_progress)
+    reproduce_paper(
+        args.out, tuple(args.systems), seed=args.seed, progress=not args.no_progress, overwrite=args.overwrite
+    )
     return 0

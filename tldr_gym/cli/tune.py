@@ -19,13 +19,22 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, T, "env_id", "--env", required=True, metavar="ID", help=f"a registered id: {', '.join(env_ids())}")
     add_field(p, T, "method", required=True, metavar="M", help=f"a learned method: {', '.join(tunable_methods())}")
     add_field(p, T, "trials", type=int, required=True, metavar="N")
-    add_field(p, T, "out", required=True, metavar="DIR")
+    add_field(
+        p,
+        T,
+        "out",
+        required=True,
+        metavar="DIR",
+        help="output directory, one search's (e.g. runs/tuning/<env>/<method>): rerun to resume or extend it; "
+        "another search there is refused (--overwrite replaces it)",
+    )
     add_field(p, T, "episodes", metavar="E")
     add_field(p, T, "seed", metavar="S")
     add_field(p, T, "startup_trials")
     add_field(p, T, "max_steps", type=int)
     add_field(p, T, "quick", action="store_true")
     add_field(p, T, "preset", "--no-preset", action="store_false", help="do not train and validate the current preset")
+    add_field(p, T, "overwrite", action="store_true")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--write-tuned",

@@ -3,6 +3,11 @@
 Each episode is an :class:`~tldr_gym.evaluation.episode.EpisodeJob`. Its result is written to
 ``DIR/episodes/<method>_k<K>_<scenario>_ep<i>.json`` as soon as it completes (atomically), and a
 rerun skips every episode whose file holds the same job: an interrupted sweep loses nothing.
+The folder belongs to one configuration (:data:`IDENTITY_FIELDS`, and each method's checkpoint,
+recorded in ``DIR/config.json``): a rerun with another is refused naming what differs, unless
+``overwrite`` (``--overwrite``), which first deletes the folder's previous results
+(:data:`EVALUATE_FILES`). Methods, episodes and shots-sweep values may be added on a rerun: each
+episode's result is per method, K and episode, so the folder stays one configuration, extended.
 Jobs run with joblib (processes on one machine) or on a Dask cluster (``backend="dask"``). With
 ``batch_size`` B, the episodes still to run are grouped by method, K and everything else but the
 episode and its seed, and each group runs in batches of up to B episodes in lockstep
@@ -85,6 +90,35 @@ class EvaluateConfig:
     batch_size: int | None = None
     """run up to this many episodes of the same method, K and scenario in lockstep as one job (a
     vector env and a batched policy); None: one job per episode"""
+    overwrite: bool = False
+    """replace the folder's previous results (of another configuration) on purpose: delete them
+    first; without it a folder holding another configuration is refused"""
+
+
+#: the fields of an evaluate run that define its results (``DIR/config.json`` records them): a
+#: rerun into the folder with another value of one is refused (``overwrite`` replaces)
+IDENTITY_FIELDS = (
+    "env_id",
+    "split",
+    "shots",
+    "scenario",
+    "sensing",
+    "start_on_reference",
+    "reference",
+    "bandwidth",
+    "forgetting",
+    "seed",
+)
+#: what evaluate writes into its folder: ``overwrite`` deletes these (and nothing else) first
+EVALUATE_FILES = (
+    "config.json",
+    "tracking.json",
+    "tracking.md",
+    "tracking_error.png",
+    "rmse_distribution.png",
+    "shots_sweep.png",
+    "episodes",
+)
 
 
 def _check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
@@ -206,6 +240,49 @@ def make_jobs(cfg: EvaluateConfig) -> list[EpisodeJob]:
     return jobs
 
 
+def identity(config: dict[str, Any]) -> dict[str, Any]:
+    """The :data:`IDENTITY_FIELDS` of an evaluate run's ``config.json`` content (fields an older
+    folder lacks take their defaults; the default shots and seed resolved to their values)."""
+    from tldr_gym.envs import env_spec
+
+    d = {**asdict(EvaluateConfig(env_id="", methods=[], out="")), **config}
+    if d["shots"] is None:
+        try:
+            d["shots"] = default_shots(env_spec(d["env_id"]).rank)
+        except ValueError:
+            pass
+    if d["seed"] is None:
+        d["seed"] = SPLIT_SEEDS.get(d["split"])
+    return {k: d[k] for k in IDENTITY_FIELDS}
+
+
+def claim_folder(out: Path, config: dict[str, Any], overwrite: bool, checkpoints_may_change: bool = False) -> None:
+    """Check that ``out`` holds nothing of another configuration than ``config`` (the run's
+    ``config.json`` content, with ``checkpoint_sha256``: each method's checkpoint digest), or, with
+    ``overwrite``, delete its previous results. ``checkpoints_may_change``: a method whose
+    checkpoint changed is not refused, its episodes rerun (the benchmark retrains models in place
+    when their spec changes)."""
+    from tldr_gym.outputs import HINT, check_same, clear, differences, present, read_json, refusal
+
+    if overwrite:
+        clear(out, EVALUATE_FILES)
+        return
+    held = read_json(out / "config.json")
+    if held is None:
+        if present(out, ("episodes", "tracking.json")):
+            raise ValueError(f"--out {out} holds evaluate results without their config.json; {HINT}")
+        return
+    if not (isinstance(held, dict) and all(k in held for k in ("env_id", "split", "methods"))):
+        raise ValueError(f"--out {out} holds a config.json that is not an evaluate run's; {HINT}")
+    check_same(out, "an evaluation", identity(held), identity(config))
+    if not checkpoints_may_change:
+        h, w = held.get("checkpoint_sha256") or {}, config["checkpoint_sha256"]
+        common = [m for m in w if m in h and h[m] is not None and w[m] is not None]
+        diffs = differences({m: h[m] for m in common}, {m: w[m] for m in common}, "checkpoint_sha256.")
+        if diffs:
+            raise refusal(out, "an evaluation", diffs)
+
+
 def _write_json(path: Path, data: Any) -> None:
     tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
     tmp.write_text(json.dumps(data, indent=1))
@@ -295,18 +372,23 @@ def _results(todo: Sequence[EpisodeJob], cfg: EvaluateConfig) -> Iterator[list[d
         yield from _run_parallel(make_batches(todo, cfg.batch_size), cfg, run_batch)
 
 
-def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
-    """Run (or resume) a benchmark; writes ``tracking.json``, ``tracking.md`` and the plots."""
+def evaluate(cfg: EvaluateConfig, checkpoints_may_change: bool = False) -> dict[str, Any]:
+    """Run (or resume) a benchmark; writes ``tracking.json``, ``tracking.md`` and the plots.
+    A folder holding another configuration is refused (:func:`claim_folder`; ``cfg.overwrite``
+    replaces it)."""
     from tqdm.auto import tqdm
 
     from tldr_gym.evaluation import report
+    from tldr_gym.outputs import write_text
 
     cfg = validate(cfg)
     jobs = make_jobs(cfg)
     out = Path(cfg.out)
+    config = {**asdict(cfg), "checkpoint_sha256": {j.method: j.checkpoint_sha256 for j in jobs}}
+    claim_folder(out, config, cfg.overwrite, checkpoints_may_change)
     ep_dir = out / "episodes"
     ep_dir.mkdir(parents=True, exist_ok=True)
-    _write_json(out / "config.json", asdict(cfg))
+    _write_json(out / "config.json", config)
     results: list[dict[str, Any]] = []
     todo = []
     for j in jobs:
@@ -389,7 +471,7 @@ def evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         table += "\n\n| method | K | median RMSE after adaptation (rad) |\n|---|---:|---:|\n" + "\n".join(
             f"| {s['method']} | {s['shots']} | {s['median_rmse_after_adaptation']:.2e} |" for s in doc["shots_sweep"]
         )
-    (out / "tracking.md").write_text(table + "\n")
+    write_text(out / "tracking.md", table + "\n")
     report.plot_traces(out / "tracking_error.png", main, 0.01, title)
     report.plot_distribution(out / "rmse_distribution.png", main, cfg.methods, title)
     doc["table"] = table

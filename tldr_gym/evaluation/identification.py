@@ -25,7 +25,6 @@ per setting and parameter) and ``identification.png``.
 from __future__ import annotations
 
 import csv
-import json
 import tempfile
 import time
 from collections.abc import Sequence
@@ -302,12 +301,21 @@ def identify_env(
 
 
 def run_env_identify(
-    config: EnvIdentifyConfig, out: str | Path, data_path: str | Path | None = None, progress: bool = False
+    config: EnvIdentifyConfig,
+    out: str | Path,
+    data_path: str | Path | None = None,
+    progress: bool = False,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Load, collect, identify and write ``identification.json``/``.csv``/``.png`` into ``out``."""
+    """Load, collect, identify and write ``identification.json``/``.csv``/``.png`` into ``out``.
+    ``out`` holds one configuration's (``identification.json``'s ``config``): the same is redone,
+    another refused unless ``overwrite``, which deletes the three files first."""
     from tldr_gym.envs import env_spec
+    from tldr_gym.meta.experiments import IDENTIFY_FILES
+    from tldr_gym.outputs import claim_record
 
     env_id = check_config(config)
+    claim_record(out, "identification.json", "config", asdict(config), IDENTIFY_FILES, overwrite, "an identify run")
     t0 = time.perf_counter()
     from tldr_gym.evaluation.training import training_spec
 
@@ -351,9 +359,11 @@ def run_env_identify(
             "test_weight_error_median": "median over the held-out tasks of |P w - w*| / |w*|",
         },
     }
+    from tldr_gym.outputs import write_json
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "identification.json").write_text(json.dumps(payload, indent=1, default=_json_default) + "\n")
+    write_json(out / "identification.json", payload, default=_json_default)
     _write_csv(payload, out / "identification.csv")
     plot_env_identification(payload, out / "identification.png")
     return payload

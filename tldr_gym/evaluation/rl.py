@@ -122,10 +122,17 @@ class RLConfig:
     """relative improvement of the best validation score that counts as progress"""
     extra: dict[str, Any] = field(default_factory=dict)
     """free-form notes saved with the config"""
+    overwrite: bool = False
+    """retrain and replace the policy in the output directory; without it a policy trained with the
+    same config is reused, and one of another config (or another command's files) is refused"""
 
     @property
     def method(self) -> str:
         return method_name(self.algo, self.residual)
+
+    def identity(self) -> dict[str, Any]:
+        """The fields that define the trained policy (not where it goes, nor the notes)."""
+        return _rl_identity(asdict(self))
 
     def interface(self) -> RLInterface:
         base = RLInterface.default(self.residual, self.history)
@@ -253,9 +260,49 @@ def _build_model(cfg: RLConfig, venv: Any) -> BaseAlgorithm:
     )
 
 
+#: what train-rl and import-rl write into their directory (``overwrite`` deletes these first)
+RL_FILES = (CONFIG_FILE, WEIGHTS_FILE, CURVE_FILE, "learning_curve.png")
+
+
+def _rl_identity(training: dict[str, Any]) -> dict[str, Any]:
+    """:meth:`RLConfig.identity` of a saved policy's ``training`` record (fields an older record
+    lacks take their defaults)."""
+    from tldr_gym.outputs import plain
+
+    defaults = asdict(RLConfig(env_id="", steps=0, out=""))
+    return plain({k: training.get(k, v) for k, v in defaults.items() if k not in ("out", "extra", "overwrite")})
+
+
+def claim_rl_directory(
+    out: Path, overwrite: bool, wanted: dict[str, Any], what: str = "a policy"
+) -> dict[str, Any] | None:
+    """The header of the policy in ``out`` when it has identity ``wanted`` (reuse it), else None
+    (train or import into ``out``: it holds no policy, or ``overwrite`` deleted its files). A
+    policy of another identity, or another command's files, raises ``ValueError`` naming what differs."""
+    from tldr_gym.outputs import HINT, check_same, clear, present, read_json
+
+    if overwrite:
+        clear(out, RL_FILES)
+        return None
+    if not present(out, RL_FILES):
+        return None
+    header = read_json(out / CONFIG_FILE)
+    if not (isinstance(header, dict) and header.get("format") == RL_FORMAT and (out / WEIGHTS_FILE).is_file()):
+        raise ValueError(f"--out {out} holds files that are not a tldr-gym RL policy; {HINT}")
+    training = header.get("training") or {}
+    held = {"imported_from": training["imported_from"]} if "imported_from" in training else _rl_identity(training)
+    held.update(method=header.get("method"), env_id=header.get("env_id"))
+    if "interface" in wanted:
+        held["interface"] = header.get("interface")
+    check_same(out, what, held, wanted)
+    return header
+
+
 def train_rl(cfg: RLConfig, progress: bool = True) -> dict[str, Any]:
     """Train (to the budget or the plateau) and save; returns the training record (wall time,
-    steps, the learning curve)."""
+    steps, the learning curve). A policy in ``cfg.out`` trained with the same config is reused
+    (its record returned, ``"reused": True``); one of another config is refused unless
+    ``cfg.overwrite``."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.monitor import Monitor
@@ -266,8 +313,11 @@ def train_rl(cfg: RLConfig, progress: bool = True) -> dict[str, Any]:
 
     cfg.check()
     check_output_dir(cfg.out)
-    torch.set_num_threads(1)
     out = Path(cfg.out)
+    held = claim_rl_directory(out, cfg.overwrite, {**cfg.identity(), "method": cfg.method, "env_id": cfg.env_id})
+    if held is not None:
+        return {**held["training"], "reused": True, "curve": read_curve(out)}
+    torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     interface = cfg.interface()
     n_envs = cfg.n_envs if cfg.algo == "ppo" else 1
@@ -382,6 +432,15 @@ def write_curve(
         plot_curve(out / "learning_curve.png", curve, title, baselines)
 
 
+def read_curve(out: Path) -> list[dict[str, float]]:
+    """The learning curve :func:`write_curve` wrote in ``out`` (empty when there is none)."""
+    path = out / CURVE_FILE
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
 def _space_json(space: Any) -> dict[str, Any]:
     low, high = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
     return {
@@ -396,7 +455,9 @@ def save_policy(
     model: Any, directory: Path, env_id: str, method: str, interface: RLInterface, info: dict[str, Any]
 ) -> Path:
     """``DIR/policy.safetensors`` (the policy's weights) and ``DIR/config.json``."""
-    from safetensors.torch import save_file
+    from safetensors.torch import save
+
+    from tldr_gym.outputs import write_bytes, write_text
 
     algo, residual = split_method(method)
     if residual != interface.residual:
@@ -409,7 +470,8 @@ def save_policy(
     except TypeError:
         raise ValueError(f"policy_kwargs {kwargs!r} are not plain data; a checkpoint cannot hold them") from None
     tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.policy.state_dict().items()}
-    save_file(tensors, str(directory / WEIGHTS_FILE), metadata={"format": RL_FORMAT})
+    weights = save(tensors, metadata={"format": RL_FORMAT})
+    write_bytes(directory / WEIGHTS_FILE, weights)
     header = {
         "format": RL_FORMAT,
         "method": method,
@@ -419,10 +481,10 @@ def save_policy(
         "observation_space": _space_json(model.policy.observation_space),
         "action_space": _space_json(model.policy.action_space),
         "policy_kwargs": kwargs,
-        "weights_sha256": hashlib.sha256((directory / WEIGHTS_FILE).read_bytes()).hexdigest(),
+        "weights_sha256": hashlib.sha256(weights).hexdigest(),
         "training": info,
     }
-    (directory / CONFIG_FILE).write_text(json.dumps(header, indent=1, sort_keys=True) + "\n")
+    write_text(directory / CONFIG_FILE, json.dumps(header, indent=1, sort_keys=True) + "\n")
     return directory
 
 
@@ -518,6 +580,7 @@ def import_sb3_zip(
     history: int = 8,
     action_fraction: float | None = None,
     trust_pickle: bool = False,
+    overwrite: bool = False,
 ) -> Path:
     """Convert a user's own stable-baselines3 ``.zip`` (a policy trained on
     :class:`~tldr_gym.evaluation.rl_obs.RLObservation` of ``env_id`` with this interface) into a
@@ -525,7 +588,8 @@ def import_sb3_zip(
 
     Loading a ``.zip`` runs ``cloudpickle.loads`` on its entries: a crafted file runs code. It is
     refused unless ``trust_pickle`` is True (the file is yours, or from someone you trust); the
-    checkpoint written then never needs pickle again."""
+    checkpoint written then never needs pickle again. A policy already in ``out`` is refused
+    unless it is this file's import (which is redone) or ``overwrite``."""
     zip_path = Path(zip_path)
     if not trust_pickle:
         raise ValueError(
@@ -540,6 +604,11 @@ def import_sb3_zip(
     algo, residual = split_method(method)
     base = RLInterface.default(residual, history)
     interface = base if action_fraction is None else base.replace(action_fraction=action_fraction)
+    from tldr_gym.evaluation.harness import check_output_dir
+
+    check_output_dir(out)
+    wanted = {"imported_from": str(zip_path), "method": method, "env_id": env_id, "interface": interface.to_json()}
+    claim_rl_directory(Path(out), overwrite, wanted, "an imported policy")  # the same import is redone
     algos: dict[str, type[BaseAlgorithm]] = {"sac": sb3.SAC, "ppo": sb3.PPO}
     model = algos[algo].load(str(zip_path), device="cpu")
     env = gym.make(env_id)

@@ -86,6 +86,9 @@ class SuiteConfig:
     """episodes run in lockstep per evaluation job (evaluate's batch_size; None: one job per
     episode). Measured on the suite: every median equal to the per-episode path to 3 digits (the
     oracle's 1e-15 torque errors aside), the evaluation 1.4x faster"""
+    overwrite: bool = False
+    """replace a previous suite of another configuration in out on purpose: delete its results
+    (checkpoints, case folders, summaries; the data cache is kept) first"""
 
     def budgets(self) -> SuiteConfig:
         for name, low in (("episodes", 1), ("n_jobs", 1), ("seed", 0), ("seeds", 1)):
@@ -129,12 +132,40 @@ def env_name(env_id: str) -> str:
     return env_id.split("/")[-1]
 
 
+#: the suite's fields that define its results: another value of one in the same out is refused
+#: (the models would be retrained in place); envs, methods, splits, references, sensing modes,
+#: scenarios, seeds, episodes and the sweep may change on a rerun (each case's folder is one
+#: evaluate configuration, extended or reused)
+IDENTITY_FIELDS = ("quick", "seed", "rl_steps", "retrain_rl", "bandwidth", "shots_per_rank")
+
+
+def claim_suite(cfg: SuiteConfig) -> None:
+    """Refuse an ``out`` holding a suite of another configuration (``suite.json``; :data:`IDENTITY_FIELDS`)
+    unless ``cfg.overwrite``, which deletes the previous suite's results first (not its data cache)."""
+    from tldr_gym.envs import env_ids
+    from tldr_gym.outputs import check_same, clear, read_json
+
+    out = Path(cfg.out)
+    if cfg.overwrite:
+        names = ("suite.json", "summary.md", "summary.json", "steady_by_family-*.png", "checkpoints")
+        clear(out, (*names, *(env_name(e) for e in env_ids())))
+        return
+    held = read_json(out / "suite.json")
+    if isinstance(held, dict):
+        wanted = asdict(cfg)
+        check_same(
+            out, "a benchmark", {k: held.get(k) for k in IDENTITY_FIELDS}, {k: wanted[k] for k in IDENTITY_FIELDS}
+        )
+
+
 def train_sac(env_id: str, steps: int, seed: int, directory: str, method: str = "sac") -> dict[str, Any]:
     """Train the RL baseline ``method`` (``sac``, ``sac-residual``, ...) into ``directory``."""
     from tldr_gym.evaluation.rl import RLConfig, split_method, train_rl
 
     algo, residual = split_method(method)
-    meta = train_rl(RLConfig(env_id, steps, directory, algo=algo, residual=residual, seed=seed), progress=False)
+    # overwrite: the suite trains only where its own check (_sac_done) found no policy of this spec
+    cfg = RLConfig(env_id, steps, directory, algo=algo, residual=residual, seed=seed, overwrite=True)
+    meta = train_rl(cfg, progress=False)
     return {"env_id": env_id, "method": method, "wall_time": meta["wall_time"]}
 
 
@@ -369,7 +400,8 @@ def evaluate_case(
             bandwidth=cfg.bandwidth,
             n_jobs=cfg.n_jobs,
             batch_size=cfg.batch_size,
-        )
+        ),
+        checkpoints_may_change=True,  # the suite retrains a model in place when its spec changes
     )
 
 
@@ -407,6 +439,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     if cfg.quick:
         print(f"benchmark: {QUICK_NOTE}", flush=True)
     out = Path(cfg.out)
+    claim_suite(cfg)
     out.mkdir(parents=True, exist_ok=True)
     (out / "suite.json").write_text(json.dumps(asdict(cfg), indent=1))
     t0 = time.perf_counter()

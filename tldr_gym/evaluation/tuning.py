@@ -23,7 +23,11 @@ true weights are a training task's.
 
 The study lives in ``DIR/study.journal`` (Optuna's journal storage with a file backend): rerun
 the same command after an interruption and it resumes; finished trials are never rerun, and a
-trial the interruption cut short is run again with the same parameters. The sampler is TPE,
+trial the interruption cut short is run again with the same parameters. ``DIR`` holds one search:
+another setup (:func:`setup_of`: env, method, space, data, validation, seed), another method's
+study, or a search's results without the study that could resume them (``best.json`` copied or
+committed without ``study.journal``) are refused, naming what differs; ``overwrite``
+(``--overwrite``) deletes the previous search (:data:`TUNE_FILES`) first. The sampler is TPE,
 reseeded before each trial from ``seed`` and the number of trials finished, so the same seed
 samples the same configs, interrupted or not. A trial whose training raises or yields a
 non-finite model or score is recorded as failed (its reason in the trial's ``failure``
@@ -41,6 +45,7 @@ import contextlib
 import csv
 import dataclasses
 import functools
+import io
 import json
 import math
 import os
@@ -392,6 +397,14 @@ class TuneConfig:
     """also train and validate the method's current preset on the same episodes (once per DIR)"""
     progress: bool = True
     """show a progress bar over the trials"""
+    overwrite: bool = False
+    """delete the search in the output directory first (its study and results) and start anew;
+    without it another search there is refused"""
+
+
+#: what a search writes into its directory (``overwrite`` deletes these, and nothing else; the
+#: training-data cache is kept: it is reused only when its spec matches)
+TUNE_FILES = ("study.journal", "best.json", "trials.csv", "tuning.png", "preset.json")
 
 
 def validate_config(cfg: TuneConfig) -> TuneConfig:
@@ -467,18 +480,60 @@ def open_study(cfg: TuneConfig, setup: Mapping[str, Any]) -> Any:
     out.mkdir(parents=True, exist_ok=True)
     storage = JournalStorage(JournalFileBackend(str(out / "study.journal")))
     name = f"{cfg.env_id}:{cfg.method}"
+    wanted = json.loads(json.dumps(setup))
+    for other in optuna.get_all_study_names(storage):
+        if other != name:  # another env's or method's search: its best.json would be replaced
+            held = optuna.load_study(study_name=other, storage=storage).user_attrs.get("setup") or {}
+            raise _setup_refusal(out, other, held, wanted)
     study = optuna.create_study(storage=storage, study_name=name, direction="minimize", load_if_exists=True)
     held = study.user_attrs.get("setup")
-    wanted = json.loads(json.dumps(setup))
     if held is None:
         study.set_user_attr("setup", wanted)
     elif held != wanted:
-        diff = sorted(k for k in set(held) | set(wanted) if held.get(k) != wanted.get(k))
-        raise ValueError(
-            f"{out} holds a search of {name} with another setup (differs in {', '.join(diff)}); "
-            "rerun with the same options to resume it, or use another --out"
-        )
+        raise _setup_refusal(out, name, held, wanted)
     return study
+
+
+def _setup_refusal(out: Path, name: str, held: Mapping[str, Any], wanted: Mapping[str, Any]) -> ValueError:
+    from tldr_gym.outputs import differences, refusal
+
+    return refusal(out, f"a search ({name})", differences(held, wanted) or ["its study"])
+
+
+def claim_directory(cfg: TuneConfig) -> None:
+    """Before a search opens its study: with ``cfg.overwrite`` delete the previous search in
+    ``cfg.out`` (:data:`TUNE_FILES`); without, refuse a directory holding a search's results but not
+    its study (``study.journal``), which this run could not resume and would replace."""
+    from tldr_gym.outputs import HINT, clear, differences, present, read_json
+
+    out = Path(cfg.out)
+    if cfg.overwrite:
+        clear(out, TUNE_FILES)
+        return
+    if (out / "study.journal").exists():
+        return  # open_study compares the setups
+    held = present(out, ("best.json", "trials.csv", "tuning.png"))
+    if not held:
+        return
+    best = read_json(out / "best.json") if "best.json" in held else None
+    diffs: list[str] = []
+    if isinstance(best, dict):
+        finished = best.get("trials", {}).get("finished") if isinstance(best.get("trials"), dict) else None
+        diffs = differences(
+            {
+                "env_id": best.get("env_id"),
+                "method": best.get("method"),
+                "quick": best.get("quick"),
+                "trials": finished,
+            },
+            {"env_id": cfg.env_id, "method": cfg.method, "quick": cfg.quick, "trials": cfg.trials},
+        )
+    raise ValueError(
+        f"--out {out} holds the results of a search ({', '.join(held)}) but not its study (study.journal): "
+        "this run could not resume it and would replace them"
+        + (f" ({'; '.join(diffs)})" if diffs else "")
+        + f"; {HINT}"
+    )
 
 
 def _finished(trial: Any) -> bool:
@@ -608,6 +663,7 @@ def tune(cfg: TuneConfig, space: Mapping[str, Param] | None = None) -> dict[str,
     out.mkdir(parents=True, exist_ok=True)
     setup = setup_of(cfg, space)
     with _exclusive(out):
+        claim_directory(cfg)
         study = open_study(cfg, setup)
         _requeue_interrupted(study)
         t0 = time.perf_counter()
@@ -690,13 +746,16 @@ def write_outputs(
     """Write ``best.json``, ``trials.csv`` and ``tuning.png`` from the study; ``best.json``'s content."""
     from optuna.trial import TrialState
 
+    from tldr_gym.outputs import write_text
+
     out = Path(cfg.out)
     rows = trial_rows(study)
     columns = list(dict.fromkeys(k for r in rows for k in r))
-    with open(out / "trials.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=columns)
-        writer.writeheader()
-        writer.writerows(rows)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(out / "trials.csv", text.getvalue())
     trials = study.get_trials(deepcopy=False)
     finished = [t for t in trials if _finished(t)]
     complete = [t for t in trials if t.state == TrialState.COMPLETE]

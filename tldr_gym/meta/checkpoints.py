@@ -68,18 +68,56 @@ def safetensors_bytes(tensors: Mapping[str, torch.Tensor], metadata: Mapping[str
 
 def write_checkpoint(directory: str | Path, header: Mapping[str, Any], tensors: Mapping[str, torch.Tensor]) -> Path:
     """Write ``tensors`` and ``header`` (which must name its ``method``); returns the directory."""
+    from tldr_gym.outputs import write_bytes, write_text
+
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     data = safetensors_bytes(tensors, {"format": CHECKPOINT_FORMAT, "method": str(header["method"])})
-    (directory / TENSORS_FILE).write_bytes(data)
+    write_bytes(directory / TENSORS_FILE, data)
     meta = {
         **header,
         "format": CHECKPOINT_FORMAT,
         "tensors": {k: list(tensors[k].shape) for k in sorted(tensors)},
         "tensors_sha256": hashlib.sha256(data).hexdigest(),
     }
-    (directory / CONFIG_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    write_text(directory / CONFIG_FILE, json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return directory
+
+
+# -- one checkpoint per folder ----------------------------------------------------------------
+def checkpoint_identity(header: Mapping[str, Any]) -> dict[str, Any]:
+    """What defines a checkpoint: an env's model (``tldr-gym train --env``) its method, env and
+    training spec; a closed-form system's its method, system, seed and full config."""
+    md = header.get("metadata") or {}
+    if "env_id" in md:
+        return {"method": header.get("method"), "env_id": md.get("env_id"), "training": md.get("training")}
+    return {
+        "method": header.get("method"),
+        "system": md.get("system"),
+        "seed": md.get("seed"),
+        "config": header.get("config"),
+    }
+
+
+def claim_checkpoint(directory: str | Path, wanted: Mapping[str, Any], overwrite: bool = False) -> bool:
+    """Whether ``directory`` already holds the checkpoint of identity ``wanted``
+    (:func:`checkpoint_identity`): True, reuse it. False: train into it (nothing there, or
+    ``overwrite``, which deletes the checkpoint there first). A checkpoint of another identity, or
+    a folder holding another command's ``config.json``, raises ``ValueError`` naming what differs."""
+    from tldr_gym.outputs import HINT, check_same, clear, present
+
+    directory = Path(directory)
+    if overwrite:
+        clear(directory, (CONFIG_FILE, TENSORS_FILE))
+        return False
+    if not present(directory, (CONFIG_FILE, TENSORS_FILE)):
+        return False
+    try:
+        header = read_header(directory)
+    except ValueError as exc:
+        raise ValueError(f"--out {directory} holds something that is not a valid checkpoint ({exc}); {HINT}") from None
+    check_same(directory, "a checkpoint", checkpoint_identity(header), wanted)
+    return True
 
 
 # -- header validation ------------------------------------------------------------------------

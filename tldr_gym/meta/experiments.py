@@ -7,7 +7,6 @@ the configs it used, and returns the results. Every draw is seeded.
 from __future__ import annotations
 
 import csv
-import json
 import time
 import warnings
 from collections.abc import Sequence
@@ -32,6 +31,7 @@ from tldr_gym.meta.registry import (
     learner_preset,
     make_learner,
 )
+from tldr_gym.outputs import write_json
 
 #: TLDR overrides of the identification runs (Figure 3) on top of its system presets; the few-shot runs
 #: do not use them. The acrobot's feature error is its fit error amplified some 46x along the
@@ -93,6 +93,20 @@ def train_learner(
     return learner, tasks
 
 
+def system_checkpoint_identity(
+    system: str, method: str, seed: int = 0, overrides: dict[str, Any] | None = None, steps: int | None = None
+) -> dict[str, Any]:
+    """What :func:`train_learner`'s checkpoint of these arguments is
+    (:func:`~tldr_gym.meta.checkpoints.checkpoint_identity`): its method, system, seed and full
+    config (a config refused by the learner raises ``ValueError`` here, before any work)."""
+    sys_ = experiment_system(system)
+    rank, _ = learner_preset(method, system)
+    learner = make_learner(
+        method, sys_.input_dim, sys_.n_outputs, rank, **learner_config(system, method, overrides, steps)
+    )
+    return {"method": method, "system": system, "seed": seed, "config": config_to_dict(learner.config)}
+
+
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -109,8 +123,20 @@ def _plt():
     return plt
 
 
-def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) -> dict[str, Any]:
-    """Relative test MSE after adaptation on ``shots`` points, per method (the paper's Figure 2)."""
+#: what fewshot writes into its folder (``overwrite`` deletes these first)
+FEWSHOT_FILES = ("fewshot.json", "fewshot.csv", "fewshot.png", "figure1.png", "checkpoints")
+#: what identify writes into its folder (``overwrite`` deletes these first)
+IDENTIFY_FILES = ("identification.json", "identification.csv", "identification.png")
+
+
+def run_fewshot(
+    config: FewShotConfig, out: str | Path, progress: bool = False, overwrite: bool = False
+) -> dict[str, Any]:
+    """Relative test MSE after adaptation on ``shots`` points, per method (the paper's Figure 2).
+    ``out`` holds one configuration's (``fewshot.json``'s ``fewshot_config``): a rerun of the same
+    redoes it, another is refused unless ``overwrite``, which deletes :data:`FEWSHOT_FILES` first."""
+    from tldr_gym.outputs import claim_record
+
     system = check_system_name(config.system)
     for m in config.methods:
         check_method(m)
@@ -130,6 +156,9 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
             learner_preset(method, system)[0],
             **learner_config(system, method, config.overrides.get(method), config.steps),
         )
+    claim_record(
+        out, "fewshot.json", "fewshot_config", config_to_dict(config), FEWSHOT_FILES, overwrite, "a fewshot run"
+    )
     out = Path(out)  # created only once everything is valid: a refused run leaves nothing behind
     out.mkdir(parents=True, exist_ok=True)
     results, learners, timings, configs = [], {}, {}, {}
@@ -178,7 +207,7 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
         "metric": "relative test MSE: MSE over the test grid / mean squared target; min, median, max "
         "over test tasks of each task's median over draws",
     }
-    (out / "fewshot.json").write_text(json.dumps(payload, indent=2) + "\n")
+    write_json(out / "fewshot.json", payload, indent=2)
     _write_csv(out / "fewshot.csv", results)
     plot_fewshot(payload, out / "fewshot.png")
     if system == "dipole" and "tldr" in learners and "maml" in learners:
@@ -316,9 +345,13 @@ def _known_label(known: int | str) -> str:
     return str(known)
 
 
-def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False) -> dict[str, Any]:
+def run_identify(
+    config: IdentifyConfig, out: str | Path, progress: bool = False, overwrite: bool = False
+) -> dict[str, Any]:
     """Feature and parameter identification errors across training (the paper's Figure 3), with
-    ``P`` fitted from each of ``config.known_tasks`` (s = r, the paper's setting, and all nine)."""
+    ``P`` fitted from each of ``config.known_tasks`` (s = r, the paper's setting, and all nine).
+    ``out`` holds one configuration's (``identification.json``'s ``identify_config``): a rerun of the
+    same redoes it, another is refused unless ``overwrite`` (deletes :data:`IDENTIFY_FILES` first)."""
     from tldr_gym.meta.identify import (
         identify,
         identify_task,
@@ -326,6 +359,7 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
         physical_parameters,
         relative_error,
     )
+    from tldr_gym.outputs import claim_record
 
     system_name = check_system_name(config.system)
     system = experiment_system(system_name)
@@ -340,6 +374,8 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
     for known in known_settings:
         known_task_count(known, len(train), system.rank)  # refuse before any training
     labels = [_known_label(k) for k in known_settings]
+    wanted = config_to_dict(config)
+    claim_record(out, "identification.json", "identify_config", wanted, IDENTIFY_FILES, overwrite, "an identify run")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     test = grid_tasks(system_name, "test", seed=config.seed + 1)
@@ -444,7 +480,7 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
             f"w adapted from {config.shots} shots",
         },
     }
-    (out / "identification.json").write_text(json.dumps(payload, indent=2) + "\n")
+    write_json(out / "identification.json", payload, indent=2)
     _write_csv(out / "identification.csv", curve)
     plot_identification(payload, out / "identification.png")
     return payload
@@ -507,14 +543,25 @@ def summary_lines(fewshot: dict[str, Any] | None = None, ident: dict[str, Any] |
 
 
 def reproduce_paper(
-    out: str | Path = "docs/results",
+    out: str | Path = "runs/paper",
     systems: Sequence[str] = ("dipole", "acrobot"),
     seed: int = 0,
     progress: bool = False,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Figures 1-3 for ``systems``: ``out/<system>/fewshot.*`` (and ``figure1.png`` for the
-    dipole) and ``out/<system>/identification.*``, plus ``out/summary.json`` and ``summary.md``."""
+    dipole) and ``out/<system>/identification.*``, plus ``out/summary.json`` and ``summary.md``.
+    Each system's folder is checked as fewshot's and identify's are; ``overwrite`` first deletes
+    the fewshot and identify results of every system's folder (any system: none of another run is
+    left beside this one's summary) and the summary, nothing else in ``out``."""
+    from tldr_gym.outputs import clear, write_text
+    from tldr_gym.physics import SYSTEM_NAMES
+
     out = Path(out)
+    if overwrite:
+        clear(out, ("summary.json", "summary.md"))
+        for name in SYSTEM_NAMES:
+            clear(out / name, (*FEWSHOT_FILES, *IDENTIFY_FILES))
     summary: dict[str, Any] = {}
     lines = []
     for system in systems:
@@ -542,6 +589,6 @@ def reproduce_paper(
         lines += summary_lines(few, ident)
         if progress:
             print("\n".join(summary_lines(few, ident)), flush=True)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "summary.md").write_text("```\n" + "\n".join(lines) + "\n```\n")
+    write_json(out / "summary.json", summary, indent=2)
+    write_text(out / "summary.md", "```\n" + "\n".join(lines) + "\n```\n")
     return summary

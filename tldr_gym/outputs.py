@@ -1,0 +1,170 @@
+"""Output folders: one configuration per folder.
+
+Every command that writes an output folder (``--out``) records in it the configuration that
+defines its results (its *identity*: what a result depends on, not how it was run: worker
+counts, backends, progress bars) and compares on a rerun:
+
+- the same configuration resumes or reuses what is there (each command says which);
+- another configuration is refused, a ``ValueError`` naming every field that differs with both
+  values, unless ``overwrite`` (``--overwrite``): the folder's previous results, the files that
+  command writes and nothing else, are deleted first, so nothing of the old configuration is
+  left beside the new one.
+
+Files are written to a temporary name and renamed into place (:func:`write_json`,
+:func:`write_text`), so an interrupted write never leaves a half file under the real name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+#: how a refusal ends: the two ways out
+HINT = "use another --out, or --overwrite to replace its results on purpose"
+#: at most this many differences are listed in a refusal
+MAX_LISTED = 6
+
+
+def _tmp(path: Path) -> Path:
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+
+
+def write_text(path: str | Path, text: str) -> None:
+    """``text`` into ``path`` through a temporary file renamed into place."""
+    path = Path(path)
+    tmp = _tmp(path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_bytes(path: str | Path, data: bytes) -> None:
+    """``data`` into ``path`` through a temporary file renamed into place."""
+    path = Path(path)
+    tmp = _tmp(path)
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json(path: str | Path, data: Any, **dumps: Any) -> None:
+    """``data`` as JSON (``json.dumps(data, **dumps)``, ``indent=1`` by default) into ``path``, atomically."""
+    dumps.setdefault("indent", 1)
+    write_text(path, json.dumps(data, **dumps) + "\n")
+
+
+def plain(data: Any) -> Any:
+    """``data`` as JSON would give it back (tuples as lists, keys as strings)."""
+    return json.loads(json.dumps(data, default=str))
+
+
+def read_json(path: str | Path) -> Any:
+    """The JSON content of ``path``; None when there is no such file, ``ValueError`` naming the
+    file when it is unreadable."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is unreadable ({exc}); {HINT}") from None
+
+
+def _show(value: Any, width: int = 60) -> str:
+    if isinstance(value, str) and len(value) > width // 2:  # a digest or a long path: its start
+        return repr(value[: width // 4] + "...")
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def differences(held: Mapping[str, Any], wanted: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """One line per field whose value differs (``split = 'test' there, 'ood' here``); nested
+    mappings are compared field by field (``config.lr``). A field missing on one side is None there."""
+    held, wanted = plain(dict(held)), plain(dict(wanted))
+    out = []
+    for key in [*wanted, *(k for k in held if k not in wanted)]:
+        a, b = held.get(key), wanted.get(key)
+        if a == b:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += differences(a, b, f"{prefix}{key}.")
+        else:
+            out.append(f"{prefix}{key} = {_show(a)} there, {_show(b)} here")
+    return out
+
+
+def refusal(out: str | Path, what: str, diffs: list[str]) -> ValueError:
+    """The error of a run refused because ``out`` holds ``what`` of another configuration. When a
+    top-level field differs (``method``), the nested ones (``config.lr``) are only counted."""
+    top = [d for d in diffs if "." not in d.split(" = ", 1)[0]]
+    shown = (top or diffs)[:MAX_LISTED]
+    rest = len(diffs) - len(shown)
+    listed = "; ".join(shown) + (f"; and {rest} more" if rest else "")
+    return ValueError(f"--out {out} holds {what} of another configuration ({listed}); {HINT}")
+
+
+def check_same(out: str | Path, what: str, held: Mapping[str, Any], wanted: Mapping[str, Any]) -> None:
+    """Raise :func:`refusal` when ``held`` and ``wanted`` (two identities) differ."""
+    diffs = differences(held, wanted)
+    if diffs:
+        raise refusal(out, what, diffs)
+
+
+def present(out: str | Path, names: Iterable[str]) -> list[str]:
+    """Which of ``names`` (files or folders, glob patterns allowed) exist in ``out``."""
+    out = Path(out)
+    return sorted({p.name for name in names for p in out.glob(name)}) if out.is_dir() else []
+
+
+def clear(out: str | Path, names: Iterable[str]) -> list[str]:
+    """Delete ``names`` (files or folders, glob patterns allowed) from ``out``, and nothing else:
+    what ``--overwrite`` removes before a run. Returns the names deleted."""
+    out = Path(out)
+    if not out.is_dir():
+        return []
+    gone = []
+    for name in names:
+        for p in sorted(out.glob(name)):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            gone.append(p.name)
+    return gone
+
+
+def claim_record(
+    out: str | Path,
+    record: str,
+    key: str,
+    wanted: Mapping[str, Any],
+    files: Iterable[str],
+    overwrite: bool,
+    what: str,
+) -> None:
+    """For a command whose results in ``out`` are ``files``, its configuration kept under ``key`` in
+    the JSON file ``record`` (one of ``files``): with ``overwrite`` delete ``files``; otherwise refuse
+    when ``record`` holds another configuration than ``wanted``, or when some of ``files`` are there
+    without ``record``. The same configuration passes (the command then resumes or redoes it)."""
+    files = tuple(files)
+    if overwrite:
+        clear(out, files)
+        return
+    doc = read_json(Path(out) / record)
+    if doc is None:
+        stray = present(out, files)
+        if stray:
+            raise ValueError(f"--out {out} holds {', '.join(stray)} without their {record}; {HINT}")
+        return
+    held = doc.get(key) if isinstance(doc, dict) else None
+    if not isinstance(held, dict):
+        raise ValueError(f"--out {out} holds a {record} that is not {what}'s (no {key!r}); {HINT}")
+    check_same(out, what, held, wanted)
