@@ -1,8 +1,11 @@
 """Regenerate the paper's Figures 1-3 for the dipole and the acrobot into docs/results/.
 
-    .venv/bin/python scripts/reproduce_paper.py [--out docs/results] [--systems dipole acrobot]
+    .venv/bin/python scripts/reproduce_paper.py [--out docs/results] [--systems dipole acrobot] [--overwrite]
 
-Same as ``tldr-gym paper``. About 10 minutes on 2 shared cores (one torch thread).
+Same as ``tldr-gym paper``, whose default ``--out`` is ``runs/paper``: this script (and the
+commands below) are what write docs/results. About 10 minutes on 2 shared cores (one torch
+thread). A rerun of the committed configuration redoes it in place; another (``--seed``) is
+refused unless ``--overwrite``.
 
 Figure 3 (``<system>/identification.*``) fits ``P`` from s = r known training tasks (the paper's
 setting; drawn with ``--seed``) and, for comparison, from all nine. One system alone:
@@ -20,4 +23,5 @@ import sys
 from tldr_gym.cli import main
 
 if __name__ == "__main__":
-    sys.exit(main(["paper", *sys.argv[1:]]))
+    argv = sys.argv[1:]
+    sys.exit(main(["paper", *([] if any(a.startswith("--out") for a in argv) else ["--out", "docs/results"]), *argv]))

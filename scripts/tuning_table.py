@@ -1,4 +1,5 @@
-"""The README's tuning table, from the searches' ``best.json`` files under docs/results/tuning/.
+"""The README's tuning table, from the searches' ``best.json`` files under docs/results/tuning/
+(written by ``scripts/tune_searches.py``; it only reads them).
 
 One row per env and method searched (``tldr-gym tune``): trials, the tuned model's median
 validation steady RMSE, its unadapted prior's, the current preset's, nominal and the oracle on the
