@@ -2,7 +2,7 @@
 
 For each env and method, the same ``--episodes`` seeded episodes of ``--steps`` steps run three ways
 side by side in one process: ``sequential`` (N = 1) runs them one after another through
-:func:`tldr_gym.evaluation.rollout.rollout` with the per-episode policy
+:func:`tldr_gym.evaluation.loop.rollout` with the per-episode policy
 (:func:`~tldr_gym.evaluation.methods.make_policy`, built outside the clock, as the harness builds one
 per episode); ``batched`` (N = episodes) runs them in lockstep through
 :func:`tldr_gym.evaluation.batched.rollout_batch` with :func:`~tldr_gym.evaluation.batched.batched_policy`
@@ -43,9 +43,9 @@ from gymnasium.vector import AutoresetMode
 import tldr_gym
 from tldr_gym import pretrained
 from tldr_gym.evaluation.batched import batched_policy, rollout_batch
+from tldr_gym.evaluation.loop import rollout
 from tldr_gym.evaluation.methods import check_methods, get_method, make_policy
 from tldr_gym.evaluation.rl import RL_ALGOS, RLConfig, train_rl
-from tldr_gym.evaluation.rollout import rollout
 
 ENV_IDS = ("tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 METHODS = ("oracle", "regressor", "tldr", "tldr-rb", "maml", "anil", "coda", "ppo-residual")

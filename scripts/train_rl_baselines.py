@@ -34,8 +34,8 @@ def baselines(env_id: str, seeds: list[int]) -> dict[str, float]:
     """Median validation steady RMSE of the nominal and PD controllers on ``seeds``."""
     import gymnasium as gym
 
+    from tldr_gym.evaluation.loop import rollout
     from tldr_gym.evaluation.methods import episode_metrics, make_policy
-    from tldr_gym.evaluation.rollout import rollout
 
     env = gym.make(env_id, split="train")
     out = {}

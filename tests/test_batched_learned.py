@@ -14,10 +14,10 @@ from tldr_gym import pretrained
 from tldr_gym.controllers.learned import gradient_model
 from tldr_gym.evaluation.batched import BatchedControllerPolicy, PerEpisodePolicies, batched_policy, rollout_batch
 from tldr_gym.evaluation.batched_learned import BatchedGradientModel, BatchedHistoryRLPolicy
+from tldr_gym.evaluation.loop import rollout
 from tldr_gym.evaluation.methods import make_policy
 from tldr_gym.evaluation.rl import RLConfig, load_policy, train_rl
 from tldr_gym.evaluation.rl_obs import HistoryRLPolicy
-from tldr_gym.evaluation.rollout import rollout
 from tldr_gym.meta import checkpoint_info, load
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")

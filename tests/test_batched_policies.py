@@ -16,9 +16,9 @@ from tldr_gym.evaluation.batched import (
     rollout_batch,
 )
 from tldr_gym.evaluation.episode import payload_event
+from tldr_gym.evaluation.loop import Event, rollout
 from tldr_gym.evaluation.methods import make_policy
 from tldr_gym.evaluation.policy import ControllerPolicy
-from tldr_gym.evaluation.rollout import Event, rollout
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 

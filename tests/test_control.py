@@ -15,8 +15,8 @@ from tldr_gym.controllers import (
     design_gains,
 )
 from tldr_gym.controllers.baselines import classical_controller, make_controller, weight_prior
+from tldr_gym.evaluation.loop import rollout
 from tldr_gym.evaluation.policy import ControllerPolicy
-from tldr_gym.evaluation.rollout import rollout
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 

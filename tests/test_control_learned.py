@@ -11,8 +11,8 @@ from tldr_gym.cli import main
 from tldr_gym.controllers import tldr_model
 from tldr_gym.controllers.baselines import make_controller
 from tldr_gym.evaluation import EvaluateConfig, evaluate
+from tldr_gym.evaluation.loop import rollout
 from tldr_gym.evaluation.policy import ControllerPolicy
-from tldr_gym.evaluation.rollout import rollout
 from tldr_gym.meta import LinearPredictor, TaskLinearLearner
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")

@@ -9,9 +9,9 @@ from tldr_gym.controllers.baselines import classical_controller
 from tldr_gym.controllers.estimation import TransitionEstimator, polynomial_weights
 from tldr_gym.envs.sensing import GROUND_TRUTH_KEYS, MEASURED_KEYS
 from tldr_gym.evaluation import EvaluateConfig, evaluate
+from tldr_gym.evaluation.loop import rollout
 from tldr_gym.evaluation.measured import MODEL_KEYS, MeasuredPolicy, transition_estimator
 from tldr_gym.evaluation.policy import BasePolicy, ControllerPolicy
-from tldr_gym.evaluation.rollout import rollout
 
 #: realistic sensing with every error off but the one-step actuation delay (32-bit encoders)
 EXACT = {

@@ -14,6 +14,7 @@ import tldr_gym  # noqa: F401
 from tldr_gym import pretrained
 from tldr_gym.cli import main
 from tldr_gym.controllers.baselines import classical_controller
+from tldr_gym.evaluation.loop import rollout
 from tldr_gym.evaluation.methods import make_policy
 from tldr_gym.evaluation.rl import (
     RL_METHODS,
@@ -26,7 +27,6 @@ from tldr_gym.evaluation.rl import (
     train_rl,
 )
 from tldr_gym.evaluation.rl_obs import RESIDUAL_FRACTION, HistoryRLPolicy, RLInterface, RLObservation
-from tldr_gym.evaluation.rollout import rollout
 
 PENDULUM, ARM, ACROBOT = "tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0"
 

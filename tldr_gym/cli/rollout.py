@@ -50,8 +50,8 @@ def rollout_command(args: argparse.Namespace) -> int:
 
     from tldr_gym.envs import env_spec
     from tldr_gym.evaluation.harness import check_output_dir
+    from tldr_gym.evaluation.loop import rollout
     from tldr_gym.evaluation.methods import check_checkpoint, get_method, make_policy
-    from tldr_gym.evaluation.rollout import rollout
     from tldr_gym.physics.parameters import check_split
 
     spec = env_spec(args.env)

@@ -2,14 +2,15 @@
 training for envs, reports, RL training and the default suite.
 
 Submodules: :mod:`~tldr_gym.evaluation.methods` (the methods' registry),
-:mod:`~tldr_gym.evaluation.policy` (the policy protocol), :mod:`~tldr_gym.evaluation.rollout`
+:mod:`~tldr_gym.evaluation.policy` (the policy protocol), :mod:`~tldr_gym.evaluation.loop`
 (the episode loop), :mod:`~tldr_gym.evaluation.episode` (one seeded episode as a job; the
 payload scenario), :mod:`~tldr_gym.evaluation.harness` (``tldr-gym evaluate``),
 :mod:`~tldr_gym.evaluation.data` and :mod:`~tldr_gym.evaluation.training` (meta-training data and
 models for an env), :mod:`~tldr_gym.evaluation.report` (tables and plots),
 :mod:`~tldr_gym.evaluation.rl` (``tldr-gym train-rl``) and :mod:`~tldr_gym.evaluation.suite`
 (``tldr-gym benchmark``). Importing this package is cheap; the names below load their submodule
-on first use.
+on first use. No name here is also a submodule's (``tldr_gym.evaluation.rollout`` is the function,
+whatever was imported before; ``tests/test_package_names.py`` checks every package).
 """
 
 _LAZY = {
@@ -28,9 +29,9 @@ _LAZY = {
     "Policy": "policy",
     "BasePolicy": "policy",
     "ControllerPolicy": "policy",
-    "Episode": "rollout",
-    "Event": "rollout",
-    "rollout": "rollout",
+    "Episode": "loop",
+    "Event": "loop",
+    "rollout": "loop",
     "training_spec": "training",
     "train_for_env": "training",
     "RLConfig": "rl",

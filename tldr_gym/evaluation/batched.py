@@ -2,7 +2,7 @@
 
 The batched counterparts of :class:`~tldr_gym.controllers.tracking.TrackingController`, the online
 models of :mod:`tldr_gym.controllers.adaptation`, :class:`~tldr_gym.evaluation.policy.Policy` and
-:func:`~tldr_gym.evaluation.rollout.rollout`, for a
+:func:`~tldr_gym.evaluation.loop.rollout`, for a
 :class:`~tldr_gym.envs.vector.TrackingVectorEnv` of ``N`` sub-envs. Each does the per-episode
 maths operation by operation over the batch (NumPy, no Python loop over episodes), so episode
 ``i`` of a batch gives what the same episode run alone gives, up to round-off (the tests hold
@@ -44,8 +44,8 @@ from tldr_gym.controllers.adaptation import (
 from tldr_gym.controllers.law_kernels import accumulate_score, commands, kernel_gains, limited, model_inputs
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
+from tldr_gym.evaluation.loop import RECORDABLE, Episode, Event
 from tldr_gym.evaluation.policy import ControllerPolicy, Policy
-from tldr_gym.evaluation.rollout import RECORDABLE, Episode, Event
 from tldr_gym.meta.base import Predictor
 
 __all__ = [
@@ -688,14 +688,14 @@ def batched_policy(
 # -- the batched rollout loop ------------------------------------------------------------------
 @dataclass
 class BatchedEpisode(Episode):
-    """An :class:`~tldr_gym.evaluation.rollout.Episode` of a batch, with the policy's diagnostics
+    """An :class:`~tldr_gym.evaluation.loop.Episode` of a batch, with the policy's diagnostics
     taken when the episode ended."""
 
     diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
 class _SubEnv:
-    """Sub-env ``i`` of a vector env as an :class:`~tldr_gym.evaluation.rollout.Event` sees an env:
+    """Sub-env ``i`` of a vector env as an :class:`~tldr_gym.evaluation.loop.Event` sees an env:
     ``unwrapped``, ``params`` and ``set_params`` (through the vector env, which keeps its batch in step)."""
 
     def __init__(self, vector_env: Any, i: int):
@@ -724,7 +724,7 @@ def rollout_batch(
 ) -> list[BatchedEpisode]:
     """Run one episode per sub-env of ``vector_env`` in lockstep under ``policy``.
 
-    Episode ``i`` (seed ``seeds[i]``) records what :func:`~tldr_gym.evaluation.rollout.rollout`
+    Episode ``i`` (seed ``seeds[i]``) records what :func:`~tldr_gym.evaluation.loop.rollout`
     records for it alone: every step up to the one that ended it (diverged or truncated, that step
     included) or ``max_steps`` (default: the vector env's ``max_episode_steps``, else 1000).
 
@@ -741,7 +741,7 @@ def rollout_batch(
         Applied before their step to every sub-env still running, each seen as an env with
         ``unwrapped``, ``params`` and ``set_params`` (the payload scenario's event works as is).
     record
-        ``info`` entries to keep per step (see :data:`~tldr_gym.evaluation.rollout.RECORDABLE`).
+        ``info`` entries to keep per step (see :data:`~tldr_gym.evaluation.loop.RECORDABLE`).
     options
         Passed to the reset.
     """

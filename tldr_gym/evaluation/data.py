@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from tldr_gym.evaluation.loop import rollout
 from tldr_gym.evaluation.policy import ControllerPolicy, PerturbedPolicy
-from tldr_gym.evaluation.rollout import rollout
 from tldr_gym.meta.base import TaskData
 from tldr_gym.meta.data import ROWS
 from tldr_gym.physics import acrobot

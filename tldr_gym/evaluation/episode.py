@@ -124,7 +124,7 @@ def distal_mass_field(params: Any) -> str:
 
 def payload_event(step: int) -> Any:
     """The payload scenario: the distal mass x PAYLOAD_FACTOR before ``step``, the state kept."""
-    from tldr_gym.evaluation.rollout import Event
+    from tldr_gym.evaluation.loop import Event
 
     def apply(env: Any) -> None:
         base = env.unwrapped
@@ -164,8 +164,8 @@ def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     a worker process first."""
     import torch
 
+    from tldr_gym.evaluation.loop import rollout
     from tldr_gym.evaluation.methods import make_policy
-    from tldr_gym.evaluation.rollout import rollout
 
     if plugins is not None:
         plugins.install()

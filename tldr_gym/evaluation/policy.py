@@ -1,6 +1,6 @@
 """The policy protocol every benchmark method implements, and the policies of the package.
 
-A :class:`Policy` is driven by :func:`tldr_gym.evaluation.rollout.rollout`, the one episode loop
+A :class:`Policy` is driven by :func:`tldr_gym.evaluation.loop.rollout`, the one episode loop
 of the package: ``reset(info)`` after the env's reset (the ``info`` of the reset: the oracle
 reads the episode's true weights there), then per step ``act(obs)`` and ``observe(info)`` with
 the ``info`` of that step (the transition an adaptive method learns from). ``diagnostics()``

@@ -300,9 +300,9 @@ def _closed_loop(
     """The steady RMSE (rad) of a fresh ``controller()`` on each episode ``seeds`` of ``env``, the
     number of diverged episodes and of RuntimeWarnings (adaptations that fell back)."""
     from tldr_gym.evaluation.episode import collect_runtime_warnings
+    from tldr_gym.evaluation.loop import rollout
     from tldr_gym.evaluation.methods import episode_metrics
     from tldr_gym.evaluation.policy import ControllerPolicy
-    from tldr_gym.evaluation.rollout import rollout
 
     n_steps = _episode_length(env, max_steps)
     rmse, diverged = [], 0
