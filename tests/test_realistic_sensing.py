@@ -1,5 +1,8 @@
 """Realistic sensing on the policy side: transitions estimated from measurements, ground truth out of reach."""
 
+import runpy
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -7,7 +10,7 @@ import pytest
 import tldr_gym  # noqa: F401
 from tldr_gym.controllers.baselines import classical_controller
 from tldr_gym.controllers.estimation import TransitionEstimator, polynomial_weights
-from tldr_gym.envs.sensing import GROUND_TRUTH_KEYS, MEASURED_KEYS
+from tldr_gym.envs.sensing import GROUND_TRUTH_KEYS, MEASURED_KEYS, measured_info
 from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.evaluation.loop import rollout
 from tldr_gym.evaluation.measured import MODEL_KEYS, MeasuredPolicy, transition_estimator
@@ -42,12 +45,12 @@ def test_estimated_transitions_match_the_true_ones_when_sensing_is_exact(delay):
     estimator = transition_estimator(env)
     assert estimator.actuation_delay == delay and estimator.lag == 7
     obs, info = env.reset(seed=3)
-    policy.reset(info)
+    policy.reset(measured_info(info) | {k: info[k] for k in MODEL_KEYS if k in info})
     estimator.reset(info["measured_q"], info["measured_qd"])
     truth, estimates = [], []
     for _ in range(200):
         obs, _, _, _, info = env.step(policy.act(obs))
-        policy.observe(info)
+        policy.observe(measured_info(info) | {k: info[k] for k in MODEL_KEYS if k in info})
         truth.append((info["model_input"], info["joint_torque"]))
         out = estimator.update(info["measured_q"], info["measured_qd"], info["commanded_torque"])
         if out is not None:
@@ -173,3 +176,73 @@ def test_the_friction_oracle_is_the_true_model_of_an_env_with_friction(tmp_path,
     if sensing == "ideal":
         assert rows["oracle"]["median_steady_rmse"] < 5e-5 < rows["nominal"]["median_steady_rmse"]
     assert "friction" in doc["table"]
+
+
+LOOP = Path(__file__).resolve().parents[1] / "docs" / "realistic_sensing_loop.py"
+
+
+def steady_rmse(errors):
+    return float(np.sqrt(np.mean(np.square(errors[500:]))))
+
+
+def test_the_documented_users_loop_adapts_from_the_measurements_and_beats_the_nominal():
+    loop = runpy.run_path(str(LOOP), run_name="loop")
+    ctrl, errors = loop["ctrl"], loop["errors"]
+    assert ctrl.sensing == "realistic" and ctrl.estimator.actuation_delay == 0
+    assert ctrl.model.adapted and ctrl.model.n_updates > 900  # every estimated transition after K
+    assert np.abs(ctrl.model.predictor.weights - ctrl.model.prior_weights).max() > 1e-3  # moved from the prior
+    # the same episode under the nominal model (never adapted), through the same loop
+    env = gym.make("tldr_gym/TwoLinkArm-v0", sensing="realistic")
+    nominal = classical_controller("nominal", env)
+    obs, info = env.reset(seed=0)
+    nominal.reset(measured_info(info))
+    nominal_errors = []
+    for _ in range(1000):
+        obs, _, _, _, info = env.step(nominal(obs))
+        nominal.observe(measured_info(info))
+        nominal_errors.append(info["tracking_error"])
+    # the harness's realistic numbers on the arm: about 0.012 rad against 0.064
+    assert steady_rmse(errors) < 0.5 * steady_rmse(nominal_errors)
+
+
+@pytest.mark.parametrize("method", ["regressor", "oracle"])
+def test_a_realistic_controller_refuses_the_ground_truth_and_names_it(method):
+    env = gym.make("tldr_gym/TwoLinkArm-v0", sensing="realistic")
+    ctrl = classical_controller(method, env)
+    assert ctrl.sensing == "realistic"
+    obs, info = env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"ground truth \('actuator_gain'.*\).*; pass tldr_gym.envs.measured_info"):
+        ctrl.reset(info)
+    ctrl.reset(measured_info(info))
+    obs, _, _, _, info = env.step(ctrl(obs))
+    with pytest.raises(ValueError, match=r"'joint_torque', 'model_input'"):
+        ctrl.observe(info)
+    ctrl.observe(measured_info(info))
+    # the oracle reads its true model by definition, the others nothing of the ground truth
+    truth = {k: info[k] for k in MODEL_KEYS if k in info}
+    if method == "oracle":
+        ctrl.observe({**measured_info(info), **truth})
+    else:
+        with pytest.raises(ValueError, match="'params', 'true_weights'"):
+            ctrl.observe({**measured_info(info), **truth})
+
+
+def test_an_ideal_controller_refuses_a_realistic_envs_info_and_a_missing_transition():
+    ideal = gym.make("tldr_gym/TwoLinkArm-v0")
+    ctrl = classical_controller("regressor", ideal)
+    assert ctrl.sensing == "ideal" and ctrl.estimator is None
+    real = gym.make("tldr_gym/TwoLinkArm-v0", sensing="realistic")
+    obs, info = real.reset(seed=0)
+    ctrl.reset(info)
+    obs, _, _, _, info = real.step(ctrl(obs))
+    with pytest.raises(ValueError, match="realistic sensing .*'measured_q'.*sensing='realistic'"):
+        ctrl.observe(info)
+    with pytest.raises(ValueError, match="realistic sensing .*'measured_q'"):
+        ctrl.observe(measured_info(info))
+    obs, info = ideal.reset(seed=0)
+    obs, _, _, _, info = ideal.step(ctrl(obs))
+    with pytest.raises(ValueError, match="info has no 'model_input'"):
+        ctrl.observe(measured_info(info))
+    ctrl.observe(info)
+    with pytest.raises(ValueError, match="score_from scores the model on the simulator's true transitions"):
+        ControllerPolicy(classical_controller("regressor", real), score_from=3)

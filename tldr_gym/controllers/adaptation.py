@@ -62,6 +62,9 @@ class OnlineModel(ABC):
 
     shots: int = 0
     """transitions recorded before the first adaptation (0: never adapts)"""
+    reads: tuple[str, ...] = ()
+    """the simulator's ground-truth ``info`` entries the model reads by definition (the oracle's
+    true model); a controller in realistic sensing refuses any other"""
 
     @property
     @abstractmethod
@@ -136,6 +139,8 @@ class TrueModel(OnlineModel):
     """The true features with the env's current true weights (``info["true_weights"]``); with
     ``friction``, the features :func:`with_friction` and the weights :func:`true_weights_of`
     (the true model of an env with Coulomb friction)."""
+
+    reads = ("params", "true_weights", "friction")
 
     def __init__(self, features: FeatureMap, weights: np.ndarray, friction: bool = False):
         self.friction = friction

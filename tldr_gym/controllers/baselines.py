@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel, with_friction
+from tldr_gym.controllers.estimation import env_sensing, estimator_for
 from tldr_gym.controllers.models import LinearPredictor
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
@@ -36,9 +37,15 @@ def weight_prior(system: Any, n_samples: int = 2000, seed: int = 0) -> tuple[np.
 def make_controller(
     env: Any, model: OnlineModel | None, bandwidth: float = DEFAULTS.bandwidth, **kwargs: Any
 ) -> TrackingController:
-    """A :class:`TrackingController` for a tldr-gym env and an online model."""
+    """A :class:`TrackingController` for a tldr-gym env and an online model. For an env in
+    ``sensing="realistic"`` the controller senses realistically: it estimates its transitions
+    from ``measured_info(info)`` with the env's :func:`~tldr_gym.controllers.estimation.estimator_for`
+    and refuses the ground truth."""
     base = unwrapped(env)
     kwargs.setdefault("sample_time", getattr(base, "dt", None))
+    kwargs.setdefault("sensing", env_sensing(env))
+    if kwargs["sensing"] == "realistic":
+        kwargs.setdefault("estimator", estimator_for(env))
     return TrackingController(
         base.system, model, base.tracked_joints, base.torque_limits, bandwidth=bandwidth, **kwargs
     )
@@ -55,8 +62,11 @@ def classical_controller(
     """The controller of one of :data:`CLASSICAL_METHODS` for ``env`` (reset it with the env's
     reset ``info`` before each episode: the oracle reads the episode's true weights there and
     follows them through every step's ``info``). ``shots`` defaults to K = r; ``noise_var``: the
-    regressor's torque-noise variance (default 1e-4, the simulator's exact transitions)."""
+    regressor's torque-noise variance (default 1e-4, the simulator's exact transitions;
+    ``DEFAULTS.realistic_noise_var`` for an env in realistic sensing, as the harness)."""
     base = unwrapped(env)
+    if noise_var is None and env_sensing(env) == "realistic":
+        noise_var = DEFAULTS.realistic_noise_var
     system = base.system
     if method not in CLASSICAL_METHODS:
         raise ValueError(f"unknown classical method {method!r}; valid methods are {', '.join(CLASSICAL_METHODS)}")

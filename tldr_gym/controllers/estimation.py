@@ -23,16 +23,46 @@ sample instead (what a controller would feed forward); for learning, the centred
 noise and zero lag are worth the wait.
 
 Works on one episode (samples of shape ``(n,)``) or a batch in lockstep (``(N, n)``).
+
+:meth:`TransitionEstimator.reset_from` and :meth:`TransitionEstimator.observe_info` take an env's
+``info`` (its measurements, :func:`~tldr_gym.envs.sensing.measured_info`): what a controller built
+for a realistic env (``TrackingController(sensing="realistic")``) and the harness's measured
+policies (:mod:`tldr_gym.evaluation.measured`) both call. :func:`check_measured` refuses an
+``info`` that holds the simulator's ground truth.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
+from tldr_gym.envs.sensing import GROUND_TRUTH_KEYS
+
 DEFAULT_WINDOW = 14
 DEFAULT_ORDER = 3
+
+
+def ground_truth_entries(info: Mapping[str, Any], allowed: Collection[str] = ()) -> list[str]:
+    """The entries of ``info`` (and of its batched masks ``_key``) that only the simulator knows
+    (:data:`~tldr_gym.envs.sensing.GROUND_TRUTH_KEYS`), but those in ``allowed``, sorted."""
+    found = {key.lstrip("_") for key in info if key.lstrip("_") in GROUND_TRUTH_KEYS}
+    return sorted(found - set(allowed))
+
+
+def check_measured(
+    info: Mapping[str, Any], allowed: Collection[str] = (), who: str = "a policy in realistic sensing"
+) -> None:
+    """Raise a ValueError naming the ground-truth entries of ``info`` (but ``allowed``): a policy in
+    realistic sensing is handed :func:`~tldr_gym.envs.sensing.measured_info` of the env's info."""
+    bad = ground_truth_entries(info, allowed)
+    if bad:
+        raise ValueError(
+            f"{who} was handed the simulator's ground truth ({', '.join(repr(k) for k in bad)}), which a "
+            "robot cannot measure; pass tldr_gym.envs.measured_info(info): it estimates its transitions "
+            "from the measurements itself"
+        )
 
 
 def polynomial_weights(offsets: np.ndarray, at: float, order: int, derivative: int, dt: float) -> np.ndarray:
@@ -92,6 +122,12 @@ class TransitionEstimator:
         """the weights of ``q'_k`` (oldest sample first), the fit's value at ``k``"""
         self.reset()
 
+    def fresh(self) -> TransitionEstimator:
+        """A new estimator with these settings and no samples."""
+        return TransitionEstimator(
+            self.n_dof, self.actuated, self.dt, self.window, self.order, actuation_delay=self.actuation_delay
+        )
+
     @property
     def noise_gain(self) -> float:
         """Std of the ``q''`` estimate per unit std of white velocity noise (1/s)."""
@@ -106,6 +142,25 @@ class TransitionEstimator:
         self._count = 0
         if q is not None and qd is not None:
             self._add(np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64), None)
+
+    def reset_from(self, info: Mapping[str, Any]) -> None:
+        """:meth:`reset` with the measurements of an env's reset ``info`` (``measured_q``,
+        ``measured_qd``; without them, no first sample)."""
+        if "measured_q" in info and "measured_qd" in info:
+            self.reset(info["measured_q"], info["measured_qd"])
+        else:
+            self.reset()
+
+    def observe_info(self, info: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`update` with the measurements of an env step's ``info`` (``measured_q``,
+        ``measured_qd``, ``commanded_torque``): the transition ``window // 2`` steps back, or None."""
+        missing = [k for k in ("measured_q", "measured_qd", "commanded_torque") if k not in info]
+        if missing:
+            raise ValueError(
+                f"estimating transitions needs the env's measurements, but info has no {', '.join(missing)}: "
+                "make the env with sensing='realistic' and pass measured_info(info) of its step"
+            )
+        return self.update(info["measured_q"], info["measured_qd"], info["commanded_torque"])
 
     def _add(self, q: np.ndarray, qd: np.ndarray, command: np.ndarray | None) -> None:
         if self._q is None or self._qd is None:
@@ -141,3 +196,22 @@ class TransitionEstimator:
         y = np.zeros((*u_k.shape[:-1], self.n_dof))
         y[..., self.actuated] = u_k
         return x, y
+
+
+def estimator_for(env: Any) -> TransitionEstimator:
+    """The estimator for ``env`` (a tldr-gym env in realistic sensing, or its vector env): its
+    joints, step and the actuation delay its sensor model declares (known to the controller)."""
+    one = _single_env(env)
+    delay = int(getattr(getattr(one, "sensor", None), "actuation_delay", 0) or 0)
+    return TransitionEstimator(one.n_dof, list(one.system.actuated), one.dt, actuation_delay=delay)
+
+
+def env_sensing(env: Any) -> str:
+    """``"realistic"`` for a tldr-gym env (or vector env) with a sensor model, else ``"ideal"``."""
+    return "ideal" if getattr(_single_env(env), "sensor", None) is None else "realistic"
+
+
+def _single_env(env: Any) -> Any:
+    base = getattr(env, "unwrapped", env)
+    envs = getattr(base, "envs", None)
+    return envs[0].unwrapped if envs else base

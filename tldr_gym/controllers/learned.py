@@ -11,6 +11,7 @@ from typing import Any
 
 from tldr_gym.controllers.adaptation import GradientModel, LinearRLSModel, OnlineModel
 from tldr_gym.controllers.baselines import make_controller
+from tldr_gym.controllers.estimation import env_sensing
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
 from tldr_gym.meta.base import MetaLearner, TaskLinearLearner
@@ -65,9 +66,16 @@ def adaptive_controller(
     shots: int | None = None,
     bandwidth: float = DEFAULTS.bandwidth,
     forgetting: float = DEFAULTS.forgetting,
+    noise_var: float | None = None,
 ) -> TrackingController:
     """Computed torque (or PFL on the acrobot) driven by ``learner`` adapted online from ``shots``
     transitions (default K = r, r the env's true rank, as in ``tldr-gym evaluate`` and the
-    benchmark; a learner may have more features than r)."""
+    benchmark; a learner may have more features than r). ``noise_var``: a floor on a task-linear
+    learner's torque-noise variance (default: none in ideal sensing,
+    ``DEFAULTS.realistic_noise_var`` for an env in realistic sensing, as the harness). For an env in
+    realistic sensing the controller estimates its transitions from ``measured_info(info)``
+    (:func:`~tldr_gym.controllers.baselines.make_controller`)."""
     k = shots if shots is not None else default_shots(env.unwrapped.system.rank)
-    return make_controller(env, online_model(learner, k, forgetting), bandwidth)
+    if noise_var is None and env_sensing(env) == "realistic":
+        noise_var = DEFAULTS.realistic_noise_var
+    return make_controller(env, online_model(learner, k, forgetting, noise_var), bandwidth)

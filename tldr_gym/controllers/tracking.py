@@ -18,6 +18,14 @@ the true model and nearly so for a learned one); row 2 at ``(a_1, v)`` is the el
 A model output that is not finite (or a PFL solve that fails) makes the controller apply the PD
 law for that step instead and count it in :attr:`TrackingController.fallbacks`: no NaN torque
 ever reaches the env.
+
+Sensing: in ``sensing="ideal"`` the controller learns from the transitions the env's ``info``
+hands it (``model_input``, ``joint_torque``). A controller for an env in ``sensing="realistic"``
+(:func:`~tldr_gym.controllers.baselines.make_controller` builds one for such an env) owns a
+:class:`~tldr_gym.controllers.estimation.TransitionEstimator` and estimates its transitions from
+the measurements itself: hand it ``measured_info(info)``; an ``info`` holding the simulator's
+ground truth is refused (ValueError), as is, in ideal sensing, an ``info`` without the transition
+or with a realistic env's measurements.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from tldr_gym.controllers.adaptation import OnlineModel
+from tldr_gym.controllers.estimation import TransitionEstimator, check_measured
 from tldr_gym.controllers.gains import Gains, design_gains
 from tldr_gym.controllers.law_kernels import commands, kernel_gains, limited, model_inputs
 from tldr_gym.defaults import DEFAULTS
@@ -113,6 +122,15 @@ class TrackingController:
         the sampled loop follow the reference to ``O(dt^3)`` per step with the true model
         (the continuous-time law leaves a steady error of order ``dt K_d q''_ref / K_p``).
         0 or None: the continuous-time law.
+    sensing
+        ``"ideal"``: :meth:`observe` learns from the env's exact transitions (``info["model_input"]``,
+        ``info["joint_torque"]``). ``"realistic"``: from transitions ``estimator`` rebuilds from the
+        measurements (``measured_info(info)``: ``measured_q``, ``measured_qd``,
+        ``commanded_torque``); an ``info`` with ground truth the model may not read is an error.
+    estimator
+        The transition estimator of realistic sensing (default: one for the chain at
+        ``sample_time``, no actuation delay; :func:`~tldr_gym.controllers.estimation.estimator_for`
+        gives an env's). None in ideal sensing.
     """
 
     def __init__(
@@ -127,6 +145,8 @@ class TrackingController:
         pd_gains: tuple[np.ndarray, np.ndarray] | None = None,
         newton_steps: int = 3,
         sample_time: float | None = None,
+        sensing: str = "ideal",
+        estimator: TransitionEstimator | None = None,
     ):
         self.system = system
         self.n_dof = int(system.n_dof)
@@ -160,12 +180,45 @@ class TrackingController:
         if sample_time is not None and not (np.isfinite(sample_time) and sample_time >= 0):
             raise ValueError(f"sample_time = {sample_time!r} is invalid; valid range is [0, inf) s or None")
         self.sample_time = float(sample_time or 0.0)
+        self.sensing = "ideal"
+        self.estimator: TransitionEstimator | None = None
+        self.allowed_truth: tuple[str, ...] = tuple(getattr(model, "reads", ()))
+        """the ground-truth ``info`` entries the model reads by definition (the oracle's)"""
+        if sensing == "realistic":
+            self.measure(estimator)
+        elif sensing != "ideal":
+            raise ValueError(f"sensing = {sensing!r} is invalid; valid modes are 'ideal', 'realistic'")
+        elif estimator is not None:
+            raise ValueError("estimator is for sensing='realistic'; an ideal-sensing controller reads the transitions")
         self.reset()
+
+    def measure(self, estimator: TransitionEstimator | None = None) -> None:
+        """Switch to realistic sensing: from now on, transitions are estimated by ``estimator``
+        (default: one for the chain at ``sample_time``) from the measurements."""
+        if estimator is None:
+            if self.sample_time <= 0:
+                raise ValueError(
+                    "sensing='realistic' needs the sample time (sample_time > 0) to estimate transitions, "
+                    "or an estimator; make_controller(env, model) sets both for an env"
+                )
+            estimator = TransitionEstimator(self.n_dof, self.actuated, self.sample_time)
+        if estimator.n_dof != self.n_dof or list(estimator.actuated) != list(self.actuated):
+            raise ValueError(
+                f"the estimator is for {estimator.n_dof} joints actuated at {list(estimator.actuated)}; "
+                f"the controller's chain has {self.n_dof} actuated at {list(self.actuated)}"
+            )
+        self.sensing = "realistic"
+        self.estimator = estimator
 
     # -- episode ---------------------------------------------------------------------------
     def reset(self, info: Mapping[str, Any] | None = None) -> None:
         """Start an episode: the model back to its prior (the oracle reads the episode's true
-        weights from the reset ``info``), counters to zero."""
+        weights from the reset ``info``), counters to zero. In realistic sensing ``info`` is the
+        reset's ``measured_info`` (its measurements are the estimator's first sample)."""
+        if self.estimator is not None:
+            info = {} if info is None else info
+            check_measured(info, self.allowed_truth, "this controller (sensing='realistic')")
+            self.estimator.reset_from(info)
         if self.model is not None:
             self.model.reset(info)
         self._fallbacks = np.zeros(1, dtype=np.int64)
@@ -181,13 +234,28 @@ class TrackingController:
 
         With ``predict``, return the model's prediction (m,) of the step's joint torques made
         before it learns from them (the closed-loop score; the model evaluates its features once
-        for both), or None when the step is not fed (no model, or a diverged step)."""
-        # a diverged step's transition (a huge or NaN acceleration) is not data
-        if self.model is None or "model_input" not in info or info.get("diverged", False):
-            return None
+        for both), or None when the step is not fed (no model, or a diverged step).
+
+        In realistic sensing ``info`` is ``measured_info`` of the step's: the transition fed is
+        the estimator's (``window // 2`` steps back; None while its window fills)."""
+        if self.estimator is not None:
+            check_measured(info, self.allowed_truth, "this controller (sensing='realistic')")
+            if self.model is None:
+                return None
+            transition = self.estimator.observe_info(info)
+            if transition is None or info.get("diverged", False):
+                return None
+            x, y = transition
+        else:
+            # a diverged step's transition (a huge or NaN acceleration) is not data
+            if self.model is None or info.get("diverged", False):
+                return None
+            if "model_input" not in info or "measured_q" in info:
+                raise ValueError(_not_ideal(info))
+            x, y = info["model_input"], info["joint_torque"]
         if predict:
-            return self.model.predict_and_observe(info["model_input"], info["joint_torque"], info)
-        self.model.observe(info["model_input"], info["joint_torque"], info)
+            return self.model.predict_and_observe(x, y, info)
+        self.model.observe(x, y, info)
         return None
 
     # -- control ---------------------------------------------------------------------------
@@ -285,6 +353,21 @@ class TrackingController:
                 break
         self._a1 = a
         return np.array([ya[1]])
+
+
+def _not_ideal(info: Mapping[str, Any]) -> str:
+    if "measured_q" in info:
+        return (
+            "this controller senses ideally (it learns from info['model_input'] and info['joint_torque']), "
+            "but was handed the info of an env in realistic sensing (it has 'measured_q'), whose transitions "
+            "are the simulator's ground truth; build the controller for the env (make_controller(env, model) "
+            "or TrackingController(..., sensing='realistic')) and pass measured_info(info): it estimates its "
+            "transitions from the measurements itself"
+        )
+    return (
+        "info has no 'model_input': an ideal-sensing controller learns from the env step's info "
+        "(info['model_input'], info['joint_torque']); pass the step's info as the env returns it"
+    )
 
 
 def _check_computed_torque(c: TrackingController) -> None:

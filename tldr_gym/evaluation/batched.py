@@ -41,6 +41,7 @@ from tldr_gym.controllers.adaptation import (
     TrueModel,
     true_weights_of,
 )
+from tldr_gym.controllers.estimation import TransitionEstimator, check_measured
 from tldr_gym.controllers.law_kernels import accumulate_score, commands, kernel_gains, limited, model_inputs
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
@@ -379,7 +380,9 @@ class BatchedTrackingController:
     Built from a per-episode controller (:meth:`from_controller`), whose law, gains, PD gains,
     limits, Newton steps and sample time it takes, so the two compute the same torques. ``act``
     maps observations (n, obs_dim) to torques (n, n_actions); :attr:`fallbacks` (n,) counts each
-    episode's PD fallbacks (a model output that is not finite, or a PFL solve that failed)."""
+    episode's PD fallbacks (a model output that is not finite, or a PFL solve that failed). It
+    senses as the per-episode controller does: in realistic sensing it estimates the batch's
+    transitions from the measurements with a fresh copy of that controller's estimator."""
 
     def __init__(self, controller: TrackingController, model: BatchedModel | None, n: int):
         if (model is None) != (controller.model is None):
@@ -400,13 +403,27 @@ class BatchedTrackingController:
         self._tracked = np.array(self.tracked, dtype=np.int64)
         self._gains = kernel_gains(self.kp, self.kd, self.pd_kp, self.pd_kd)
         self._actuates_all = self.actuated == list(range(self.n_dof))
+        self.allowed_truth = controller.allowed_truth
+        self.sensing = "ideal"
+        self.estimator: TransitionEstimator | None = None
+        if controller.estimator is not None:
+            self.measure(controller.estimator.fresh())
         self.reset({})
+
+    def measure(self, estimator: TransitionEstimator) -> None:
+        """Switch to realistic sensing (:meth:`TrackingController.measure`): transitions estimated
+        by ``estimator`` from the batch's measurements."""
+        self.sensing = "realistic"
+        self.estimator = estimator
 
     @classmethod
     def from_controller(cls, controller: TrackingController, n: int) -> BatchedTrackingController:
         return cls(controller, batched_model(controller.model, n), n)
 
     def reset(self, infos: Mapping[str, Any]) -> None:
+        if self.estimator is not None:
+            check_measured(infos, self.allowed_truth, "this batched controller (sensing='realistic')")
+            self.estimator.reset_from(infos)
         if self.model is not None:
             self.model.reset(infos)
         self.fallbacks = np.zeros(self.n, dtype=np.int64)
@@ -417,13 +434,28 @@ class BatchedTrackingController:
 
         With ``predict``, return each episode's prediction (n, m) of the step's joint torques
         made before its model learns from them (the closed-loop score; the model evaluates its
-        features once for both; NaN for the episodes not fed), or None without a model."""
-        if self.model is None or "model_input" not in infos:
-            return None
-        mask = _row_mask(infos, "model_input", self.n) & ~np.asarray(infos.get("diverged", False), dtype=bool)
+        features once for both; NaN for the episodes not fed), or None without a model.
+
+        In realistic sensing ``infos`` is ``measured_info`` of the step's: the transitions fed are
+        the estimator's (``window // 2`` steps back; None while its window fills)."""
+        if self.estimator is not None:
+            check_measured(infos, self.allowed_truth, "this batched controller (sensing='realistic')")
+            if self.model is None:
+                return None
+            transition = self.estimator.observe_info(infos)
+            if transition is None:
+                return None
+            x, y = transition
+            diverged = np.asarray(infos.get("diverged", np.zeros(self.n, dtype=bool)), dtype=bool).reshape(self.n)
+            mask = ~diverged
+        else:
+            if self.model is None or "model_input" not in infos:
+                return None
+            mask = _row_mask(infos, "model_input", self.n) & ~np.asarray(infos.get("diverged", False), dtype=bool)
+            x, y = infos["model_input"], infos["joint_torque"]
         if predict:
-            return self.model.predict_and_observe(infos["model_input"], infos["joint_torque"], mask, infos)
-        self.model.observe(infos["model_input"], infos["joint_torque"], mask, infos)
+            return self.model.predict_and_observe(x, y, mask, infos)
+        self.model.observe(x, y, mask, infos)
         return None
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -538,6 +570,7 @@ class BatchedControllerPolicy:
     each episode's model (``diagnostics()[i]["torque_error"]``)."""
 
     def __init__(self, controller: BatchedTrackingController, score_from: int | None = None):
+        _check_scorable(controller, score_from)
         self.controller = controller
         self.n = controller.n
         self.score_from = score_from
@@ -584,6 +617,15 @@ class BatchedControllerPolicy:
                 d["torque_error"] = float(np.sqrt(ratio)) if np.isfinite(ratio) else None
             out.append(d)
         return out
+
+
+def _check_scorable(controller: Any, score_from: int | None) -> None:
+    if score_from is not None and getattr(controller, "sensing", "ideal") != "ideal":
+        raise ValueError(
+            "score_from scores the model on the simulator's true transitions, which a controller in "
+            "realistic sensing does not see; leave it None (the harness scores realistic sensing with "
+            "tldr_gym.evaluation.measured.MeasuredPolicy)"
+        )
 
 
 def _row(infos: Mapping[str, Any], i: int) -> dict[str, Any]:

@@ -3,10 +3,14 @@
 :class:`MeasuredPolicy` (one episode) and :class:`MeasuredBatchedPolicy` (a batch in lockstep)
 wrap a benchmark policy. They hand it the observation (measured angles and velocities) and, from
 each step's ``info``, only :func:`~tldr_gym.envs.sensing.measured_info` (time, reference,
-divergence, measurements, commanded torque), plus the transitions a
+divergence, measurements, commanded torque). An adaptive controller learns from the transitions a
 :class:`~tldr_gym.controllers.estimation.TransitionEstimator` rebuilds from those measurements
-(``model_input`` and ``joint_torque``, ``window // 2`` steps late): what an adaptive controller
-learns from. A method that needs the ground truth by definition (the oracle: the true model)
+(``window // 2`` steps late), and it estimates them itself, as a user's controller does: the
+policy's :class:`~tldr_gym.controllers.tracking.TrackingController` (or batched one) senses
+realistically (:func:`~tldr_gym.controllers.baselines.make_controller` builds it so for the env;
+one built otherwise is switched with ``measure``). A policy with no such controller gets the
+estimates handed over in its ``info`` (``model_input`` and ``joint_torque``), from the same
+estimator code. A method that needs the ground truth by definition (the oracle: the true model)
 still gets the episode's parameters and true weights, never the true state or transitions.
 
 Scoring stays on the ground truth: the torque error of the policy's model
@@ -22,22 +26,42 @@ from typing import Any
 
 import numpy as np
 
-from tldr_gym.controllers.estimation import TransitionEstimator
+from tldr_gym.controllers.adaptation import TrueModel
+from tldr_gym.controllers.estimation import TransitionEstimator, estimator_for
 from tldr_gym.envs.sensing import measured_info
 
 #: what a ground-truth method (the oracle) may read besides the measurements: the true model
 #: (its friction coefficients too, in an env with friction)
-MODEL_KEYS = ("params", "true_weights", "friction")
+MODEL_KEYS = TrueModel.reads
+
+#: the estimator for an env (:func:`tldr_gym.controllers.estimation.estimator_for`)
+transition_estimator = estimator_for
 
 
-def transition_estimator(env: Any) -> TransitionEstimator:
-    """The estimator for ``env`` (a tldr-gym env in realistic sensing, or its vector env): its
-    joints, step and the actuation delay its sensor model declares (known to the controller)."""
-    base = getattr(env, "unwrapped", env)
-    envs = getattr(base, "envs", None)
-    one = envs[0].unwrapped if envs else base
-    delay = int(getattr(getattr(one, "sensor", None), "actuation_delay", 0) or 0)
-    return TransitionEstimator(one.n_dof, list(one.system.actuated), one.dt, actuation_delay=delay)
+def _controllers(policy: Any) -> list[Any]:
+    """The tracking controllers (per-episode or batched) that drive ``policy``: its own, or one
+    per episode of a :class:`~tldr_gym.evaluation.batched.PerEpisodePolicies`; [] if any
+    policy has none."""
+    controller = getattr(policy, "controller", None)
+    if controller is not None and hasattr(controller, "measure"):
+        return [controller]
+    policies = getattr(policy, "policies", None)
+    if not policies:
+        return []
+    found = [_controllers(getattr(p, "policy", p)) for p in policies]
+    return [c[0] for c in found] if all(len(c) == 1 for c in found) else []
+
+
+def _self_estimating(policy: Any, estimator: TransitionEstimator, ground_truth: bool) -> bool:
+    """Make the controllers of ``policy`` sense realistically (each with its own estimator, set
+    as ``estimator``); True if it has them (it estimates its transitions itself)."""
+    controllers = _controllers(policy)
+    for controller in controllers:
+        if controller.estimator is None:
+            controller.measure(estimator.fresh())
+        if ground_truth:
+            controller.allowed_truth = tuple(dict.fromkeys((*controller.allowed_truth, *MODEL_KEYS)))
+    return bool(controllers)
 
 
 def _policy_info(info: Mapping[str, Any], ground_truth: bool) -> dict[str, Any]:
@@ -97,6 +121,8 @@ class MeasuredPolicy:
         self.policy = policy
         self.estimator = estimator
         self.ground_truth = ground_truth
+        self._inject = not _self_estimating(policy, estimator, ground_truth)
+        """hand the estimated transitions over (a policy with no controller of its own)"""
         self._score_from = score_from
         self._score = _Score(1, score_from)
         self._predict = self._find_predict()
@@ -110,7 +136,9 @@ class MeasuredPolicy:
         return lambda x, rows: model.predictor.predict(x)
 
     def reset(self, info: Mapping[str, Any]) -> None:
-        self.estimator.reset(*_measured_state(info))
+        _measured_state(info)
+        if self._inject:
+            self.estimator.reset_from(info)
         self._score = _Score(1, self._score_from)
         self.policy.reset(_policy_info(info, self.ground_truth))
 
@@ -122,10 +150,10 @@ class MeasuredPolicy:
         rows = np.zeros(0, dtype=np.int64) if diverged else np.zeros(1, dtype=np.int64)
         self._score.add(self._predict, info, rows)
         seen = _policy_info(info, self.ground_truth)
-        q, qd = _measured_state(info)
-        transition = self.estimator.update(q, qd, np.asarray(info["commanded_torque"], dtype=np.float64))
-        if transition is not None and not diverged:
-            seen["model_input"], seen["joint_torque"] = transition
+        if self._inject:
+            transition = self.estimator.observe_info(seen)
+            if transition is not None and not diverged:
+                seen["model_input"], seen["joint_torque"] = transition
         self.policy.observe(seen)
 
     def diagnostics(self) -> dict[str, Any]:
@@ -147,6 +175,7 @@ class MeasuredBatchedPolicy:
         self.n = int(policy.n)
         self.estimator = estimator
         self.ground_truth = ground_truth
+        self._inject = not _self_estimating(policy, estimator, ground_truth)
         self._score_from = score_from
         self._score = _Score(self.n, score_from)
         self._predict = self._find_predict()
@@ -171,7 +200,9 @@ class MeasuredBatchedPolicy:
         return predict
 
     def reset(self, infos: Mapping[str, Any]) -> None:
-        self.estimator.reset(*_measured_state(infos))
+        _measured_state(infos)
+        if self._inject:
+            self.estimator.reset_from(infos)
         self._score = _Score(self.n, self._score_from)
         self.policy.reset(_policy_info(infos, self.ground_truth))
 
@@ -182,11 +213,11 @@ class MeasuredBatchedPolicy:
         diverged = np.asarray(infos.get("diverged", np.zeros(self.n, dtype=bool)), dtype=bool).reshape(self.n)
         self._score.add(self._predict, infos, np.flatnonzero(~diverged))
         seen = _policy_info(infos, self.ground_truth)
-        q, qd = _measured_state(infos)
-        transition = self.estimator.update(q, qd, np.asarray(infos["commanded_torque"], dtype=np.float64))
-        if transition is not None:
-            seen["model_input"], seen["joint_torque"] = transition
-            seen["_model_input"] = seen["_joint_torque"] = ~diverged
+        if self._inject:
+            transition = self.estimator.observe_info(seen)
+            if transition is not None:
+                seen["model_input"], seen["joint_torque"] = transition
+                seen["_model_input"] = seen["_joint_torque"] = ~diverged
         self.policy.observe(seen)
 
     def diagnostics(self) -> list[dict[str, Any]]:

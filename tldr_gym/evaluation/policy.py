@@ -61,6 +61,12 @@ class ControllerPolicy(BasePolicy):
     """
 
     def __init__(self, controller: TrackingController, score_from: int | None = None):
+        if score_from is not None and getattr(controller, "sensing", "ideal") != "ideal":
+            raise ValueError(
+                "score_from scores the model on the simulator's true transitions, which a controller in "
+                "realistic sensing does not see; leave it None (the harness scores realistic sensing with "
+                "tldr_gym.evaluation.measured.MeasuredPolicy)"
+            )
         self.controller = controller
         self.score_from = score_from
         self._reset_score()
