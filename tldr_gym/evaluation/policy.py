@@ -1,6 +1,6 @@
 """The policy protocol every benchmark method implements, and the policies of the package.
 
-A :class:`Policy` is driven by :func:`tldr_gym.evaluation.rollout.rollout`, the one episode loop
+A :class:`Policy` is driven by :func:`tldr_gym.evaluation.loop.rollout`, the one episode loop
 of the package: ``reset(info)`` after the env's reset (the ``info`` of the reset: the oracle
 reads the episode's true weights there), then per step ``act(obs)`` and ``observe(info)`` with
 the ``info`` of that step (the transition an adaptive method learns from). ``diagnostics()``
@@ -61,6 +61,12 @@ class ControllerPolicy(BasePolicy):
     """
 
     def __init__(self, controller: TrackingController, score_from: int | None = None):
+        if score_from is not None and getattr(controller, "sensing", "ideal") != "ideal":
+            raise ValueError(
+                "score_from scores the model on the simulator's true transitions, which a controller in "
+                "realistic sensing does not see; leave it None (the harness scores realistic sensing with "
+                "tldr_gym.evaluation.measured.MeasuredPolicy)"
+            )
         self.controller = controller
         self.score_from = score_from
         self._reset_score()
