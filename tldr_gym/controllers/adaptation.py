@@ -37,7 +37,7 @@ import numpy as np
 
 from tldr_gym.controllers.models import FeatureMap, LinearPredictor
 from tldr_gym.controllers.rls import RLSState
-from tldr_gym.meta.base import Predictor
+from tldr_gym.meta.interface import Predictor
 
 
 def _features_of(features: FeatureMap, x: np.ndarray) -> np.ndarray:

@@ -7,13 +7,15 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tldr_gym.controllers.adaptation import GradientModel, LinearRLSModel, OnlineModel
 from tldr_gym.controllers.baselines import make_controller
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
-from tldr_gym.meta.base import MetaLearner, TaskLinearLearner
+
+if TYPE_CHECKING:  # a learner's module imports torch; the controllers themselves do not
+    from tldr_gym.meta.base import MetaLearner, TaskLinearLearner
 
 
 def tldr_model(
@@ -54,6 +56,8 @@ def online_model(
     """A task-linear learner (:class:`~tldr_gym.meta.base.TaskLinearLearner`: TLDR) gets least
     squares + RLS on its features (``noise_var``: a floor on its noise variance); any other its own
     gradient steps."""
+    from tldr_gym.meta.base import TaskLinearLearner
+
     if isinstance(learner, TaskLinearLearner):
         return tldr_model(learner, shots, forgetting, noise_var)
     return gradient_model(learner, shots)

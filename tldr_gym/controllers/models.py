@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from tldr_gym.meta.base import Predictor
+from tldr_gym.meta.interface import Predictor
 from tldr_gym.meta.predictors import LinearPredictor
 
 FeatureMap = Callable[[np.ndarray], np.ndarray]

@@ -46,7 +46,7 @@ from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.evaluation.policy import ControllerPolicy, Policy
 from tldr_gym.evaluation.rollout import RECORDABLE, Episode, Event
-from tldr_gym.meta.base import Predictor
+from tldr_gym.meta.interface import Predictor
 
 __all__ = [
     "BatchedControllerPolicy",

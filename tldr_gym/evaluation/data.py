@@ -22,8 +22,8 @@ import numpy as np
 
 from tldr_gym.evaluation.policy import ControllerPolicy, PerturbedPolicy
 from tldr_gym.evaluation.rollout import rollout
-from tldr_gym.meta.base import TaskData
 from tldr_gym.meta.data import ROWS
+from tldr_gym.meta.interface import TaskData
 from tldr_gym.physics import acrobot
 from tldr_gym.physics.parameters import check_split
 

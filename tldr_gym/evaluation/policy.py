@@ -10,11 +10,12 @@ reports what the harness records per episode.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from tldr_gym.controllers.tracking import TrackingController
+if TYPE_CHECKING:  # the controllers import Numba's kernels: only where a controller runs
+    from tldr_gym.controllers.tracking import TrackingController
 
 
 @runtime_checkable

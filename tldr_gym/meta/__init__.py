@@ -4,12 +4,18 @@
 :func:`load` reads any checkpoint back (safetensors + JSON, never pickle), :func:`checkpoint_info`
 its validated header alone; :func:`learner_names` lists the methods and :func:`learner_preset`
 gives a method's rank and config for a system or an env id.
+
+The names below are imported on first use (PEP 562), so ``import tldr_gym.meta`` (and
+:func:`learner_names`, what the CLI's ``--help`` reads) imports no torch; the built-in learners
+register themselves when a spec is first asked for (:mod:`tldr_gym.meta.registry`).
 """
 
 from __future__ import annotations
 
-from tldr_gym.meta.base import MetaLearner, Predictor, TaskData, TaskLinearLearner
-from tldr_gym.meta.predictors import LinearPredictor
+import importlib
+import importlib.util
+from typing import TYPE_CHECKING, Any
+
 from tldr_gym.meta.registry import (
     LearnerSpec,
     check_method,
@@ -24,17 +30,26 @@ from tldr_gym.meta.registry import (
     unregister_learner,
 )
 
-# the built-in learners register themselves on import, in this order (the registry's order)
-# isort: off
-from tldr_gym.meta import tldr as _tldr  # noqa: F401
-from tldr_gym.meta import maml as _maml  # noqa: F401
-from tldr_gym.meta import coda as _coda  # noqa: F401
-# isort: on
+if TYPE_CHECKING:
+    from tldr_gym.meta.base import MetaLearner, Predictor, TaskData, TaskLinearLearner
+    from tldr_gym.meta.predictors import LinearPredictor
+
+_LAZY = {
+    "MetaLearner": "tldr_gym.meta.base",
+    "Predictor": "tldr_gym.meta.base",
+    "TaskData": "tldr_gym.meta.base",
+    "TaskLinearLearner": "tldr_gym.meta.base",
+    "LinearPredictor": "tldr_gym.meta.predictors",
+}
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name == "METHODS":  # kept for old callers: the registry is the source, see learner_names()
         return learner_names()
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    if importlib.util.find_spec(f"{__name__}.{name}") is not None:  # a submodule: tldr_gym.meta.tldr
+        return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

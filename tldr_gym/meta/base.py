@@ -21,7 +21,6 @@ import inspect
 import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -43,29 +42,11 @@ from tldr_gym.meta.common import (
     pad_tasks,
     stack_xy,
 )
+from tldr_gym.meta.interface import Predictor, TaskData
 from tldr_gym.meta.nets import input_statistics, torch_dtype
 
 if TYPE_CHECKING:
     from tldr_gym.meta.predictors import LinearPredictor
-
-
-@dataclass(frozen=True)
-class TaskData:
-    """One task's dataset: inputs ``x`` (N, d), targets ``y`` (N, m) and, when known, the
-    task's true weights ``w*`` (r,) and physical parameters."""
-
-    x: np.ndarray
-    y: np.ndarray
-    true_weights: np.ndarray | None = None
-    params: Any = None
-
-
-class Predictor(ABC):
-    """An adapted (or prior) model of one task."""
-
-    @abstractmethod
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        """Targets for inputs ``x`` (N, d): shape (N, m)."""
 
 
 def _options(fn: Callable, given: Mapping[str, Any], what: str) -> None:

@@ -10,10 +10,11 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 if TYPE_CHECKING:
-    from tldr_gym.meta.base import TaskData
+    import torch
+
+    from tldr_gym.meta.interface import TaskData
 
 
 # -- validation --------------------------------------------------------------------------------
@@ -74,6 +75,8 @@ def pad_tasks(tasks: Sequence[TaskData]) -> tuple[torch.Tensor, torch.Tensor, to
         n = t.x.shape[0]
         X[i, :n], Y[i, :n], M[i, :n] = t.x, t.y, 1.0
         X[i, n:] = t.x[0]  # padding rows are masked out; a real point keeps them finite
+    import torch
+
     return torch.from_numpy(X), torch.from_numpy(Y), torch.from_numpy(M)
 
 

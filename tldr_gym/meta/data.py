@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tldr_gym.meta.base import TaskData
+from tldr_gym.meta.interface import TaskData
 from tldr_gym.physics import (
     SYSTEM_NAMES,
     Dipole,

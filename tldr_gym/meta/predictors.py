@@ -6,8 +6,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from tldr_gym.meta.base import Predictor
 from tldr_gym.meta.common import as_batch
+from tldr_gym.meta.interface import Predictor
 
 FeatureMap = Callable[[np.ndarray], np.ndarray]
 """``V``: inputs (N, d) -> features (N, m, r)"""

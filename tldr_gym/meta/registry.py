@@ -4,22 +4,37 @@ Each learner registers itself at the bottom of its own module (``register_learne
 :func:`make_learner`, :func:`load`, :func:`learner_names` and :func:`learner_preset` know a
 method only through its spec, so a learner defined anywhere (a test file, a plug-in) works with
 them once registered.
+
+This module imports neither torch nor the learners: the built-in learners' names are listed in
+:data:`BUILTIN_LEARNERS` with the module that registers each, and their modules (torch with them)
+are imported the first time a spec is asked for. :func:`learner_names` alone (what the CLI's
+``--help`` needs) imports nothing.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import importlib
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from tldr_gym.meta.base import MetaLearner
-from tldr_gym.meta.common import config_from_dict, is_int
+if TYPE_CHECKING:
+    from tldr_gym.meta.base import MetaLearner
 
 _NAME = re.compile(r"^[a-z][a-z0-9_\-]*$")
+
+#: the built-in learners, in the registry's order: name -> the module whose import registers it
+BUILTIN_LEARNERS: Mapping[str, str] = {
+    "tldr": "tldr_gym.meta.tldr",
+    "tldr-rb": "tldr_gym.meta.tldr",
+    "maml": "tldr_gym.meta.maml",
+    "anil": "tldr_gym.meta.maml",
+    "coda": "tldr_gym.meta.coda",
+}
 
 
 @dataclass(frozen=True)
@@ -43,6 +58,25 @@ class LearnerSpec:
 
 
 _REGISTRY: dict[str, LearnerSpec] = {}
+_builtins_loaded = False
+
+
+def _load_builtins() -> None:
+    """Import the built-in learners' modules (they register themselves), once; the registry then
+    lists the built-ins first, in :data:`BUILTIN_LEARNERS`'s order."""
+    global _builtins_loaded
+    if _builtins_loaded:
+        return
+    for module in dict.fromkeys(BUILTIN_LEARNERS.values()):
+        importlib.import_module(module)
+    missing = [n for n in BUILTIN_LEARNERS if n not in _REGISTRY]
+    if missing:
+        raise RuntimeError(f"built-in learner(s) {missing} did not register on import")
+    order = [*BUILTIN_LEARNERS, *(n for n in _REGISTRY if n not in BUILTIN_LEARNERS)]
+    specs = dict(_REGISTRY)
+    _REGISTRY.clear()
+    _REGISTRY.update((n, specs[n]) for n in order)
+    _builtins_loaded = True
 
 
 def _config_values(spec: LearnerSpec, rank: Any, config: Mapping[str, Any]) -> dict[str, Any]:
@@ -62,12 +96,21 @@ def _config_values(spec: LearnerSpec, rank: Any, config: Mapping[str, Any]) -> d
 def register_learner(spec: LearnerSpec) -> LearnerSpec:
     """Add ``spec`` to the registry; raises ``ValueError`` for a taken name or an inconsistent spec
     (every preset is built into a config, so a bad preset fails here, not at training)."""
+    from tldr_gym.meta.base import MetaLearner
+    from tldr_gym.meta.common import config_from_dict, is_int
+
     if not isinstance(spec, LearnerSpec):
         raise ValueError(f"register_learner needs a LearnerSpec, got {type(spec).__name__}")
     if not (isinstance(spec.name, str) and _NAME.match(spec.name)):
         raise ValueError(f"learner name {spec.name!r} is invalid; expected lower case letters, digits, '_' or '-'")
-    if spec.name in _REGISTRY:
-        raise ValueError(f"a learner named {spec.name!r} is already registered; registered: {', '.join(_REGISTRY)}")
+    builtin = BUILTIN_LEARNERS.get(spec.name)
+    own_module = getattr(spec.learner_cls, "__module__", "")
+    if spec.name in _REGISTRY or (
+        builtin is not None and not (own_module == builtin or own_module.startswith(builtin + "."))
+    ):
+        raise ValueError(
+            f"a learner named {spec.name!r} is already registered; registered: {', '.join(learner_names())}"
+        )
     if not dataclasses.is_dataclass(spec.config_cls) or not isinstance(spec.config_cls, type):
         raise ValueError(f"learner {spec.name!r}: config_cls must be a dataclass type, got {spec.config_cls!r}")
     if not (isinstance(spec.learner_cls, type) and issubclass(spec.learner_cls, MetaLearner)):
@@ -117,12 +160,16 @@ def unregister_learner(name: str) -> None:
 
 
 def learner_names() -> tuple[str, ...]:
-    """The registered method names, in registration order."""
+    """The registered method names: the built-ins, then the others in registration order (imports
+    no learner)."""
+    if not _builtins_loaded:
+        return tuple(dict.fromkeys([*BUILTIN_LEARNERS, *_REGISTRY]))
     return tuple(_REGISTRY)
 
 
 def get_learner(name: str) -> LearnerSpec:
     """The spec of ``name``; ``ValueError`` listing the valid names otherwise."""
+    _load_builtins()
     if not isinstance(name, str) or name not in _REGISTRY:
         raise ValueError(f"unknown method {name!r}; valid methods are {', '.join(_REGISTRY)}")
     return _REGISTRY[name]
@@ -158,6 +205,8 @@ def make_learner(method: str, input_dim: int, n_outputs: int, rank: int | str | 
     a method without one (MAML, ANIL) ignores it. ``config`` holds fields of the method's config
     dataclass (unknown names or values of the wrong kind raise ``ValueError``).
     """
+    from tldr_gym.meta.common import config_from_dict
+
     spec = get_learner(method)
     values = _config_values(spec, rank, config)
     return spec.learner_cls(input_dim, n_outputs, config_from_dict(spec.config_cls, values))
