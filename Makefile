@@ -11,6 +11,8 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -c constraints.txt torch==2.13.0
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test]"
+	# compile Numba's control kernels now (about 30 s), not in the first episode
+	$(BIN)/python -m tldr_gym.compiled || echo "warning: the control kernels were not compiled ahead; the first episode compiles them"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -11,6 +11,10 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from tldr_gym.compiled import notice_compilation
+
+notice_compilation()  # a line on stderr when these kernels compile (Numba's cache is cold)
+
 
 def kernel_gains(*gains: Any) -> tuple[np.ndarray, ...]:
     """Gain vectors as the kernels take them: contiguous float64 (k,)."""

@@ -26,6 +26,10 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from tldr_gym.compiled import notice_compilation
+
+notice_compilation()  # a line on stderr when these kernels compile (Numba's cache is cold)
+
 
 class RLSState:
     """The weights, covariances and counters of ``n`` episodes under one RLS configuration.

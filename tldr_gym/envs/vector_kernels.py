@@ -12,6 +12,10 @@ from typing import Any
 
 from numba import njit
 
+from tldr_gym.compiled import notice_compilation
+
+notice_compilation()  # a line on stderr when these kernels compile (Numba's cache is cold)
+
 
 @njit(cache=True, error_model="numpy")
 def task_step(

@@ -16,6 +16,10 @@ import numpy as np
 import torch
 from numba import njit
 
+from tldr_gym.compiled import notice_compilation
+
+notice_compilation()  # a line on stderr when these kernels compile (Numba's cache is cold)
+
 ACTIVATIONS = ("tanh", "relu", "softplus")
 _FLOAT64 = np.dtype(np.float64)
 
