@@ -57,8 +57,10 @@ def chain_xml(
 ) -> str:
     """The MJCF of a chain: ``links[0]`` hangs from the origin, each next link from the end of
     the previous one; joint ``i`` is ``joint{i+1}``; the motors drive the ``actuated`` joints.
-    The side camera frames a chain of length ``view_reach`` (default: this one's); the ``target``
-    site is a child of the world body."""
+    The side camera frames where a chain of length ``view_reach`` (default: this one's) moves: the
+    lower part of the circle it sweeps (its references hang below the pivot) and a little above
+    the pivot. The ``target`` site, a child of the world body, marks the reference: a red sphere
+    wider than the links, so it shows around the tip it should meet."""
     reach = sum(link.length for link in links)
     colours = ("0.20 0.45 0.80 1", "0.85 0.45 0.15 1", "0.3 0.7 0.3 1")
     body = ""
@@ -77,7 +79,10 @@ def chain_xml(
         f'ctrlrange="{-lim!r} {lim!r}"/>'
         for j, lim in zip(actuated, torque_limits)
     )
-    distance = 2.5 * (view_reach or reach)
+    extent = view_reach or reach
+    # MuJoCo's default vertical field of view is 45 degrees: at this distance the frame's half-width
+    # is 0.8 extent, centred 0.25 extent below the pivot
+    distance, height = 1.95 * extent, -0.25 * extent
     return f"""<mujoco model="{name}">
   <compiler angle="radian" inertiafromgeom="false"/>
   <option timestep="{timestep!r}" gravity="0 0 {-gravity!r}" integrator="Euler">
@@ -93,9 +98,9 @@ def chain_xml(
   </asset>
   <worldbody>
     <light pos="0 -4 4" dir="0 1 -1" castshadow="false"/>
-    <camera name="side" pos="0 {-distance!r} 0" xyaxes="1 0 0 0 0 1"/>
+    <camera name="side" pos="0 {-distance!r} {height!r}" xyaxes="1 0 0 0 0 1"/>
     <geom name="pivot" type="cylinder" size="0.06 0.02" euler="1.5708 0 0" rgba="0.2 0.2 0.2 1"/>
-    <site name="target" type="sphere" size="0.05" pos="0 0 {-reach!r}" rgba="0.1 0.8 0.2 0.6"/>{body}
+    <site name="target" type="sphere" size="{1.8 * LINK_RADIUS!r}" pos="0 0 {-reach!r}" rgba="0.9 0.1 0.1 0.6"/>{body}
   </worldbody>
   <actuator>{motors}
   </actuator>
