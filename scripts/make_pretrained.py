@@ -53,7 +53,7 @@ def main() -> None:
         delayed(train_for_env)(specs[k], str(work / k[0].split("/")[-1] / k[1]), str(data[k[0]])) for k in todo
     ):
         print(f"trained {r['method']} for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
-    index = pretrained.index()
+    index = pretrained.index_file()
     for env_id, method in specs:
         name = env_id.split("/")[-1]
         target = pretrained.ROOT / name / method

@@ -21,9 +21,8 @@ def test_every_env_and_learned_method_is_shipped():
     from tldr_gym.evaluation.rl import RL_METHODS  # the RL baselines: tests/test_rl_baselines.py
 
     assert sorted((e, m) for e, m in pretrained.available() if m not in RL_METHODS) == sorted(SHIPPED)
-    assert {k for k in pretrained.index() if k.split("/")[1] not in RL_METHODS} == {
-        f"{e.split('/')[-1]}/{m}" for e, m in SHIPPED
-    }
+    assert {k for k in pretrained.index() if k[1] not in RL_METHODS} == set(SHIPPED)
+    assert set(pretrained.index()) == set(pretrained.available())  # the same (env id, method) keys
 
 
 @pytest.mark.parametrize("env_id, method", SHIPPED)
@@ -67,7 +66,7 @@ def test_evaluate_takes_the_pretrained_models(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("env_id, method", SHIPPED)
 def test_shipped_checkpoint_reaches_its_documented_tracking_error(env_id, method, tmp_path):
-    documented = pretrained.index()[f"{env_id.split('/')[-1]}/{method}"]
+    documented = pretrained.index()[(env_id, method)]
     doc = evaluate(
         EvaluateConfig(
             env_id,

@@ -346,7 +346,7 @@ def test_a_shipped_policy_loads_and_matches_its_config(env_id, method):
     assert isinstance(policy, HistoryRLPolicy)
     ep = rollout(env, policy, seed=100_000, max_steps=100)
     assert ep.steps == 100 and not ep.diverged
-    assert pretrained.index()[f"{env_id.split('/')[-1]}/{method}"]["median_steady_rmse"] > 0
+    assert pretrained.index()[(env_id, method)]["median_steady_rmse"] > 0
 
 
 def test_the_suite_uses_the_shipped_policies_without_retrain_rl(tmp_path):

@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "tldr_gym.cli.rollout",
     "tldr_gym.cli.control",
     "tldr_gym.cli.tune",
+    "tldr_gym.cli.pretrained",
 )
 
 
@@ -40,7 +41,11 @@ def main(argv: list[str] | None = None) -> int:
     import signal
     import threading
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # the subcommand's usage, not the top-level one, names what it did not recognise
+        sub = parser._subparsers._group_actions[0].choices[args.command]  # type: ignore[union-attr,index]
+        sub.error(f"unrecognized arguments: {' '.join(extra)}")
     if threading.current_thread() is threading.main_thread():
         # SIGTERM unwinds like Ctrl-C, so worker pools and partial results are cleaned up
         signal.signal(signal.SIGTERM, _terminate)

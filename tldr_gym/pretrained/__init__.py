@@ -26,7 +26,8 @@ ROOT = Path(__file__).parent
 INDEX = ROOT / "index.json"
 
 
-def _env_id(env: str) -> str:
+def env_id(env: str) -> str:
+    """The full id of ``env`` (``TwoLinkArm-v0`` or ``tldr_gym/TwoLinkArm-v0``); an unknown one raises."""
     from tldr_gym.envs import env_ids, env_spec
 
     full = env if "/" in env else f"tldr_gym/{env}"
@@ -37,11 +38,11 @@ def _env_id(env: str) -> str:
 
 def path(env: str, method: str) -> Path:
     """The directory of the pretrained ``method`` checkpoint for ``env`` (``TwoLinkArm-v0`` or a full id)."""
-    env_id = _env_id(env)
-    directory = ROOT / env_id.split("/")[-1] / method
+    full = env_id(env)
+    directory = ROOT / full.split("/")[-1] / method
     if not (directory / "config.json").is_file():
         have = ", ".join(f"{e.split('/')[-1]}/{m}" for e, m in available())
-        raise ValueError(f"no pretrained checkpoint {env_id.split('/')[-1]}/{method}; shipped are {have or 'none'}")
+        raise ValueError(f"no pretrained checkpoint {full.split('/')[-1]}/{method}; shipped are {have or 'none'}")
     return directory
 
 
@@ -56,8 +57,8 @@ def load(env: str, method: str) -> Any:
 
         from tldr_gym.evaluation.methods import make_policy
 
-        return make_policy(method, gym.make(_env_id(env)), checkpoint=path(env, method))
-    return load_checkpoint(path(env, method), method=method, env_id=_env_id(env))
+        return make_policy(method, gym.make(env_id(env)), checkpoint=path(env, method))
+    return load_checkpoint(path(env, method), method=method, env_id=env_id(env))
 
 
 def available() -> list[tuple[str, str]]:
@@ -65,6 +66,12 @@ def available() -> list[tuple[str, str]]:
     return [(f"tldr_gym/{d.parent.name}", d.name) for d in sorted(ROOT.glob("*/*")) if (d / "config.json").is_file()]
 
 
-def index() -> dict[str, Any]:
-    """What each shipped checkpoint reached when it was made (see the module docstring)."""
+def index() -> dict[tuple[str, str], Any]:
+    """What each shipped checkpoint reached when it was made (see the module docstring), keyed as
+    :func:`available` lists them: (env id, method)."""
+    return {(f"tldr_gym/{k.split('/')[0]}", k.split("/")[1]): v for k, v in index_file().items()}
+
+
+def index_file() -> dict[str, Any]:
+    """``index.json`` as written: keyed ``<env name>/<method>`` (``TwoLinkArm-v0/tldr``)."""
     return json.loads(INDEX.read_text()) if INDEX.is_file() else {}
