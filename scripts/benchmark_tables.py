@@ -50,6 +50,11 @@ def table(columns: list[Column], methods: list[str], key: str, fmt: Callable[[di
 
 
 def main(run: Path) -> None:
+    if not (run / "summary.json").is_file():
+        sys.exit(
+            f"benchmark_tables.py: error: {run / 'summary.json'} does not exist; run the benchmark first "
+            f"(make benchmark, or tldr-gym benchmark --out {run}), then python scripts/benchmark_tables.py {run}"
+        )
     doc = json.loads((run / "summary.json").read_text())
     summaries: dict[str, list[dict[str, Any]]] = doc["summaries"]
     cases: dict[Case, dict[str, dict[str, Any]]] = {}

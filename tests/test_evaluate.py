@@ -106,7 +106,7 @@ def test_metrics_count_a_divergence_as_pi():
         (["--env", ENV, "--methods", "oracle", "--scenario", "wind"], "valid scenarios are none, payload"),
         (["--env", ENV, "--methods", "oracle", "--backend", "ray"], "valid backends are"),
         (["--env", ENV, "--methods", "tldr"], "needs --checkpoints"),
-        (["--env", ENV, "--methods", "sac", "--checkpoints", "/nonexistent"], "no checkpoint"),
+        (["--env", ENV, "--methods", "sac", "--checkpoints", "/nonexistent"], "folder /nonexistent does not exist"),
     ],
 )
 def test_bad_names_fail_before_any_work(tmp_path, argv, message, capsys):

@@ -106,7 +106,7 @@ def test_a_changed_checkpoint_reruns_its_episodes(sac_checkpoint, tmp_path):
     again = evaluate(cfg)
     assert again["ran"] == 1 and again["skipped"] == 1
     shutil.rmtree(ck / "sac")
-    with pytest.raises(ValueError, match="no checkpoint"):
+    with pytest.raises(ValueError, match="sac does not exist"):
         evaluate(cfg)
 
 

@@ -165,7 +165,8 @@ def test_a_diverging_trial_is_recorded_failed_and_the_search_goes_on(tmp_path, q
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"method": "nominal"}, "'nominal' is not a learned method; tunable methods are tldr, maml, anil, coda"),
+        ({"method": "nominal"}, r"'nominal' is not tunable \(not a learned method\); tunable methods are tldr, maml"),
+        ({"method": "tldr-rb"}, r"'tldr-rb' is not tunable \(a learned method without a declared search space\)"),
         ({"method": "nope"}, "'nope' is unknown; tunable methods are tldr, maml, anil, coda"),
         ({"env_id": "tldr_gym/Nope-v0"}, "valid envs are tldr_gym/Pendulum-v0"),
         ({"trials": 0}, r"trials = 0 is invalid; valid range is integers >= 1"),

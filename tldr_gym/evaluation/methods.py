@@ -216,8 +216,20 @@ def check_checkpoint(
     if spec.needs != "checkpoint":
         return None
     path = checkpoint_dir(method, env_id, checkpoints, checkpoint)
+    if not path.is_dir():
+        parent = Path(checkpoints) if checkpoint is None and checkpoints is not None else None
+        where = (
+            f"the checkpoints folder {parent} does not exist"
+            if parent is not None and not parent.is_dir()
+            else f"the checkpoint folder {path} does not exist"
+        )
+        train = "tldr-gym train-rl" if spec.group == "rl" else f"tldr-gym train --env {env_id} --method {method}"
+        raise ValueError(
+            f"method {method!r}: {where}; train it there ({train} --out {path}) or use the shipped models "
+            f"(--checkpoints {PRETRAINED})"
+        )
     missing = [f for f in spec.checkpoint_files if not (path / f).is_file()]
-    if not path.is_dir() or missing:
+    if missing:
         raise ValueError(
             f"method {method!r}: no checkpoint at {path}" + (f" (missing {', '.join(missing)})" if missing else "")
         )

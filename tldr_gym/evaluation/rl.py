@@ -527,6 +527,8 @@ def import_sb3_zip(
     refused unless ``trust_pickle`` is True (the file is yours, or from someone you trust); the
     checkpoint written then never needs pickle again."""
     zip_path = Path(zip_path)
+    if not zip_path.is_file():
+        raise ValueError(f"{zip_path} does not exist (or is not a file); give the stable-baselines3 .zip to import")
     if not trust_pickle:
         raise ValueError(
             f"{zip_path}: a stable-baselines3 .zip is unpickled on load, which can run code; it is refused. "

@@ -147,8 +147,12 @@ def check_method(method: str) -> str:
     valid = tunable_methods()
     if method not in valid:
         from tldr_gym.evaluation.methods import method_names
+        from tldr_gym.meta.registry import learner_names
 
-        why = "is not a learned method" if method in method_names() else "is unknown"
+        if method in learner_names():
+            why = "is not tunable (a learned method without a declared search space)"
+        else:
+            why = "is not tunable (not a learned method)" if method in method_names() else "is unknown"
         raise ValueError(f"method {method!r} {why}; tunable methods are {', '.join(valid)}")
     return method
 
