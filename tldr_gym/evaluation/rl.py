@@ -591,6 +591,8 @@ def import_sb3_zip(
     checkpoint written then never needs pickle again. A policy already in ``out`` is refused
     unless it is this file's import (which is redone) or ``overwrite``."""
     zip_path = Path(zip_path)
+    if not zip_path.is_file():
+        raise ValueError(f"{zip_path} does not exist (or is not a file); give the stable-baselines3 .zip to import")
     if not trust_pickle:
         raise ValueError(
             f"{zip_path}: a stable-baselines3 .zip is unpickled on load, which can run code; it is refused. "
