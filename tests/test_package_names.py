@@ -42,7 +42,8 @@ def test_lazy_names_are_their_objects_after_every_submodule_is_imported():
     for name in packages():
         package = importlib.import_module(name)
         for attr, submodule in getattr(package, "_LAZY", {}).items():
-            source = importlib.import_module(f"{name}.{submodule}")
+            # a lazy table names its submodules relative to the package or in full
+            source = importlib.import_module(submodule if submodule.startswith("tldr_gym.") else f"{name}.{submodule}")
             assert getattr(package, attr) is getattr(source, attr), f"{name}.{attr}"
 
 
