@@ -257,7 +257,7 @@ def test_same_seed_repeats_the_noise_and_a_pickled_env_continues_identically():
         ({"encoder_bits": 12}, r"encoder_bits = 12 is invalid with sensing='ideal'"),
         ({"sensing": "realistic", "encoder_bits": 3}, r"encoder_bits = 3 is invalid.*\[4, 32\]"),
         ({"sensing": "realistic", "encoder_bits": 12.0}, r"encoder_bits = 12.0 is invalid"),
-        ({"sensing": "realistic", "angle_noise": -1e-5}, r"angle_noise = -1e-05 is invalid.*\[0, inf\)"),
+        ({"sensing": "realistic", "angle_noise": -1e-5}, r"angle_noise = -1e-05 is invalid.*\[0, pi"),
         ({"sensing": "realistic", "velocity_noise": float("nan")}, r"velocity_noise = nan is invalid"),
         ({"sensing": "realistic", "torque_gain_error": 1.0}, r"torque_gain_error = 1.0 is invalid.*\[0, 1\)"),
         ({"sensing": "realistic", "torque_noise": "0.1"}, r"torque_noise = '0.1' is invalid"),

@@ -31,6 +31,10 @@ import numpy as np
 
 SENSING_MODES = ("ideal", "realistic")
 
+MAX_VELOCITY_NOISE = 1e3
+"""the largest ``velocity_noise`` a :class:`SensorModel` takes (rad/s); an env takes at most its
+``max_velocity`` (the divergence bound: a noise beyond it hides the whole velocity range)"""
+
 MEASURED_KEYS = ("time", "reference", "diverged", "measured_q", "measured_qd", "commanded_torque")
 """the ``info`` entries a policy may read in realistic sensing (what :func:`measured_info` keeps)"""
 
@@ -53,24 +57,33 @@ GROUND_TRUTH_KEYS = (
 @dataclass(frozen=True)
 class SensorModel:
     """The measurement and actuation errors of ``sensing="realistic"``, with the defaults of a
-    research arm. The defaults are typical values, not the datasheet of one robot."""
+    research arm. The defaults are typical values, not the datasheet of one robot.
+
+    Valid ranges (a level outside raises a ValueError naming it and its range): ``encoder_bits``
+    an integer in ``[4, 32]``; ``angle_noise`` in ``[0, pi]`` rad; ``velocity_noise`` in
+    ``[0, MAX_VELOCITY_NOISE = 1e3]`` rad/s, and at most the env's ``max_velocity``;
+    ``torque_gain_error`` in ``[0, 1)``; ``torque_noise`` in ``[0, 1]`` (of the torque limit);
+    ``actuation_delay`` 0 or 1. Larger noises have no physical meaning and overflow the float
+    arithmetic of the measurements."""
 
     encoder_bits: int = 16
     """bits of the absolute joint encoders: a count of ``2 pi / 2**16 = 9.6e-5`` rad (16-bit
     single-turn absolute encoders are common on research arms; many have 17-20 bits)"""
     angle_noise: float = 5e-5
     """std of the angle readout's white noise before rounding (rad): about half a count, the
-    count jitter of an absolute encoder"""
+    count jitter of an absolute encoder. Valid range ``[0, pi]``: a larger std is no reading"""
     velocity_noise: float = 0.01
     """std of the velocity's white noise (rad/s): the backward difference of two 16-bit readings
     1 ms apart (a 1 kHz servo loop) has a quantisation noise of ``sqrt(2) count / sqrt(12) / 1 ms
-    = 0.04`` rad/s; a low-pass filter averaging about 16 of them leaves 0.01 rad/s"""
+    = 0.04`` rad/s; a low-pass filter averaging about 16 of them leaves 0.01 rad/s. Valid range
+    ``[0, MAX_VELOCITY_NOISE = 1e3]``, and an env takes at most its ``max_velocity``"""
     torque_gain_error: float = 0.05
     """half-width of the per-episode, per-actuator gain error (fraction): torque constants and
-    gear efficiencies differ by a few percent between units and drift with temperature"""
+    gear efficiencies differ by a few percent between units and drift with temperature. Valid
+    range ``[0, 1)``: a gain ``1 + e`` stays positive"""
     torque_noise: float = 0.005
     """std of the actuator torque's white noise, as a fraction of its torque limit (current
-    ripple and sensing noise of the motor drive)"""
+    ripple and sensing noise of the motor drive). Valid range ``[0, 1]``"""
     actuation_delay: int = 0
     """steps between a command and the torque it produces: 0 or 1 (one control period)"""
 
@@ -78,10 +91,17 @@ class SensorModel:
         bits = self.encoder_bits
         if isinstance(bits, (bool, np.bool_)) or not isinstance(bits, (int, np.integer)) or not 4 <= bits <= 32:
             raise ValueError(f"encoder_bits = {bits!r} is invalid; it must be an integer, valid range is [4, 32]")
-        for name, unit in (("angle_noise", "rad"), ("velocity_noise", "rad/s")):
-            _check_level(name, getattr(self, name), f"[0, inf) ({unit}, a standard deviation)")
+        # Bounded levels: a noise beyond them means nothing physically and overflows the floats
+        # (an angle noise of 1e304 rad made the encoder count inf and the observation NaN).
+        _check_level("angle_noise", self.angle_noise, f"[0, pi = {math.pi!r}] (rad, a standard deviation)", math.pi)
+        _check_level(
+            "velocity_noise",
+            self.velocity_noise,
+            f"[0, {MAX_VELOCITY_NOISE!r}] (rad/s, a standard deviation; an env also caps it at its max_velocity)",
+            MAX_VELOCITY_NOISE,
+        )
         _check_level("torque_gain_error", self.torque_gain_error, "[0, 1) (a fraction)", below=1.0)
-        _check_level("torque_noise", self.torque_noise, "[0, inf) (a fraction of the torque limit)")
+        _check_level("torque_noise", self.torque_noise, "[0, 1] (a fraction of the torque limit)", 1.0)
         if self.actuation_delay not in (0, 1) or isinstance(self.actuation_delay, (bool, np.bool_)):
             raise ValueError(f"actuation_delay = {self.actuation_delay!r} is invalid; valid choices are 0, 1 (steps)")
 
@@ -91,9 +111,9 @@ class SensorModel:
         return 2 * math.pi / 2**self.encoder_bits
 
 
-def _check_level(name: str, value: Any, valid: str, below: float = math.inf) -> None:
+def _check_level(name: str, value: Any, valid: str, at_most: float = math.inf, below: float = math.inf) -> None:
     real = not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
-    if not (real and 0 <= float(value) < below):
+    if not (real and 0 <= float(value) <= at_most and float(value) < below):
         raise ValueError(f"{name} = {value!r} is invalid; it must be a real number, valid range is {valid}")
 
 
@@ -150,6 +170,7 @@ def measured_info(info: Mapping[str, Any]) -> dict[str, Any]:
 
 __all__ = [
     "GROUND_TRUTH_KEYS",
+    "MAX_VELOCITY_NOISE",
     "MEASURED_KEYS",
     "SENSING_MODES",
     "SensorModel",

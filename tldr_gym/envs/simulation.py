@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -119,6 +120,26 @@ def apply_links(model: mujoco.MjModel, data: mujoco.MjData, links: Sequence[Link
         model.geom_rbound[geom] = link.length / 2 + LINK_RADIUS
         model.geom_aabb[geom, 5] = link.length / 2 + LINK_RADIUS
     mujoco.mj_setConst(model, data)
+
+
+def mass_matrix(links: Sequence[Link], q: Any) -> np.ndarray:
+    """The joint-space inertia matrix ``M(q)`` of the chain (what ``mj_fullM`` gives), closed form:
+    shape ``(..., n, n)`` for angles ``q`` of shape ``(..., n)``.
+
+    A planar chain of hinges: ``M_ij = sum_{k >= max(i, j)} I_k + m_k (c_k - p_i) . (c_k - p_j)``
+    with ``p_i`` joint ``i``'s position and ``c_k`` link ``k``'s centre of mass (the chains have no
+    armature). Pure: no MuJoCo model involved, so it can judge parameters before they are applied."""
+    n = len(links)
+    phi = np.cumsum(np.asarray(q, dtype=np.float64), axis=-1)
+    direction = np.stack([-np.sin(phi), -np.cos(phi)], axis=-1)  # each link's axis in the x-z plane
+    lengths = np.array([link.length for link in links])
+    ends = np.cumsum(lengths[:, None] * direction, axis=-2)
+    joints = np.concatenate([np.zeros_like(ends[..., :1, :]), ends[..., :-1, :]], axis=-2)
+    m = np.zeros(phi.shape + (n,))
+    for k, link in enumerate(links):
+        arms = (joints[..., k, :] + link.com * direction[..., k, :])[..., None, :] - joints[..., : k + 1, :]
+        m[..., : k + 1, : k + 1] += link.inertia + link.mass * (arms @ np.swapaxes(arms, -1, -2))
+    return m
 
 
 def inverse_dynamics(model: mujoco.MjModel, data: mujoco.MjData, q, qd, qdd) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import textwrap
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
 
 import gymnasium as gym
 import mujoco
@@ -28,12 +28,14 @@ from tldr_gym.envs.scenarios import (
     SENSING_STREAM,
     Disturbance,
     disturbance_level,
+    friction_is_stable,
+    friction_limit,
     friction_range,
     friction_torque,
     side_stream,
 )
 from tldr_gym.envs.sensing import SensorModel, quantise, sensor_model
-from tldr_gym.envs.simulation import Link, apply_links, chain_xml
+from tldr_gym.envs.simulation import Link, apply_links, chain_xml, mass_matrix
 from tldr_gym.physics.parameters import PhysicalParams, check_split
 from tldr_gym.physics.system import DynamicalSystem
 
@@ -60,17 +62,29 @@ _REAL_KINDS = "fiu"  # NumPy dtype kinds of real numbers: float, signed and unsi
 _FLOAT64 = np.dtype(np.float64)
 
 
-def _real_number(name: str, value: Any, valid: str, positive: bool = False) -> float:
-    """``value`` as a float if it is a finite real number >= 0 (> 0 if ``positive``)."""
+def _real_number(name: str, value: Any, valid: str, positive: bool = False, at_most: float = math.inf) -> float:
+    """``value`` as a float if it is a finite real number >= 0 (> 0 if ``positive``), <= ``at_most``."""
     if _is_real(value):
         number = float(value)
-        if math.isfinite(number) and (number > 0 if positive else number >= 0):
+        if math.isfinite(number) and (number > 0 if positive else number >= 0) and number <= at_most:
             return number
     raise ValueError(f"{name} = {value!r} is invalid; it must be a real number, valid range is {valid}")
 
 
 def _is_real(value: Any) -> bool:
     return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
+
+
+class _Episode(NamedTuple):
+    """What a reset draws and checks before it changes anything (:meth:`TrackingEnv._plan_episode`)."""
+
+    params: Any
+    reference: Reference
+    table: np.ndarray
+    """the reference's block 0"""
+    qpos: np.ndarray
+    friction: np.ndarray | None
+    """the Coulomb coefficients (None without friction)"""
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -138,9 +152,15 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         if start_noise is not None:
             # an instance attribute shadows the class default; 0 starts every episode on the
             # reference (the draws still happen, so parameters and references stay the same)
-            self.start_noise = _real_number("start_noise", start_noise, "[0, inf) (rad)")
+            # at most pi: a wider offset than half a turn is no start near the reference
+            self.start_noise = _real_number("start_noise", start_noise, f"[0, pi = {math.pi!r}] (rad)", at_most=math.pi)
         self.gravity = _real_number("gravity", gravity, "[0, inf) (m/s^2)")
         self.max_velocity = _real_number("max_velocity", max_velocity, "(0, inf) (rad/s)", positive=True)
+        if self.sensor is not None and self.sensor.velocity_noise > self.max_velocity:
+            raise ValueError(
+                f"velocity_noise = {velocity_noise!r} is invalid; valid range is [0, max_velocity = "
+                f"{self.max_velocity!r}] (rad/s, a standard deviation)"
+            )
         self.system = self.make_system(self.gravity)
         self.fixed_params = self._check_params_mapping("params", params)
         self._true_weights(self.system.params_cls.from_mapping(self.fixed_params, base=self.system.distribution.mean()))
@@ -223,6 +243,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
             raise RuntimeError("call reset() before set_params()")
         if not isinstance(params, self.system.params_cls):
             params = self.system.params_cls.from_mapping(self._check_params_mapping("params", params), base=self.params)
+        if self.friction_range is not None:
+            self._check_friction(params, self.friction_coef)
         q, qd = self.state
         self._apply_params(params)
         self._qpos[:], self._qvel[:] = q, qd
@@ -239,6 +261,29 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
                 f"number, valid names are {list(self.system.params_cls.names())}"
             )
         return dict(values)
+
+    def _check_friction(self, params: P, coef: np.ndarray) -> None:
+        """A ValueError if explicit Euler steps the Coulomb coefficients ``coef`` unstably with
+        ``params`` in some configuration (:func:`~tldr_gym.envs.scenarios.friction_limit`).
+
+        ``M(q)`` of a chain of at most two links depends on ``cos q2`` only, affinely, and the
+        smallest eigenvalue of a symmetric matrix is concave in it: the worst configuration is
+        ``q2 = 0`` or ``q2 = pi``, so those two decide for every reachable configuration."""
+        links = self.links(params)
+        configurations = np.zeros((2 if self.n_dof > 1 else 1, self.n_dof))
+        if self.n_dof > 1:
+            configurations[1, 1] = math.pi
+        matrices = mass_matrix(links, configurations)
+        damping = np.array([link.damping for link in links])
+        if not friction_is_stable(matrices, damping, coef, self.dt, FRICTION_VELOCITY):
+            limit = friction_limit(matrices, damping, self.dt, FRICTION_VELOCITY)
+            raise ValueError(
+                f"friction = {self.friction_range!r} is invalid for parameters {params}: this episode's "
+                f"coefficients {np.asarray(coef).tolist()} N m are past explicit Euler's stability limit "
+                f"at dt = {self.dt!r} s, valid range is every coefficient < {limit!r} N m for these "
+                "parameters (the largest eigenvalue of dt M(q)^-1 (diag(damping) + diag(c) / "
+                f"{FRICTION_VELOCITY!r} rad/s) must stay below 2; past it the velocity flips sign every step)"
+            )
 
     def _true_weights(self, params: P) -> np.ndarray:
         """The true weights of ``params``; a ValueError if they overflow at this gravity."""
@@ -266,36 +311,57 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
     # -- Gymnasium API ----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        options = dict(options or {})
-        unknown = sorted(set(options) - {"params"})
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; valid options are ['params']")
         rng = self.np_random
-        drawn = self.system.distribution.sample(rng, self.split)
-        overrides = {**self.fixed_params, **self._check_params_mapping('options["params"]', options.get("params"))}
-        params = self.system.params_cls.from_mapping(overrides, base=drawn)
+        episode = self._plan_episode(rng, options)  # every check, before anything changes
 
-        self._apply_params(params)
+        self._apply_params(episode.params)
         mujoco.mj_resetData(self.model, self.data)
 
-        self.reference = self.reference_spec.sample(rng, len(self.tracked_joints))
+        self.reference = episode.reference
         self._step_count = 0
-        self._ref_block = -1
-        ref = self._reference_at(0)
-        qpos = rng.uniform(-self.start_noise, self.start_noise, size=self.n_dof)
+        self._ref_table, self._ref_block = episode.table, 0
+        ref = self._ref_table[0]
+        qpos = episode.qpos
         qvel = np.zeros(self.n_dof)
-        qpos[self._tracked] += ref[0]
         qvel[self._tracked] = ref[1]
         self.data.qpos[:], self.data.qvel[:] = qpos, qvel
         mujoco.mj_forward(self.model, self.data)
         info = self._info(ref, diverged=False)
         if not self.scenario:
             return self._observation(ref, qpos.tolist(), qvel.tolist()), info
-        self._draw_scenarios(rng)
+        self._draw_scenarios(rng, episode.friction)
         info.update(self._episode_constants())
         if self.sensor is None:
             return self._observation(ref, qpos.tolist(), qvel.tolist()), info
         return self._measured_observation(ref, qpos.tolist(), qvel.tolist(), info), info
+
+    def _plan_episode(self, rng: np.random.Generator, options: Any) -> _Episode:
+        """The episode a reset with ``options`` draws from ``rng``, every input checked (a
+        ValueError names the first bad one), without changing the env: the reset's own draws in
+        its order. The vector env runs it on copies of the sub-envs' generators to refuse a reset
+        before it touches any sub-env."""
+        if options is None:
+            options = {}
+        elif not isinstance(options, Mapping):
+            raise ValueError(
+                f"options = {options!r} is invalid; it must be None or a mapping, valid keys are ['params']"
+            )
+        unknown = sorted(set(options) - {"params"}, key=repr)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; valid options are ['params']")
+        drawn = self.system.distribution.sample(rng, self.split)
+        overrides = {**self.fixed_params, **self._check_params_mapping('options["params"]', options.get("params"))}
+        params = self.system.params_cls.from_mapping(overrides, base=drawn)
+        self._true_weights(params)
+        reference = self.reference_spec.sample(rng, len(self.tracked_joints))
+        table = self._tabulate(reference, 0)
+        qpos = rng.uniform(-self.start_noise, self.start_noise, size=self.n_dof)
+        qpos[self._tracked] += table[0, 0]
+        friction = None
+        if self.friction_range is not None:
+            friction = side_stream(rng, FRICTION_STREAM).uniform(*self.friction_range, size=self.n_dof)
+            self._check_friction(params, friction)
+        return _Episode(params, reference, table, qpos, friction)
 
     def step(self, action):
         # The state has one or two joints: Python floats beat NumPy calls (~1 us each) here,
@@ -428,8 +494,11 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         position, velocity and acceleration, shape ``(REFERENCE_BLOCK, 3, len(tracked_joints))``."""
         if self.reference is None:
             raise RuntimeError("call reset() before reference_table()")
+        return self._tabulate(self.reference, block)
+
+    def _tabulate(self, reference: Reference, block: int) -> np.ndarray:
         t = (block * REFERENCE_BLOCK + np.arange(REFERENCE_BLOCK)) * self.dt
-        return check_reference_table(self.reference(t), t, len(self.tracked_joints), self.max_velocity)
+        return check_reference_table(reference(t), t, len(self.tracked_joints), self.max_velocity)
 
     def _reference_at(self, step: int) -> np.ndarray:
         block, i = divmod(step, REFERENCE_BLOCK)
@@ -491,11 +560,12 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         self._scn_block = -1
         self._scn_table = np.zeros((0, 3 * n + len(limits)))
 
-    def _draw_scenarios(self, rng: np.random.Generator) -> None:
-        """This episode's friction, disturbance and sensing draws, from streams seeded by ``rng``."""
-        n, m = self.n_dof, len(self._limit_list)
-        if self.friction_range is not None:
-            self.friction_coef = side_stream(rng, FRICTION_STREAM).uniform(*self.friction_range, size=n)
+    def _draw_scenarios(self, rng: np.random.Generator, friction: np.ndarray | None) -> None:
+        """This episode's disturbance and sensing draws, from streams seeded by ``rng``, and its
+        friction coefficients (drawn by :meth:`_plan_episode` from such a stream)."""
+        m = len(self._limit_list)
+        if friction is not None:
+            self.friction_coef = friction
         if self.disturbance_level is not None:
             self.disturbance = Disturbance.sample(side_stream(rng, DISTURBANCE_STREAM), self.disturbance_bounds)
         if self.sensor is not None:

@@ -21,12 +21,14 @@ that too, on samples and on trajectories of every registered env).
 
 from __future__ import annotations
 
+import copy
 import functools
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from mujoco.batch import Batch
@@ -55,6 +57,10 @@ def _positive_int(name: str, value: Any, valid: str = "[1, inf)") -> int:
     if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and value >= 1:
         return int(value)
     raise ValueError(f"{name} = {value!r} is invalid; it must be an integer, valid range is {valid}")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 def _masked(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -322,18 +328,30 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every sub-env, or those of ``options["reset_mask"]`` (a boolean array ``(num_envs,)``).
 
-        ``seed``: None (each sub-env's generator goes on), an int ``s`` (sub-env ``i`` gets ``s + i``)
-        or one seed (or None) per sub-env. The other ``options`` go to every reset sub-env."""
+        ``seed``: None (each sub-env's generator goes on), an int ``s`` >= 0 (sub-env ``i`` gets
+        ``s + i``) or one seed (an int >= 0, or None) per sub-env. The other ``options`` go to every
+        reset sub-env. Everything is checked before any sub-env resets: a ValueError (naming the
+        value, and the sub-env it refuses) leaves every sub-env as it was."""
         n = self.num_envs
         if seed is None:
             seeds: list[int | None] = [None] * n
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+            if seed < 0:
+                raise ValueError(f"seed = {seed!r} is invalid; valid values are None, an integer >= 0 or a sequence")
             seeds = [int(seed) + i for i in range(n)]
         elif isinstance(seed, Sequence) and not isinstance(seed, str) and len(seed) == n:
             seeds = [int(s) if isinstance(s, np.integer) else s for s in seed]
+            for index, s in enumerate(seeds):
+                if s is not None and not (_is_int(s) and s >= 0):
+                    raise ValueError(f"seed[{index}] = {s!r} is invalid; valid values are None or an integer >= 0")
         else:
             raise ValueError(
                 f"seed = {seed!r} is invalid; it must be None, an integer or a sequence of {n} integers or None"
+            )
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(
+                f"options = {options!r} is invalid; it must be None or a mapping, valid keys are "
+                "['reset_mask', 'params']"
             )
         options = dict(options) if options is not None else {}
         mask = options.pop("reset_mask", None)
@@ -346,6 +364,13 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             )
         elif not self._started and not mask.all():
             raise ValueError('options["reset_mask"] must select every sub-env at the first reset')
+        for j in np.flatnonzero(mask):  # every sub-env's episode drawn on a copy of its generator and checked
+            env, sub_seed = self.envs[j], seeds[j]
+            rng = copy.deepcopy(env.np_random) if sub_seed is None else seeding.np_random(sub_seed)[0]
+            try:
+                env._plan_episode(rng, options or None)
+            except ValueError as error:
+                raise ValueError(f"sub-env {j}: {error}; no sub-env was reset") from error
         try:
             for i in np.flatnonzero(mask):
                 self._reset_env(int(i), seeds[i], options or None)
