@@ -704,7 +704,15 @@ a real number ``high`` (``U(0, high)``) or a pair ``(low, high)`` in N m (sugges
 :data:`~tldr_gym.envs.scenarios.DEFAULT_FRICTION` = (0.1, 0.5)). The smooth law
 ``tau_f = -c tanh(q' / 0.25)`` (:func:`~tldr_gym.envs.scenarios.friction_torque`) is applied
 through ``qfrc_applied`` from the state before each step; ``info["friction"]`` holds ``c``,
-``info["friction_torque"]`` the step's torque.
+``info["friction_torque"]`` the step's torque. Explicit Euler steps the law stably while
+``dt M(q)^-1 (diag(damping) + diag(c) / 0.25)`` has no eigenvalue above 2 (past it the velocity
+flips sign every step): a reset or ``set_params`` whose coefficients break that for some
+configuration raises ``ValueError`` naming the limit for the episode's parameters
+(:func:`~tldr_gym.envs.scenarios.friction_limit`; about 1.7 N m for the lightest pendulum).
+
+Valid sensing levels: ``angle_noise`` in [0, pi] rad, ``velocity_noise`` in [0, max_velocity]
+rad/s, ``torque_noise`` in [0, 1], ``torque_gain_error`` in [0, 1), ``encoder_bits`` in [4, 32];
+``start_noise`` is in [0, pi] rad.
 
 ``disturbance``: None (default) or an amplitude in (0, 1] as a fraction of each joint's torque
 limit (passive joints: the largest actuator's; suggested
