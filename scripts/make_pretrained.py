@@ -7,6 +7,10 @@ Then ``tldr-gym evaluate`` runs each on the first episodes of the test split at 
 checks against).
 
     .venv/bin/python scripts/make_pretrained.py [--envs ...] [--methods ...] [--work runs/pretrained]
+
+``--rehash-only`` retrains nothing: it re-seals the shipped checkpoints' ``config.json``
+(:func:`tldr_gym.meta.checkpoints.rehash`: the header checksum over the config as it is now and
+the tensors, which are checked against their own checksum and left untouched).
 """
 
 from __future__ import annotations
@@ -37,7 +41,16 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=list(METHODS))
     parser.add_argument("--work", default="runs/pretrained", help="training data and full checkpoints")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--rehash-only", action="store_true", help="re-seal the shipped configs; train nothing")
     args = parser.parse_args()
+    if args.rehash_only:
+        from tldr_gym.meta.checkpoints import rehash
+
+        for env_id in args.envs:
+            for method in args.methods:
+                rehash(pretrained.ROOT / env_id.split("/")[-1] / method)
+                print(f"re-sealed {env_id.split('/')[-1]}/{method}", flush=True)
+        return
     work = Path(args.work)
     t0 = time.perf_counter()
     specs = {(e, m): training_spec(e, m) for e in args.envs for m in args.methods}

@@ -10,7 +10,7 @@ import torch
 from safetensors.torch import load_file
 
 from tldr_gym.meta import checkpoint_info, learner_names, load, make_learner
-from tldr_gym.meta.checkpoints import safetensors_bytes
+from tldr_gym.meta.checkpoints import safetensors_bytes, seal
 from tldr_gym.meta.data import grid_tasks
 from tldr_gym.meta.maml import MAML
 from tldr_gym.meta.tldr import TLDR
@@ -25,8 +25,9 @@ TINY = {
 METHODS = tuple(m for m in learner_names() if m != "tldr-rb")
 
 
-def edit_config(saved, path, value):
-    """Set one field of a saved checkpoint's config.json (``path``: the keys down to it)."""
+def edit_config(saved, path, value, reseal=True):
+    """Set one field of a saved checkpoint's config.json (``path``: the keys down to it), and by
+    default re-seal its header checksum: a crafted checkpoint, so the field's own check is tested."""
     cfg = json.loads((saved / "config.json").read_text())
     node = cfg
     for key in path[:-1]:
@@ -35,6 +36,8 @@ def edit_config(saved, path, value):
         del node[path[-1]]
     else:
         node[path[-1]] = value
+    if reseal and isinstance(cfg, dict):
+        cfg = seal(cfg)
     (saved / "config.json").write_text(json.dumps(cfg))
 
 

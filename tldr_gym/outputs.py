@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -155,6 +156,7 @@ def claim_record(
     when ``record`` holds another configuration than ``wanted``, or when some of ``files`` are there
     without ``record``. The same configuration passes (the command then resumes or redoes it)."""
     files = tuple(files)
+    clean_temporaries(out)
     if overwrite:
         clear(out, files)
         return
@@ -168,3 +170,105 @@ def claim_record(
     if not isinstance(held, dict):
         raise ValueError(f"--out {out} holds a {record} that is not {what}'s (no {key!r}); {HINT}")
     check_same(out, what, held, wanted)
+
+
+# -- temporaries left by a crash, and folders replaced as a whole ------------------------------
+#: the temporaries this module names: ``.NAME.tmpPID`` (a file), ``.NAME.newPID`` and
+#: ``.NAME.oldPID`` (the two sides of a folder swap, :func:`replace_folder`)
+_TEMPORARY = re.compile(r"\.(?P<name>.+)\.(?P<kind>tmp|new|old)(?P<pid>\d+)")
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # someone else's process: leave its files alone
+    return True
+
+
+def clean_temporaries(folder: str | Path) -> list[str]:
+    """Remove the temporaries a crashed write left in ``folder`` (those of processes no longer
+    running); a folder swap cut between its two renames is undone: the old folder comes back when
+    the new one never reached its name. Returns the names removed or restored. One directory
+    listing: what a run does once per output folder, not per write."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    done = []
+    for entry in sorted(folder.iterdir()):
+        m = _TEMPORARY.fullmatch(entry.name)
+        if m is None or _alive(int(m["pid"])):
+            continue
+        target = folder / m["name"]
+        if m["kind"] == "old" and entry.is_dir() and not entry.is_symlink():
+            if not target.exists():
+                os.rename(entry, target)  # the swap stopped between its renames: the old folder is back
+            else:
+                _carry(entry, target)
+                shutil.rmtree(entry)
+        elif entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+        done.append(entry.name)
+    return done
+
+
+def _carry(old: Path, new: Path) -> None:
+    """Move the entries of ``old`` that ``new`` lacks into ``new`` (renames, same file system)."""
+    for entry in old.iterdir():
+        if not (new / entry.name).exists() and not os.path.lexists(new / entry.name):
+            os.rename(entry, new / entry.name)
+
+
+def replace_folder(directory: str | Path, fill: Callable[[Path], None]) -> Path:
+    """Replace the folder ``directory`` as a whole by what ``fill(folder)`` writes into a new folder
+    beside it, ``.NAME.newPID``; then swap: the old folder is renamed aside (``.NAME.oldPID``),
+    the new one into its place, the old folder's other files (those ``fill`` did not write) are
+    moved over and the old folder deleted. A failure in ``fill`` (a full disk) leaves the old folder
+    as it was; a crash leaves either folder under the name, and :func:`clean_temporaries` (which
+    this calls first) puts the old one back when the swap was cut between its renames.
+
+    When the working directory is ``directory`` or inside it, the folder cannot be renamed under
+    the process: the files are then replaced one by one in place, each atomically."""
+    directory = Path(os.path.abspath(directory))
+    parent = directory.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    clean_temporaries(parent)
+    clean_temporaries(directory)
+    cwd = Path.cwd()
+    if cwd == directory or directory in cwd.parents:
+        directory.mkdir(exist_ok=True)
+        staged = parent / f".{directory.name}.new{os.getpid()}"
+        try:
+            staged.mkdir()
+            fill(staged)
+            for entry in sorted(staged.iterdir()):
+                os.replace(entry, directory / entry.name)
+        finally:
+            shutil.rmtree(staged, ignore_errors=True)
+        return directory
+    new = parent / f".{directory.name}.new{os.getpid()}"
+    old = parent / f".{directory.name}.old{os.getpid()}"
+    try:
+        new.mkdir()
+        fill(new)
+        if directory.exists():
+            os.rename(directory, old)
+            try:
+                os.rename(new, directory)
+            except OSError:
+                os.rename(old, directory)
+                raise
+            _carry(old, directory)
+            shutil.rmtree(old)
+        else:
+            os.rename(new, directory)
+    finally:
+        if new.exists():
+            shutil.rmtree(new, ignore_errors=True)
+    return directory

@@ -13,7 +13,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
+import warnings
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -248,10 +252,23 @@ def data_spec(
 def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
     """Collect one env's meta-training tasks once (a joblib job) and save them as ``.npz``:
     every learner of the env trains on the same file. Reused when ``spec`` is unchanged."""
+    from tldr_gym.outputs import clean_temporaries, write_text
+
     target = Path(path)
     spec_file = target.with_suffix(".json")
+    clean_temporaries(target.parent)
     if target.exists() and spec_file.exists() and json.loads(spec_file.read_text()) == json.loads(json.dumps(spec)):
-        return {"env_id": spec["env_id"], "method": "data", "wall_time": 0.0}
+        problem = _cache_problem(target, spec)
+        if problem is None:
+            return {"env_id": spec["env_id"], "method": "data", "wall_time": 0.0}
+        aside = target.with_name(f"{target.name}.corrupt")
+        os.replace(target, aside)
+        spec_file.unlink()
+        warnings.warn(
+            f"the training-data cache {target} is unreadable ({problem}): set aside as {aside}, recollecting it",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     t0 = time.perf_counter()
     n_designed = int(spec.get("designed_states", 0))
     if spec["source"] == "closed_loop":
@@ -284,15 +301,54 @@ def collect_training_data(spec: dict[str, Any], path: str) -> dict[str, Any]:
         arrays[f"y{i}"] = np.concatenate([y[::k], dy]) if n_designed else y[::k]
         arrays[f"w{i}"] = t.true_weights
     target.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(target, **arrays)
-    spec_file.write_text(json.dumps(spec, indent=1))
+    spec_file.unlink(missing_ok=True)  # the spec names the data beside it: never an old spec on new data
+    tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    write_text(spec_file, json.dumps(spec, indent=1))
     return {"env_id": spec["env_id"], "method": "data", "wall_time": time.perf_counter() - t0}
 
 
-def load_training_data(path: str | Path) -> list:
+def _read_tasks(path: Path) -> list:
     with np.load(path) as f:
         n = sum(1 for key in f.files if key.startswith("x"))
         return [TaskData(f[f"x{i}"], f[f"y{i}"], f[f"w{i}"]) for i in range(n)]
+
+
+#: what a damaged ``.npz`` raises when it is read
+_NPZ_ERRORS = (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, zlib.error)
+
+
+def _cache_problem(path: Path, spec: dict[str, Any]) -> str | None:
+    """Why the cache ``path`` of ``spec`` cannot be used (None: it can): read in full once (the
+    zip members' CRCs checked), its task count and arrays' shapes checked."""
+    try:
+        tasks = _read_tasks(path)
+    except _NPZ_ERRORS as exc:
+        return f"{type(exc).__name__}: {exc}"
+    if len(tasks) != spec["n_tasks"]:
+        return f"it holds {len(tasks)} tasks, its spec {spec['n_tasks']}"
+    for i, t in enumerate(tasks):
+        if not (t.x.ndim == 2 and t.y.ndim == 2 and len(t.x) == len(t.y) and len(t.x) > 0):
+            return f"task {i} has inputs {t.x.shape} and targets {t.y.shape}"
+        if not (np.all(np.isfinite(t.x)) and np.all(np.isfinite(t.y))):
+            return f"task {i} holds NaN or inf"
+    return None
+
+
+def load_training_data(path: str | Path) -> list:
+    """The tasks :func:`collect_training_data` saved in ``path`` (``ValueError`` naming the file
+    when it is damaged)."""
+    try:
+        return _read_tasks(Path(path))
+    except _NPZ_ERRORS as exc:
+        raise ValueError(
+            f"the training-data cache {path} is unreadable ({type(exc).__name__}: {exc}); delete it to recollect"
+        ) from None
 
 
 def closed_loop_tasks(

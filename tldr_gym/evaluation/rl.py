@@ -34,6 +34,7 @@ import csv
 import hashlib
 import json
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -279,8 +280,10 @@ def claim_rl_directory(
     """The header of the policy in ``out`` when it has identity ``wanted`` (reuse it), else None
     (train or import into ``out``: it holds no policy, or ``overwrite`` deleted its files). A
     policy of another identity, or another command's files, raises ``ValueError`` naming what differs."""
-    from tldr_gym.outputs import HINT, check_same, clear, present, read_json
+    from tldr_gym.outputs import HINT, check_same, clean_temporaries, clear, present, read_json
 
+    clean_temporaries(out)
+    clean_temporaries(Path(os.path.abspath(out)).parent)  # a swap cut short puts the old policy back
     if overwrite:
         clear(out, RL_FILES)
         return None
@@ -454,16 +457,17 @@ def _space_json(space: Any) -> dict[str, Any]:
 def save_policy(
     model: Any, directory: Path, env_id: str, method: str, interface: RLInterface, info: dict[str, Any]
 ) -> Path:
-    """``DIR/policy.safetensors`` (the policy's weights) and ``DIR/config.json``."""
+    """``DIR/policy.safetensors`` (the policy's weights) and ``DIR/config.json``, written into a new
+    folder beside ``DIR`` and swapped in as a whole (:func:`tldr_gym.outputs.replace_folder`): a
+    failed write leaves the previous policy there."""
     from safetensors.torch import save
 
-    from tldr_gym.outputs import write_bytes, write_text
+    from tldr_gym.outputs import replace_folder
 
     algo, residual = split_method(method)
     if residual != interface.residual:
         raise ValueError(f"method {method!r} and interface residual = {interface.residual} disagree")
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     kwargs = dict(model.policy_kwargs)
     try:
         json.dumps(kwargs)
@@ -471,7 +475,6 @@ def save_policy(
         raise ValueError(f"policy_kwargs {kwargs!r} are not plain data; a checkpoint cannot hold them") from None
     tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.policy.state_dict().items()}
     weights = save(tensors, metadata={"format": RL_FORMAT})
-    write_bytes(directory / WEIGHTS_FILE, weights)
     header = {
         "format": RL_FORMAT,
         "method": method,
@@ -484,8 +487,60 @@ def save_policy(
         "weights_sha256": hashlib.sha256(weights).hexdigest(),
         "training": info,
     }
-    write_text(directory / CONFIG_FILE, json.dumps(header, indent=1, sort_keys=True) + "\n")
+    text = json.dumps(header, indent=1, sort_keys=True) + "\n"
+
+    def fill(folder: Path) -> None:
+        (folder / WEIGHTS_FILE).write_bytes(weights)
+        (folder / CONFIG_FILE).write_text(text)
+
+    replace_folder(directory, fill)
     return directory
+
+
+def _file_layers(path: Path) -> dict[str, tuple[int, ...]]:
+    """The shapes of the weights file's tensors from its header alone (no tensor read)."""
+    weights = path / WEIGHTS_FILE
+    size = weights.stat().st_size
+    try:
+        with open(weights, "rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            if not 0 < n <= size - 8:
+                raise ValueError(f"its header length {n} does not fit a file of {size} bytes")
+            table = json.loads(f.read(n))
+        return {k: tuple(int(d) for d in v["shape"]) for k, v in table.items() if k != "__metadata__"}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise ValueError(f"RL checkpoint {path}: malformed {WEIGHTS_FILE} ({exc})") from None
+
+
+#: per algorithm, the two MLPs of ``net_arch`` (its ``pi`` and the other key) and the prefixes
+#: of their layers in the policy's state dict
+_NET_ARCH_LAYERS = {
+    "ppo": {"pi": "mlp_extractor.policy_net.", "vf": "mlp_extractor.value_net."},
+    "sac": {"pi": "actor.latent_pi.", "qf": "critic.qf0."},
+}
+
+
+def check_net_arch(path: Path, algo: str, kwargs: dict[str, Any]) -> None:
+    """Refuse ``policy_kwargs.net_arch`` when its widths are not the hidden layers of the weights
+    file (read from the file's header only), before a policy of that size is built."""
+    arch = kwargs.get("net_arch")
+    if arch is None or algo not in _NET_ARCH_LAYERS:
+        return
+    layers = _file_layers(path)
+    for key, prefix in _NET_ARCH_LAYERS[algo].items():
+        declared = arch.get(key) if isinstance(arch, dict) else arch
+        held = [
+            layers[k][0]
+            for k in sorted(
+                (k for k in layers if k.startswith(prefix) and k.endswith(".weight")),
+                key=lambda k: int(k[len(prefix) :].split(".")[0]),
+            )
+        ]
+        if list(declared or []) != held:
+            raise ValueError(
+                f"RL checkpoint {path}: field 'policy_kwargs.net_arch' = {arch!r} is not the weights file's "
+                f"network ({key} layers {held}); the config was edited or does not belong to these weights"
+            )
 
 
 def _header(path: Path) -> dict[str, Any]:
@@ -563,6 +618,7 @@ def load_policy(path: str | Path, env: Any, method: str | None = None) -> tuple[
     kwargs = header.get("policy_kwargs", {})
     if not isinstance(kwargs, dict) or not all(isinstance(k, str) for k in kwargs):
         raise ValueError(f"RL checkpoint {path}: policy_kwargs {kwargs!r} is not a mapping")
+    check_net_arch(path, algo, kwargs)
     try:
         policy = cls(obs_space, act_space, lambda _: 0.0, **kwargs)
         policy.load_state_dict(load_file(str(path / WEIGHTS_FILE)))

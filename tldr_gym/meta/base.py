@@ -32,6 +32,7 @@ from tldr_gym.meta.checkpoints import (
     checkpoint_files,
     read_header,
     read_tensors,
+    tensor_file_shapes,
     write_checkpoint,
 )
 from tldr_gym.meta.common import (
@@ -178,7 +179,9 @@ class MetaLearner(ABC):
             "metadata": dict(metadata or {}),
         }
         extra = self._checkpoint_header()
-        clash = sorted(set(extra) & (set(header) | {"format", "tensors", "tensors_sha256"}))
+        clash = sorted(
+            set(extra) & (set(header) | {"format", "tensors", "tensors_sha256", "field_sha256", "header_sha256"})
+        )
         if clash:
             raise ValueError(f"{type(self).__name__}._checkpoint_header may not set the shared field(s) {clash}")
         tensors = {"input_mean": self.input_mean, "input_std": self.input_std, **self._checkpoint_tensors()}
@@ -211,8 +214,20 @@ class MetaLearner(ABC):
         if header["method"] != cls.name:
             raise ValueError(f"checkpoint {where} holds method {header['method']!r}, asked for {cls.name!r}")
         spec = get_learner(cls.name)
+        config = config_from_dict(spec.config_cls, header["config"])
+        shapes = tensor_file_shapes(directory, header)
+        implied = cls._expected_tensors(header["input_dim"], header["n_outputs"], config, header, shapes)
+        for k, shape in implied.items():
+            if shapes.get(k) != tuple(shape):
+                sized = ", ".join(
+                    f"{f} = {v}" for f, v in header["config"].items() if isinstance(v, list) or f == spec.rank_field
+                )
+                raise ValueError(
+                    f"checkpoint {where}: tensor {k!r} has shape {shapes.get(k)} in the tensor file, field "
+                    f"'config' ({sized}) implies {tuple(shape)}: refused before allocating it"
+                )
         tensors = read_tensors(directory, header)
-        learner = cls(header["input_dim"], header["n_outputs"], config_from_dict(spec.config_cls, header["config"]))
+        learner = cls(header["input_dim"], header["n_outputs"], config)
         for k in ("input_mean", "input_std"):
             if k not in tensors or tuple(tensors[k].shape) != (learner.input_dim,):
                 raise ValueError(f"checkpoint {where}: tensor {k!r} must have shape ({learner.input_dim},)")
@@ -224,6 +239,16 @@ class MetaLearner(ABC):
         learner.history = [dict(h) for h in header["history"]]
         learner._restore(header, tensors, str(where))
         return learner
+
+    @classmethod
+    def _expected_tensors(
+        cls, input_dim: int, n_outputs: int, config: Any, header: dict[str, Any], shapes: Mapping[str, tuple[int, ...]]
+    ) -> dict[str, tuple[int, ...]]:
+        """The learner's own tensors and the shapes ``config`` implies (``shapes``: those the tensor
+        file holds, for a size the config leaves open), computed without building the learner:
+        :meth:`load` compares them with the tensor file's header before anything of the config's
+        size is allocated. None by default."""
+        return {}
 
     @abstractmethod
     def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:

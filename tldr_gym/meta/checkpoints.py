@@ -5,6 +5,12 @@ the method, the problem's dimensions, the rank, the config, the output scale, th
 history, the caller's metadata, the tensors' shapes and the SHA-256 of the tensor file. The
 tensor file is written byte for byte by :func:`safetensors_bytes` (sorted names and metadata), so
 saving the same model twice gives identical files.
+
+``header_sha256`` seals the whole header, the tensor file's checksum included, so it covers
+everything that defines the model; ``field_sha256`` (a short digest per field, and per field of
+``config`` and ``metadata``) lets :func:`read_header` name the field an edit changed. A checkpoint
+is written as a whole (:func:`tldr_gym.outputs.replace_folder`): a failed save leaves the previous
+one loadable.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -21,9 +28,13 @@ import torch
 
 from tldr_gym.meta.common import is_int, is_number
 
-CHECKPOINT_FORMAT = "tldr-gym-meta/2"
+CHECKPOINT_FORMAT = "tldr-gym-meta/3"
 #: formats this version recognises but refuses (they carry no checksum)
 OLD_FORMATS = ("tldr-gym-meta/1",)
+#: the format whose checksum covers the tensors only: refused, :func:`rehash` re-seals it
+TENSORS_ONLY_FORMAT = "tldr-gym-meta/2"
+#: how to re-seal a checkpoint of :data:`TENSORS_ONLY_FORMAT`
+REHASH_HINT = "python -m tldr_gym.meta.rehash DIR"
 TENSORS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 #: fields every header holds (a learner may add its own)
@@ -39,7 +50,11 @@ HEADER_FIELDS = (
     "metadata",
     "tensors",
     "tensors_sha256",
+    "field_sha256",
+    "header_sha256",
 )
+#: the fields of the header whose own fields get a digest each (to name the one edited)
+_NESTED = ("config", "metadata")
 
 
 def checkpoint_files(directory: str | Path) -> tuple[Path, Path, Path]:
@@ -66,21 +81,109 @@ def safetensors_bytes(tensors: Mapping[str, torch.Tensor], metadata: Mapping[str
     return len(text).to_bytes(8, "little") + text + b"".join(chunks)
 
 
-def write_checkpoint(directory: str | Path, header: Mapping[str, Any], tensors: Mapping[str, torch.Tensor]) -> Path:
-    """Write ``tensors`` and ``header`` (which must name its ``method``); returns the directory."""
-    from tldr_gym.outputs import write_bytes, write_text
+def _canonical(value: Any) -> bytes:
+    return json.dumps(value, sort_keys=True, separators=(",", ":")).encode()
 
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
+
+def field_digests(header: Mapping[str, Any]) -> dict[str, str]:
+    """A short SHA-256 digest of each field of ``header`` (but the two seals), and of each field
+    of its ``config`` and ``metadata`` (``config.activation``): what names the field an edit changed."""
+    out = {}
+    for key, value in header.items():
+        if key in ("field_sha256", "header_sha256"):
+            continue
+        if key in _NESTED and isinstance(value, dict):
+            for sub, v in value.items():
+                out[f"{key}.{sub}"] = hashlib.sha256(_canonical(v)).hexdigest()[:16]
+            out[key] = hashlib.sha256(_canonical(sorted(value))).hexdigest()[:16]  # its set of fields
+        else:
+            out[key] = hashlib.sha256(_canonical(value)).hexdigest()[:16]
+    return out
+
+
+def header_digest(header: Mapping[str, Any]) -> str:
+    """The SHA-256 of the whole header but ``header_sha256`` (the tensor file's checksum
+    ``tensors_sha256`` and ``field_sha256`` included)."""
+    return hashlib.sha256(_canonical({k: v for k, v in header.items() if k != "header_sha256"})).hexdigest()
+
+
+def seal(header: Mapping[str, Any]) -> dict[str, Any]:
+    """``header`` with its ``field_sha256`` and ``header_sha256`` computed."""
+    meta = {k: v for k, v in header.items() if k not in ("field_sha256", "header_sha256")}
+    meta = json.loads(json.dumps(meta))  # as it reads back (tuples as lists)
+    meta["field_sha256"] = field_digests(meta)
+    meta["header_sha256"] = header_digest(meta)
+    return meta
+
+
+def check_seal(meta: Mapping[str, Any], where: Any) -> None:
+    """Refuse a header whose ``header_sha256`` does not match it, naming the fields that differ
+    from the digests it was saved with where they tell (``ValueError``)."""
+    sha = meta.get("header_sha256")
+    if not isinstance(sha, str):
+        raise ValueError(f"checkpoint {where}: the header lacks its checksum 'header_sha256'")
+    if header_digest(meta) == sha:
+        return
+    saved = meta.get("field_sha256")
+    changed: list[str] = []
+    if isinstance(saved, dict):
+        now = field_digests(meta)
+        changed = sorted(k for k in set(now) | set(saved) if now.get(k) != saved.get(k))
+        nested = {k.split(".", 1)[0] for k in changed if "." in k}
+        changed = [k for k in changed if k not in nested]  # config.hidden, not config as well
+    named = f": field(s) {changed} differ from what was saved" if changed else ""
+    raise ValueError(
+        f"checkpoint {where} does not match its checksum 'header_sha256'{named}; the config was edited or "
+        "corrupted after it was saved (retrain it, or save it again from the model that made it)"
+    )
+
+
+def write_checkpoint(directory: str | Path, header: Mapping[str, Any], tensors: Mapping[str, torch.Tensor]) -> Path:
+    """Write ``tensors`` and ``header`` (which must name its ``method``); returns the directory.
+
+    The checkpoint is written into a new folder beside ``directory`` and swapped in as a whole
+    (:func:`tldr_gym.outputs.replace_folder`): a failed write leaves the previous checkpoint there."""
+    from tldr_gym.outputs import replace_folder
+
     data = safetensors_bytes(tensors, {"format": CHECKPOINT_FORMAT, "method": str(header["method"])})
-    write_bytes(directory / TENSORS_FILE, data)
-    meta = {
-        **header,
-        "format": CHECKPOINT_FORMAT,
-        "tensors": {k: list(tensors[k].shape) for k in sorted(tensors)},
-        "tensors_sha256": hashlib.sha256(data).hexdigest(),
-    }
-    write_text(directory / CONFIG_FILE, json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    meta = seal(
+        {
+            **header,
+            "format": CHECKPOINT_FORMAT,
+            "tensors": {k: list(tensors[k].shape) for k in sorted(tensors)},
+            "tensors_sha256": hashlib.sha256(data).hexdigest(),
+        }
+    )
+    text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+
+    def fill(folder: Path) -> None:
+        (folder / TENSORS_FILE).write_bytes(data)
+        (folder / CONFIG_FILE).write_text(text)
+
+    replace_folder(directory, fill)
+    return Path(directory)
+
+
+def rehash(directory: str | Path) -> Path:
+    """Re-seal a checkpoint of the format :data:`TENSORS_ONLY_FORMAT` (or of this one) in place,
+    without touching its tensors: its ``tensors_sha256`` is checked against the tensor file, then
+    the header, as ``config.json`` holds it now, is sealed (:func:`seal`) under this format and
+    validated. Run it only on a ``config.json`` you trust: whatever it holds is sealed."""
+    from tldr_gym.outputs import write_text
+
+    directory, cfg_path, ten_path = checkpoint_files(directory)
+    try:
+        meta = json.loads(cfg_path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"malformed checkpoint config {cfg_path}: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") not in (TENSORS_ONLY_FORMAT, CHECKPOINT_FORMAT):
+        fmt = meta.get("format") if isinstance(meta, dict) else None
+        raise ValueError(f"{cfg_path}: format {fmt!r} cannot be re-sealed (only {TENSORS_ONLY_FORMAT!r})")
+    if not ten_path.is_file() or hashlib.sha256(ten_path.read_bytes()).hexdigest() != meta.get("tensors_sha256"):
+        raise ValueError(f"{ten_path} does not match the tensors_sha256 of its {CONFIG_FILE}: not re-sealed")
+    meta = seal({**meta, "format": CHECKPOINT_FORMAT})
+    validate_header(meta, cfg_path)
+    write_text(cfg_path, json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return directory
 
 
@@ -104,9 +207,11 @@ def claim_checkpoint(directory: str | Path, wanted: Mapping[str, Any], overwrite
     (:func:`checkpoint_identity`): True, reuse it. False: train into it (nothing there, or
     ``overwrite``, which deletes the checkpoint there first). A checkpoint of another identity, or
     a folder holding another command's ``config.json``, raises ``ValueError`` naming what differs."""
-    from tldr_gym.outputs import HINT, check_same, clear, present
+    from tldr_gym.outputs import HINT, check_same, clean_temporaries, clear, present
 
     directory = Path(directory)
+    clean_temporaries(directory)
+    clean_temporaries(Path(os.path.abspath(directory)).parent)  # a swap cut short puts the old one back
     if overwrite:
         clear(directory, (CONFIG_FILE, TENSORS_FILE))
         return False
@@ -188,8 +293,15 @@ def validate_header(meta: Any, where: Any) -> dict[str, Any]:
             f"checkpoint {where} has the old format {fmt!r}, without a tensor checksum: retrain it "
             f"(this version reads {CHECKPOINT_FORMAT!r})"
         )
+    if fmt == TENSORS_ONLY_FORMAT:
+        raise ValueError(
+            f"checkpoint {where} has the format {fmt!r}, whose checksum covers its tensors and not its "
+            f"config.json: re-seal it with `{REHASH_HINT}` (if you trust its config.json) or retrain it "
+            f"(this version reads {CHECKPOINT_FORMAT!r})"
+        )
     if fmt != CHECKPOINT_FORMAT:
         raise ValueError(f"checkpoint {where}: unknown checkpoint format {fmt!r}; expected {CHECKPOINT_FORMAT!r}")
+    check_seal(meta, where)
     missing = [k for k in HEADER_FIELDS if k not in meta]
     if missing:
         hint = " (written before checksums: retrain it)" if missing == ["tensors_sha256"] else ""
@@ -250,6 +362,32 @@ def read_header(directory: str | Path) -> dict[str, Any]:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"malformed checkpoint config {cfg_path}: {exc}") from None
     return validate_header(meta, cfg_path)
+
+
+def tensor_file_shapes(directory: str | Path, header: Mapping[str, Any]) -> dict[str, tuple[int, ...]]:
+    """The tensors' shapes as the tensor file's own header lists them, read without the tensors
+    (its first bytes only), checked against the header's shape table ``tensors``: what a learner's
+    config implies is compared with it before anything of that size is allocated."""
+    directory, _, ten_path = checkpoint_files(directory)
+    size = ten_path.stat().st_size
+    try:
+        with open(ten_path, "rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            if not 0 < n <= size - 8:
+                raise ValueError(f"its header length {n} does not fit a file of {size} bytes")
+            table = json.loads(f.read(n))
+        shapes = {k: tuple(int(d) for d in v["shape"]) for k, v in table.items() if k != "__metadata__"}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise ValueError(f"malformed or truncated tensor file {ten_path}: {exc}") from None
+    declared = {k: tuple(v) for k, v in header["tensors"].items()}
+    if declared != shapes:
+        diff = sorted(k for k in set(declared) | set(shapes) if declared.get(k) != shapes.get(k))
+        k = diff[0]
+        raise ValueError(
+            f"checkpoint mismatch in {directory}: field 'tensors' declares {k!r} of shape {declared.get(k)}, "
+            f"the tensor file holds {shapes.get(k)}"
+        )
+    return shapes
 
 
 def read_tensors(directory: str | Path, header: Mapping[str, Any]) -> dict[str, torch.Tensor]:

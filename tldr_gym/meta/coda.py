@@ -13,6 +13,7 @@ losses keep the best context seen; a non-finite prior loss returns the prior).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -307,10 +308,20 @@ class CoDA(MetaLearner):
     def _checkpoint_tensors(self) -> dict[str, torch.Tensor]:
         return {"theta": self.theta, "hyper": self.hyper, "contexts": self.contexts}
 
+    @classmethod
+    def _expected_tensors(
+        cls, input_dim: int, n_outputs: int, config: Any, header: dict[str, Any], shapes: Mapping[str, tuple[int, ...]]
+    ) -> dict[str, tuple[int, ...]]:
+        sizes = layer_sizes(input_dim, config.hidden, n_outputs)
+        n, r = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:])), config.context_dim
+        T = shapes["contexts"][0] if len(shapes.get("contexts", ())) == 2 else 0
+        return {"theta": (n,), "hyper": (n, r), "contexts": (T, r)}
+
     def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:
-        r = self.config.context_dim
-        T = tensors["contexts"].shape[0] if "contexts" in tensors else 0
-        expect_shapes(tensors, {"theta": (self.n_params,), "hyper": (self.n_params, r), "contexts": (T, r)}, where)
+        shapes = {k: tuple(v.shape) for k, v in tensors.items()}
+        expect_shapes(
+            tensors, self._expected_tensors(self.input_dim, self.n_outputs, self.config, header, shapes), where
+        )
         self.theta = tensors["theta"].to(self._dtype)
         self.hyper = tensors["hyper"].to(self._dtype)
         self.contexts = tensors["contexts"].to(self._dtype)

@@ -13,6 +13,7 @@ the tasks), each task as :meth:`~tldr_gym.meta.base.MetaLearner.adapt` alone ada
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -257,6 +258,16 @@ class MAML(MetaLearner):
     # -- checkpoints -----------------------------------------------------------------------------
     def _checkpoint_tensors(self) -> dict[str, torch.Tensor]:
         return {f"net.{k}": v for k, v in self.params.items()}
+
+    @classmethod
+    def _expected_tensors(
+        cls, input_dim: int, n_outputs: int, config: Any, header: dict[str, Any], shapes: Mapping[str, tuple[int, ...]]
+    ) -> dict[str, tuple[int, ...]]:
+        sizes = layer_sizes(input_dim, config.hidden, n_outputs)
+        out: dict[str, tuple[int, ...]] = {}
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            out[f"net.layer{i}.weight"], out[f"net.layer{i}.bias"] = (b, a), (b,)
+        return out
 
     def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:
         expected = {f"net.{k}": tuple(v.shape) for k, v in self.params.items()}

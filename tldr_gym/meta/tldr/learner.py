@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -89,10 +89,25 @@ class TLDR(TaskLinearLearner):
             )
 
     def _features_np(self, x: np.ndarray) -> np.ndarray:
-        return self.net.numpy_columns(x)[..., : self.rank]
+        return self._checked_columns(x)[..., : self.rank]
 
     def _bias_np(self, x: np.ndarray) -> np.ndarray:
-        return self.net.numpy_columns(x)[..., self.rank]
+        return self._checked_columns(x)[..., self.rank]
+
+    def _checked_columns(self, x: np.ndarray) -> np.ndarray:
+        """The columns at checked finite inputs ``x``; with structured inputs (polynomial in the
+        velocities and accelerations: a rigid-body model's Coriolis terms are quadratic) huge
+        finite inputs can overflow them, which is refused rather than returned as NaN or inf."""
+        cols = self.net.numpy_columns(x)
+        if self.net.structured_inputs and not np.isfinite(cols).all():
+            d = self.net.net_inputs
+            big = float(np.abs(x[..., d:]).max())
+            raise ValueError(
+                f"{self.name}: inputs x with velocities/accelerations up to {big:.3g} overflow the model's "
+                f"features (polynomial in them, the velocities squared); valid range: inputs whose features "
+                f"are finite, |q'| and |q''| well below 1e150"
+            )
+        return cols
 
     def features(self, x: np.ndarray) -> np.ndarray:
         """The learned features ``V(x)``, (N, m, r) for x (N, d) or (m, r) for one point; NumPy only."""
@@ -266,17 +281,28 @@ class TLDR(TaskLinearLearner):
                 f"checkpoint {where}: field 'rank' = {header['rank']} exceeds config max_rank = {max_rank}"
             )
 
-    def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:
+    @classmethod
+    def _expected_tensors(
+        cls, input_dim: int, n_outputs: int, config: Any, header: dict[str, Any], shapes: Mapping[str, tuple[int, ...]]
+    ) -> dict[str, tuple[int, ...]]:
         rank = int(header["rank"])
-        self._noise_var = float(header["noise_var"])
-        singular_values = header["singular_values"]
-        sizes = self.net.layer_sizes(rank)
+        if config.structure == "rigid_body":
+            config = rigid_body_config(config, input_dim)
+        sizes = FeatureNetwork(input_dim, n_outputs, config, torch.float64).layer_sizes(rank)
         expected: dict[str, tuple[int, ...]] = {}
         for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
             expected[f"net.layer{i}.weight"] = (b, a)
             expected[f"net.layer{i}.bias"] = (b,)
-        T = tensors["train_weights"].shape[0] if "train_weights" in tensors else 0
+        T = shapes["train_weights"][0] if len(shapes.get("train_weights", ())) == 2 else 0
         expected["train_weights"] = (T, rank)
+        return expected
+
+    def _restore(self, header: dict[str, Any], tensors: dict[str, torch.Tensor], where: str) -> None:
+        rank = int(header["rank"])
+        self._noise_var = float(header["noise_var"])
+        singular_values = header["singular_values"]
+        shapes = {k: tuple(v.shape) for k, v in tensors.items()}
+        expected = self._expected_tensors(self.input_dim, self.n_outputs, self.config, header, shapes)
         expect_shapes(tensors, expected, where)
         self.net.rank = rank
         self.net.params = {k[4:]: v.to(self._dtype) for k, v in tensors.items() if k.startswith("net.")}
