@@ -1,8 +1,12 @@
 """Regenerate the paper's Figures 1-3 for the dipole and the acrobot into docs/results/.
 
-    .venv/bin/python scripts/reproduce_paper.py [--out docs/results] [--systems dipole acrobot]
+    .venv/bin/python scripts/reproduce_paper.py [--out docs/results] [--systems dipole acrobot] [--quick]
 
-Same as ``tldr-gym paper``. About 10 minutes on 2 shared cores (one torch thread).
+Same as ``tldr-gym paper`` (every option of it). The few-shot runs compare every method that
+applies to the system (has a preset for it: tldr-rb on the acrobot, not on the dipole). The full
+budget takes about 15-20 minutes on 2 shared cores (one torch thread); ``--quick`` draws every
+figure on a tiny budget in about a minute (a smoke test, not results); ``--steps N`` sets every
+method's training steps and caps the L-BFGS iterations at N.
 
 Figure 3 (``<system>/identification.*``) fits ``P`` from s = r known training tasks (the paper's
 setting; drawn with ``--seed``) and, for comparison, from all nine. One system alone:

@@ -80,6 +80,15 @@ def test_cli_rejects_unknown_names_before_work(capsys):
     assert "invalid choice" in capsys.readouterr().err
 
 
+def test_cli_refuses_a_method_that_does_not_apply_before_work(tmp_path, capsys):
+    argv = ["fewshot", "--system", "dipole", "--methods", "tldr", "tldr-rb", "--out", str(tmp_path / "fs")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "tldr-gym fewshot: error: method 'tldr-rb' does not apply to 'dipole'" in err
+    assert "the methods that apply to 'dipole' are tldr, maml, anil, coda" in err
+    assert not (tmp_path / "fs").exists()
+
+
 def test_cli_train_fewshot_identify(tmp_path):
     assert (
         main(

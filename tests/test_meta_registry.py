@@ -18,6 +18,7 @@ from tldr_gym.meta import (
     config_class,
     learner_names,
     learner_preset,
+    learners_for,
     load,
     make_learner,
     register_learner,
@@ -154,6 +155,43 @@ def test_unknown_names_list_the_valid_ones():
         make_learner("reptile", 2, 1, 2)
     with pytest.raises(ValueError, match="valid targets are dipole, pendulum, acrobot, arm, tldr_gym/Pendulum-v0"):
         learner_preset("tldr", "cartpole")
+
+
+def test_the_methods_that_apply_are_those_with_a_preset(toy):
+    from tldr_gym.meta.experiments import check_methods, default_methods
+
+    # tldr-rb reads a joint chain's (sin q, cos q, q', q''): the paper's chains, not the dipole
+    assert learners_for("dipole") == ("tldr", "maml", "anil", "coda", "shrunk-mean")
+    assert learners_for("acrobot") == ("tldr", "tldr-rb", "maml", "anil", "coda")
+    assert default_methods("acrobot") == learners_for("acrobot") and learners_for("cartpole") == ()
+    for system in ("pendulum", "acrobot", "arm"):
+        assert learner_preset("tldr-rb", system)[0] == experiment_system(system).rank
+    assert check_methods("dipole", ["coda", "shrunk-mean"]) == ("coda", "shrunk-mean")
+    with pytest.raises(
+        ValueError,
+        match="method 'tldr-rb' does not apply to 'dipole'.*methods that apply to 'dipole' are tldr, maml, anil, coda",
+    ):
+        check_methods("dipole", ["tldr", "tldr-rb"])
+    with pytest.raises(ValueError, match="shrunk-mean' does not apply to 'acrobot'.*are tldr, tldr-rb, maml"):
+        check_methods("acrobot", ["shrunk-mean"])
+    with pytest.raises(ValueError, match="methods is empty"):
+        check_methods("dipole", [])
+    with pytest.raises(ValueError, match="no preset for 'dipole'.*methods with a preset for 'dipole' are tldr, maml"):
+        learner_preset("tldr-rb", "dipole")
+
+
+def test_steps_cap_the_lbfgs_iterations():
+    from tldr_gym.meta.experiments import IDENTIFY_PRESETS, learner_config
+
+    assert learner_preset("tldr", "dipole")[1]["lbfgs_steps"] == 3000
+    assert learner_config("dipole", "tldr", steps=500)["steps"] == 500
+    assert learner_config("dipole", "tldr", steps=500)["lbfgs_steps"] == 500  # was 3000 (issue 20)
+    assert learner_config("dipole", "tldr", steps=5000)["lbfgs_steps"] == 3000  # a cap, not a setting
+    assert learner_config("dipole", "tldr", {"lbfgs_steps": 900}, steps=500)["lbfgs_steps"] == 900
+    assert learner_config("dipole", "coda", steps=500) == {"steps": 500}  # no L-BFGS to cap
+    base = IDENTIFY_PRESETS["acrobot"]
+    assert learner_config("acrobot", "tldr", base=base)["lbfgs_steps"] == 10000
+    assert learner_config("acrobot", "tldr", steps=40, base=base)["lbfgs_steps"] == 40
 
 
 def test_system_presets_carry_the_paper_ranks():

@@ -18,11 +18,17 @@ def _learners() -> tuple[str, ...]:
     return learner_names()
 
 
+STEPS_HELP = (
+    "override the meta-training steps of the presets (TLDR's Adam steps) and cap the L-BFGS iterations "
+    "at as many (a --set lbfgs_steps wins over the cap)"
+)
+
+
 def _common(p: argparse.ArgumentParser, system_required: bool = True) -> None:
     p.add_argument("--system", required=system_required, choices=_systems(), help="closed-form system")
     p.add_argument("--out", required=True, help="output directory (JSON, CSV, PNG, checkpoints, configs)")
     p.add_argument("--seed", type=int, default=0, help="seed of the data and initialisation")
-    p.add_argument("--steps", type=int, default=None, help="override the meta-training steps of the presets")
+    p.add_argument("--steps", type=int, default=None, help=STEPS_HELP)
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for these small nets)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
@@ -58,7 +64,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="few-shot relative test MSE per method and shots (the paper's Figure 2; Figure 1 for the dipole)",
     )
     _common(p)
-    p.add_argument("--methods", nargs="+", default=list(_learners()), choices=_learners(), help="meta-learners")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=None,
+        choices=_learners(),
+        metavar="M",
+        help=f"meta-learners, any of {', '.join(_learners())} that applies to the system (has a preset for "
+        "it); default: all of those (tldr-rb on the joint chains, not the dipole)",
+    )
     p.add_argument("--shots", nargs="+", type=int, default=[1, 2, 3, 5, 10, 20, 50], help="support-set sizes")
     p.add_argument("--draws", type=int, default=5, help="random support sets per test task and shot count")
     p.add_argument(
@@ -111,11 +125,20 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=identify)
 
     p = sub.add_parser("paper", help="regenerate Figures 1-3 for the dipole and the acrobot into --out")
-    p.add_argument("--out", default="docs/results", help="output directory")
-    p.add_argument("--systems", nargs="+", default=["dipole", "acrobot"], choices=_systems())
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--out", default="docs/results", help="output directory (default docs/results)")
+    p.add_argument(
+        "--systems", nargs="+", default=["dipole", "acrobot"], choices=_systems(), help="closed-form systems"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the data and initialisation")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny budget (40 training steps, L-BFGS capped at 40, shots 1 2 3 5 10, one draw): every figure in "
+        "about a minute, a smoke test of the pipeline, not results",
+    )
+    p.add_argument("--steps", type=int, default=None, help=STEPS_HELP)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: fastest for these small nets)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=paper)
 
 
@@ -207,7 +230,7 @@ def fewshot(args) -> int:
         per_method.setdefault(method, {})[name] = value
     cfg = FewShotConfig(
         system=args.system,
-        methods=tuple(args.methods),
+        methods=None if args.methods is None else tuple(args.methods),
         shots=tuple(args.shots),
         draws=args.draws,
         seed=args.seed,
@@ -304,5 +327,10 @@ def paper(args) -> int:
     _setup(args)
     from tldr_gym.meta.experiments import reproduce_paper
 
-    reproduce_paper(args.out, tuple(args.systems), seed=args.seed, progress=not args.no_progress)
+    summary = reproduce_paper(
+        args.out, tuple(args.systems), seed=args.seed, progress=not args.no_progress, steps=args.steps, quick=args.quick
+    )
+    seconds = sum(row["seconds"] for row in summary.values())
+    dirs = ", ".join(f"{args.out}/{s}/" for s in summary)
+    print(f"wrote {args.out}/summary.json, summary.md and {dirs} in {seconds:.0f} s")
     return 0

@@ -2,8 +2,9 @@
 
 :func:`make_learner` builds a registered method from the problem's dimensions and a config;
 :func:`load` reads any checkpoint back (safetensors + JSON, never pickle), :func:`checkpoint_info`
-its validated header alone; :func:`learner_names` lists the methods and :func:`learner_preset`
-gives a method's rank and config for a system or an env id.
+its validated header alone; :func:`learner_names` lists the methods, :func:`learners_for` those
+with a preset for a system or an env id, and :func:`learner_preset` gives a method's rank and
+config there.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from tldr_gym.meta.registry import (
     get_learner,
     learner_names,
     learner_preset,
+    learners_for,
     load,
     make_learner,
     register_learner,
@@ -51,6 +53,7 @@ __all__ = [
     "get_learner",
     "learner_names",
     "learner_preset",
+    "learners_for",
     "load",
     "make_learner",
     "register_learner",

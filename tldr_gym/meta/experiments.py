@@ -7,6 +7,7 @@ the configs it used, and returns the results. Every draw is seeded.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import time
 import warnings
@@ -20,6 +21,7 @@ import numpy as np
 from tldr_gym.meta.base import TaskLinearLearner
 from tldr_gym.meta.common import config_to_dict
 from tldr_gym.meta.data import (
+    SYSTEM_NAMES,
     check_system_name,
     draw_shots,
     experiment_system,
@@ -27,9 +29,10 @@ from tldr_gym.meta.data import (
     relative_mse,
 )
 from tldr_gym.meta.registry import (
-    check_method,
+    check_applies,
     learner_names,
     learner_preset,
+    learners_for,
     make_learner,
 )
 
@@ -49,8 +52,9 @@ class FewShotConfig:
 
     system: str = "dipole"
     """closed-form system: dipole, pendulum, acrobot or arm"""
-    methods: tuple[str, ...] = field(default_factory=learner_names)
-    """meta-learners to compare (default: every registered one)"""
+    methods: tuple[str, ...] | None = None
+    """meta-learners to compare (None: every registered one that applies to the system, i.e. has a
+    preset for it: :func:`~tldr_gym.meta.registry.learners_for`)"""
     shots: tuple[int, ...] = (1, 2, 3, 5, 10, 20, 50)
     """support-set sizes"""
     draws: int = 5
@@ -58,20 +62,57 @@ class FewShotConfig:
     seed: int = 0
     """seed of the data and of the support draws"""
     steps: int | None = None
-    """override every method's meta-training steps (None: the presets)"""
+    """override every method's meta-training steps, and cap TLDR's L-BFGS iterations at as many
+    (None: the presets)"""
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
     """per-method config overrides on top of the presets"""
 
 
 def learner_config(
-    system: str, method: str, overrides: dict[str, Any] | None = None, steps: int | None = None
+    system: str,
+    method: str,
+    overrides: dict[str, Any] | None = None,
+    steps: int | None = None,
+    base: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The config fields ``method`` trains with on ``system``: its preset, then ``steps`` and ``overrides``."""
-    _, cfg = learner_preset(check_method(method), check_system_name(system))
+    """The config fields ``method`` trains with on ``system``: its preset, then ``base`` (a
+    runner's own layer, such as :data:`IDENTIFY_PRESETS`), then ``steps``, then ``overrides``.
+
+    ``steps`` sets the meta-training steps (TLDR's Adam steps) and caps the L-BFGS iterations
+    (``lbfgs_steps``) at as many, so that it bounds the whole training; an ``overrides`` entry
+    for ``lbfgs_steps`` wins over the cap. A method without a preset for ``system`` raises
+    ``ValueError`` naming the methods that apply.
+    """
+    _, cfg = learner_preset(check_applies(method, check_system_name(system)), system)
+    cfg.update(base or {})
     if steps is not None:
         cfg["steps"] = steps
+        if "lbfgs_steps" in cfg:
+            cfg["lbfgs_steps"] = min(int(cfg["lbfgs_steps"]), steps)
     cfg.update(overrides or {})
     return cfg
+
+
+def default_methods(system: str) -> tuple[str, ...]:
+    """The methods the experiments compare on ``system`` by default: every registered one that
+    applies to it (has a preset for it), in registration order."""
+    return learners_for(check_system_name(system))
+
+
+def check_methods(system: str, methods: Sequence[str] | None) -> tuple[str, ...]:
+    """``methods`` (None: :func:`default_methods`) checked to apply to ``system``; ``ValueError``
+    naming a method that does not, the system and the methods that do."""
+    system = check_system_name(system)
+    if methods is None:
+        return default_methods(system)
+    methods = tuple(methods)
+    if not methods:
+        raise ValueError(
+            f"methods is empty; the methods that apply to {system!r} are {', '.join(learners_for(system))}"
+        )
+    for m in methods:
+        check_applies(m, system)
+    return methods
 
 
 def train_learner(
@@ -83,12 +124,11 @@ def train_learner(
     steps: int | None = None,
 ):
     """A learner of ``method`` meta-trained on ``system``'s training tasks; returns it and the tasks."""
+    cfg = learner_config(system, method, overrides, steps)
     sys_ = experiment_system(system)
     tasks = grid_tasks(system, "train", seed=seed)
     rank, _ = learner_preset(method, system)
-    learner = make_learner(
-        method, sys_.input_dim, sys_.n_outputs, rank, **learner_config(system, method, overrides, steps)
-    )
+    learner = make_learner(method, sys_.input_dim, sys_.n_outputs, rank, **cfg)
     learner.meta_train(tasks, progress=progress)
     return learner, tasks
 
@@ -112,8 +152,7 @@ def _plt():
 def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) -> dict[str, Any]:
     """Relative test MSE after adaptation on ``shots`` points, per method (the paper's Figure 2)."""
     system = check_system_name(config.system)
-    for m in config.methods:
-        check_method(m)
+    methods = check_methods(system, config.methods)
     test = grid_tasks(system, "test", seed=config.seed + 1)
     n_min = min(t.x.shape[0] for t in test)
     bad = [s for s in config.shots if not (isinstance(s, int) and not isinstance(s, bool) and 1 <= s <= n_min)]
@@ -122,7 +161,7 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
     if not (isinstance(config.draws, int) and config.draws >= 1):
         raise ValueError(f"draws = {config.draws!r} is invalid; valid range is integers >= 1")
     sys_ = experiment_system(system)
-    for method in config.methods:  # every config is validated before any training starts
+    for method in methods:  # every config is validated before any training starts
         make_learner(
             method,
             sys_.input_dim,
@@ -133,7 +172,7 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
     out = Path(out)  # created only once everything is valid: a refused run leaves nothing behind
     out.mkdir(parents=True, exist_ok=True)
     results, learners, timings, configs = [], {}, {}, {}
-    for method in config.methods:
+    for method in methods:
         t0 = time.perf_counter()
         learner, _ = train_learner(system, method, config.seed, progress, config.overrides.get(method), config.steps)
         timings[method] = time.perf_counter() - t0
@@ -163,9 +202,7 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
             )
         if progress:
             print(f"{method}: trained in {timings[method]:.1f} s", flush=True)
-    prior = {
-        m: float(np.median([relative_mse(learners[m].prior().predict(t.x), t.y) for t in test])) for m in config.methods
-    }
+    prior = {m: float(np.median([relative_mse(learners[m].prior().predict(t.x), t.y) for t in test])) for m in methods}
     payload = {
         "system": system,
         "results": results,
@@ -173,7 +210,7 @@ def run_fewshot(config: FewShotConfig, out: str | Path, progress: bool = False) 
         "rank": experiment_system(system).rank,
         "n_test_tasks": len(test),
         "train_seconds": timings,
-        "fewshot_config": config_to_dict(config),
+        "fewshot_config": config_to_dict(dataclasses.replace(config, methods=methods)),
         "learner_configs": configs,
         "metric": "relative test MSE: MSE over the test grid / mean squared target; min, median, max "
         "over test tasks of each task's median over draws",
@@ -303,7 +340,7 @@ class IdentifyConfig:
     shots: int = 10
     """shots per test task when identifying new tasks' weights"""
     steps: int | None = None
-    """override TLDR's Adam steps (None: the preset)"""
+    """override TLDR's Adam steps and cap its L-BFGS iterations at as many (None: the preset)"""
     overrides: dict[str, Any] = field(default_factory=dict)
     """TLDR config overrides on top of its system preset (then ``IDENTIFY_PRESETS``)"""
     known_tasks: tuple[int | str, ...] = ("r", "all")
@@ -362,9 +399,7 @@ def run_identify(config: IdentifyConfig, out: str | Path, progress: bool = False
             row[f"parameter_error_s_{label}"] = ident.parameter_error
         curve.append(row)
 
-    cfg = learner_config(
-        system_name, "tldr", {**IDENTIFY_PRESETS.get(system_name, {}), **config.overrides}, config.steps
-    )
+    cfg = learner_config(system_name, "tldr", config.overrides, config.steps, base=IDENTIFY_PRESETS.get(system_name))
     learner = make_learner("tldr", system.input_dim, system.n_outputs, learner_preset("tldr", system_name)[0], **cfg)
     assert isinstance(learner, TaskLinearLearner)  # a TLDR
     t0 = time.perf_counter()
@@ -490,10 +525,12 @@ def summary_lines(fewshot: dict[str, Any] | None = None, ident: dict[str, Any] |
     if fewshot is not None:
         lines.append(f"{fewshot['system']}: median relative test MSE (r = {fewshot['rank']})")
         shots = sorted({r["shots"] for r in fewshot["results"]})
-        lines.append("  method " + " ".join(f"{s:>9d}" for s in shots))
-        for m in dict.fromkeys(r["method"] for r in fewshot["results"]):
+        methods = list(dict.fromkeys(r["method"] for r in fewshot["results"]))
+        width = max(6, *(len(m) for m in methods))
+        lines.append(f"  {'method':<{width}} " + " ".join(f"{s:>9d}" for s in shots))
+        for m in methods:
             vals = {r["shots"]: r["median"] for r in fewshot["results"] if r["method"] == m}
-            lines.append(f"  {m:<6} " + " ".join(f"{vals[s]:9.2e}" for s in shots))
+            lines.append(f"  {m:<{width}} " + " ".join(f"{vals[s]:9.2e}" for s in shots))
     if ident is not None:
         settings = ident.get("by_known_tasks") or {"all": ident}
         for label, row in settings.items():
@@ -506,21 +543,47 @@ def summary_lines(fewshot: dict[str, Any] | None = None, ident: dict[str, Any] |
     return lines
 
 
+#: ``tldr-gym paper --quick``: every figure on a tiny budget (the meta-training steps, which also cap
+#: the L-BFGS iterations; the shot counts; one support draw; the identification curve's spacing).
+#: A smoke test of the pipeline, not results: about a minute for both systems on one thread.
+QUICK_PAPER: dict[str, Any] = {"steps": 40, "shots": (1, 2, 3, 5, 10), "draws": 1, "every": 20}
+QUICK_PAPER_NOTE = (
+    "--quick: tiny training budgets, a smoke test of the pipeline; the figures and errors are not results."
+)
+
+
 def reproduce_paper(
     out: str | Path = "docs/results",
     systems: Sequence[str] = ("dipole", "acrobot"),
     seed: int = 0,
     progress: bool = False,
+    steps: int | None = None,
+    quick: bool = False,
 ) -> dict[str, Any]:
     """Figures 1-3 for ``systems``: ``out/<system>/fewshot.*`` (and ``figure1.png`` for the
-    dipole) and ``out/<system>/identification.*``, plus ``out/summary.json`` and ``summary.md``."""
+    dipole) and ``out/<system>/identification.*``, plus ``out/summary.json`` and ``summary.md``.
+
+    The few-shot runs compare every method that applies to the system (:func:`default_methods`).
+    ``steps`` overrides every method's meta-training steps and caps the L-BFGS iterations at as
+    many (None: the presets); ``quick`` runs :data:`QUICK_PAPER`'s tiny budget (``steps``, when
+    given, still wins)."""
+    systems = tuple(check_system_name(s) for s in systems)
+    if not systems:
+        raise ValueError("systems is empty; valid systems are " + ", ".join(SYSTEM_NAMES))
+    if steps is not None and not (isinstance(steps, int) and not isinstance(steps, bool) and steps >= 1):
+        raise ValueError(f"steps = {steps!r} is invalid; valid range is integers >= 1")
+    budget = dict(QUICK_PAPER) if quick else {}
+    if steps is not None:
+        budget["steps"] = steps
+    few_budget = {k: budget[k] for k in ("steps", "shots", "draws") if k in budget}
+    ident_budget = {k: budget[k] for k in ("steps", "every") if k in budget}
     out = Path(out)
     summary: dict[str, Any] = {}
-    lines = []
+    lines = [QUICK_PAPER_NOTE, ""] if quick else []
     for system in systems:
         t0 = time.perf_counter()
-        few = run_fewshot(FewShotConfig(system=system, seed=seed), out / system, progress)
-        ident = run_identify(IdentifyConfig(system=system, seed=seed), out / system, progress)
+        few = run_fewshot(FewShotConfig(system=system, seed=seed, **few_budget), out / system, progress)
+        ident = run_identify(IdentifyConfig(system=system, seed=seed, **ident_budget), out / system, progress)
         r = few["rank"]
         at_r = {row["method"]: row["median"] for row in few["results"] if row["shots"] == r}
         summary[system] = {
@@ -538,6 +601,8 @@ def reproduce_paper(
                 for label, row in ident["by_known_tasks"].items()
             },
             "seconds": time.perf_counter() - t0,
+            "quick": quick,
+            "steps": budget.get("steps"),
         }
         lines += summary_lines(few, ident)
         if progress:

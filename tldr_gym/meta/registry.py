@@ -1,7 +1,8 @@
 """The learner registry: one :class:`LearnerSpec` per method name, and everything that reads it.
 
 Each learner registers itself at the bottom of its own module (``register_learner(LearnerSpec(...))``);
-:func:`make_learner`, :func:`load`, :func:`learner_names` and :func:`learner_preset` know a
+:func:`make_learner`, :func:`load`, :func:`learner_names`, :func:`learner_preset` and
+:func:`learners_for` (the methods that apply to a system or env: those with a preset) know a
 method only through its spec, so a learner defined anywhere (a test file, a plug-in) works with
 them once registered.
 """
@@ -146,9 +147,33 @@ def learner_preset(method: str, target: str) -> tuple[int | str | None, dict[str
     spec = get_learner(method)
     if target not in spec.presets:
         valid = ", ".join(spec.presets) or "none"
-        raise ValueError(f"method {method!r} has no preset for {target!r}; valid targets are {valid}")
+        applying = ", ".join(learners_for(target)) or "none"
+        raise ValueError(
+            f"method {method!r} has no preset for {target!r}; valid targets are {valid}; "
+            f"the methods with a preset for {target!r} are {applying}"
+        )
     preset = spec.presets[target]
     return preset["rank"], copy.deepcopy(dict(preset["config"]))
+
+
+def learners_for(target: str) -> tuple[str, ...]:
+    """The methods that apply to ``target`` (a system name or an env id): those with a preset for
+    it, in registration order (tldr-rb, the rigid-body-structured TLDR, has presets for the
+    joint chains only, not for the dipole)."""
+    return tuple(name for name, spec in _REGISTRY.items() if target in spec.presets)
+
+
+def check_applies(method: str, target: str) -> str:
+    """``method`` if it is registered and has a preset for ``target``; ``ValueError`` naming the
+    method, the target and the methods that apply to it otherwise."""
+    spec = get_learner(method)
+    if target not in spec.presets:
+        applying = ", ".join(learners_for(target)) or "none"
+        raise ValueError(
+            f"method {method!r} does not apply to {target!r} (it has no preset for it); "
+            f"the methods that apply to {target!r} are {applying}"
+        )
+    return spec.name
 
 
 def make_learner(method: str, input_dim: int, n_outputs: int, rank: int | str | None, **config: Any) -> MetaLearner:

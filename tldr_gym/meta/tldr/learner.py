@@ -414,6 +414,13 @@ register_learner(
         config_defaults={"structure": "rigid_body"},
         description="TLDR with rigid-body structure: V affine in q'', quadratic in q', networks on (sin q, cos q)",
         presets={
+            # the paper's joint chains at their paper ranks (not the dipole: its inputs are no chain's).
+            # On the acrobot's tau2 (9 tasks x 400 points, 2 x 32, one thread): about 1 minute to a
+            # training relative MSE of 2e-7, 1.6e-6 relative test MSE at 3 shots (tldr's preset 9e-6)
+            "pendulum": _paper("pendulum", {**_RB_CONFIG, "hidden": (16, 16)}),
+            "acrobot": _paper("acrobot", {**_RB_CONFIG, "hidden": (32, 32)}),
+            "arm": _paper("arm", {**_RB_CONFIG, "hidden": (32, 32)}),
+            # the control benchmark's envs (tldr-gym benchmark)
             "tldr_gym/Pendulum-v0": _rb_env(6),
             "tldr_gym/TwoLinkArm-v0": _rb_env(14),
             "tldr_gym/Acrobot-v0": _rb_env(14),
