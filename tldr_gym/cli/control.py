@@ -103,6 +103,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "batch_size", type=int)
     add_field(p, S, "references", nargs="+", metavar="FAMILY")
     add_field(p, S, "seeds")
+    add_field(p, S, "envs", nargs="+", metavar="ID", help=f"envs of the suite (default all: {', '.join(env_ids())})")
     add_field(p, S, "sensing", nargs="+", metavar="MODE")
     add_field(p, S, "scenarios", nargs="*", metavar="SCENARIO")
     p.set_defaults(func=benchmark_command)
