@@ -115,6 +115,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "batch_size", type=int)
     add_field(p, S, "references", nargs="+", metavar="FAMILY")
     add_field(p, S, "seeds")
+    add_field(p, S, "envs", nargs="+", metavar="ID", help=f"envs of the suite (default all: {', '.join(env_ids())})")
     add_field(p, S, "sensing", nargs="+", metavar="MODE")
     add_field(p, S, "scenarios", nargs="*", metavar="SCENARIO")
     add_field(p, S, "overwrite", action="store_true")
