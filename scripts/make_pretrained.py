@@ -7,13 +7,19 @@ Then ``tldr-gym evaluate`` runs each on the first episodes of the test split at 
 checks against).
 
     .venv/bin/python scripts/make_pretrained.py [--envs ...] [--methods ...] [--work runs/pretrained]
+
+``--rewrite-configs`` retrains nothing: it loads each shipped checkpoint and writes the
+``config.json`` the current code writes for that learner (a config field added since it was
+trained, at its default), the tensors checked unchanged byte for byte.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,6 +30,7 @@ from tldr_gym import pretrained
 from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.evaluation.data import collect_training_data
 from tldr_gym.evaluation.training import data_file, train_for_env, trained_spec, training_spec
+from tldr_gym.meta import checkpoint_info, load
 
 ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 METHODS = ("tldr", "tldr-rb", "maml", "anil", "coda")
@@ -37,7 +44,13 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=list(METHODS))
     parser.add_argument("--work", default="runs/pretrained", help="training data and full checkpoints")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--rewrite-configs", action="store_true", help="rewrite the shipped config.json only")
     args = parser.parse_args()
+    if args.rewrite_configs:
+        for env_id in args.envs:
+            for method in args.methods:
+                rewrite_config(env_id, method)
+        return
     work = Path(args.work)
     t0 = time.perf_counter()
     specs = {(e, m): training_spec(e, m) for e in args.envs for m in args.methods}
@@ -82,6 +95,18 @@ def main() -> None:
         print(f"{name}/{method}: median RMSE {row['median_rmse']:.2e} rad over {EPISODES} test episodes", flush=True)
     pretrained.INDEX.write_text(json.dumps(dict(sorted(index.items())), indent=1) + "\n")
     print(f"done in {time.perf_counter() - t0:.0f} s")
+
+
+def rewrite_config(env_id: str, method: str) -> None:
+    """The shipped checkpoint's ``config.json`` as the current code writes it (its tensors kept)."""
+    source = pretrained.path(env_id, method)
+    learner = load(source, method=method, env_id=env_id)
+    with tempfile.TemporaryDirectory(dir=source) as tmp:
+        out = Path(learner.save(Path(tmp) / "ck", metadata=checkpoint_info(source)["metadata"]))
+        if (out / "model.safetensors").read_bytes() != (source / "model.safetensors").read_bytes():
+            raise RuntimeError(f"{source}: re-saving changed the tensors; retrain instead")
+        os.replace(out / "config.json", source / "config.json")
+    print(f"rewrote {source / 'config.json'}", flush=True)
 
 
 if __name__ == "__main__":

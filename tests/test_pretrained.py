@@ -1,6 +1,8 @@
 """The pretrained checkpoints shipped in the package: what the current code trains, and as good
 as documented."""
 
+import json
+
 import gymnasium as gym
 import pytest
 
@@ -35,6 +37,17 @@ def test_shipped_checkpoint_is_what_the_current_code_trains(env_id, method):
     learner = pretrained.load(env_id.split("/")[-1], method)
     assert learner.name == method
     assert path.stat().st_size < 2_000_000 and (path / "model.safetensors").stat().st_size < 2_000_000
+
+
+@pytest.mark.parametrize("env_id, method", SHIPPED)
+def test_shipped_config_is_what_the_current_code_writes(env_id, method, tmp_path):
+    """Loaded and saved again, a shipped checkpoint gives its own files: the whole config.json (a
+    config field the code gained since, at its default, fails here until the configs are rewritten:
+    scripts/make_pretrained.py --rewrite-configs) and the tensors byte for byte."""
+    path = pretrained.path(env_id, method)
+    again = load(path, method=method, env_id=env_id).save(tmp_path / "ck", metadata=checkpoint_info(path)["metadata"])
+    assert json.loads((again / "config.json").read_text()) == json.loads((path / "config.json").read_text())
+    assert (again / "model.safetensors").read_bytes() == (path / "model.safetensors").read_bytes()
 
 
 def test_a_checkpoint_for_another_method_or_env_is_refused():
