@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: install lint test test-fast benchmark clean
+.PHONY: install lint test test-fast test-kernels benchmark clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,18 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/python -m pytest -n 2 tests
+	$(MAKE) test-kernels
+
+# The numeric-equivalence tests (-m numeric) again under other CPU kernels than this machine's
+# pick: torch's ATen without SIMD, and OpenBLAS's Haswell (AVX2) and Prescott (SSE3) cores. Each
+# run first prints the kernels in use (OpenBLAS's name for its Prescott core may read Katmai).
+KERNELS := ATEN_CPU_CAPABILITY=default OPENBLAS_CORETYPE=Haswell OPENBLAS_CORETYPE=Prescott
+test-kernels: $(STAMP)
+	@for k in $(KERNELS); do \
+		echo "== $$k"; \
+		env $$k OPENBLAS_VERBOSE=2 $(BIN)/python -c "import numpy, torch; print('torch', torch.backends.cpu.get_cpu_capability())" || exit 1; \
+		env $$k $(BIN)/python -m pytest -n 2 -q -m numeric tests || exit 1; \
+	done
 
 test-fast: lint
 	$(BIN)/python -m pytest -n 2 -m "not slow" tests

@@ -12,7 +12,13 @@ from test_batched_policies import _blow_up_heavy_ones, make_vec, run_singles
 
 from tldr_gym import pretrained
 from tldr_gym.controllers.learned import gradient_model
-from tldr_gym.evaluation.batched import BatchedControllerPolicy, PerEpisodePolicies, batched_policy, rollout_batch
+from tldr_gym.evaluation.batched import (
+    BatchedControllerPolicy,
+    PerEpisodePolicies,
+    _row,
+    batched_policy,
+    rollout_batch,
+)
 from tldr_gym.evaluation.batched_learned import BatchedGradientModel, BatchedHistoryRLPolicy
 from tldr_gym.evaluation.methods import make_policy
 from tldr_gym.evaluation.rl import RLConfig, load_policy, train_rl
@@ -26,16 +32,55 @@ ARM, ACROBOT, PENDULUM = "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0", "tldr_
 LEARNERS = ("maml", "anil", "coda")
 SEEDS = (3, 4, 5, 6)
 STEPS = 300  # the first adaptation (K = r) and two readaptations (every 100 transitions)
-#: (tracking error and applied torque in rad / N m, torque error relative). On the arm and the
-#: acrobot the batched adaptation is the per-episode one bit for bit (measured worst 4e-16 rad).
-#: The pendulum's support products are small enough for torch's batched matrix product to take
-#: another kernel than the per-episode one, so the float32 adapted parameters differ by an ulp
-#: (measured worst 8.2e-8 rad, 4.3e-7 N m, torque error 1.3e-6 relative); SB3 predicts a batch
-#: with another float32 kernel than one row: the RL baselines' batch predicts one row at a time
-#: (their closed loop amplified a batched product's round-off to 5.7e-3 rad), bit for bit but for
-#: the residual's batched nominal torque (measured worst 4.4e-16 rad, 3.2e-14 N m).
-TOL = {ARM: (1e-9, 1e-9, 1e-6), ACROBOT: (1e-9, 1e-9, 1e-6), PENDULUM: (1e-6, 5e-6, 1e-5)}
-SB3_TOL = (1e-12, 1e-12, 1e-9)
+#: (tracking error and applied torque in rad / N m, torque error relative) for the closed-loop
+#: runs below (fallbacks and divergence on the arm and the acrobot's MAML). The batched adaptation
+#: takes other float32 kernels than the per-episode one (a batched matrix product against one
+#: task's, their choice depends on the CPU and the sizes), so the adapted parameters may differ by
+#: float32 round-off, and a closed loop grows that: an acrobot's CoDA episodes end 5.9e-8 rad apart
+#: after 300 steps. Those runs take a loose 1e-6 rad, 1e-5 N m, 1e-5 relative and leave the
+#: equality to :func:`lockstep`.
+TOL = {ARM: (1e-6, 1e-5, 1e-5), ACROBOT: (1e-6, 1e-5, 1e-5), PENDULUM: (1e-6, 1e-5, 1e-5)}
+#: the torque of one control step given identical inputs, relative to the torque limits: a float32
+#: network's outputs to 1e-5 (its round-off is 6e-8 relative per operation; the measured worst is
+#: 2e-7 of the limits); the SB3 baselines predict one row at a time, bit for bit, but for the
+#: residual's batched float64 nominal torque (measured worst 3.2e-14 N m)
+STEP_TOL = {"gradient": 1e-5, "rl": 1e-12}
+
+
+def lockstep(env_id, method, ck, seeds=SEEDS, steps=STEPS, rel=STEP_TOL["gradient"]):
+    """The batched policy and the per-episode ones given identical inputs at every step: the
+    vector env's observations and infos (its rows are a single env's bit for bit), stepped with
+    the per-episode torques. Each step's batched torques equal the per-episode ones to ``rel``
+    of the torque limits (round-off cannot grow through the plant); at the end the fallbacks,
+    adapted flags and closed-loop torque errors agree (the same steps scored, so relative
+    ``100 rel``: a squared-error ratio of predictions off by ``rel``)."""
+    envs = make_vec(env_id, len(seeds))
+    policy = batched_policy(method, envs, checkpoint=ck, score_model=True)
+    singles = [make_policy(method, gym.make(env_id), checkpoint=ck, score_model=True) for _ in seeds]
+    limits = np.asarray(envs.unwrapped.single_action_space.high)
+    obs, info = envs.reset(seed=list(seeds))
+    policy.reset(info)
+    for i, single in enumerate(singles):
+        single.reset(_row(info, i))
+    worst = 0.0
+    for t in range(steps):
+        action = policy.act(obs)
+        alone = np.stack([single.act(o) for single, o in zip(singles, obs)])
+        worst = max(worst, float(np.max(np.abs(action - alone) / limits)))
+        np.testing.assert_allclose(action, alone, rtol=0, atol=rel * limits.max(), err_msg=f"step {t}")
+        obs, _, terminated, truncated, info = envs.step(alone)
+        assert not (np.any(terminated) or np.any(truncated)), t
+        policy.observe(info)
+        for i, single in enumerate(singles):
+            single.observe(_row(info, i))
+    for b, single in zip(policy.diagnostics(), singles):
+        diag = single.diagnostics()
+        assert (b["fallbacks"], b["adapted"]) == (diag["fallbacks"], diag["adapted"])
+        if diag.get("torque_error") is not None:
+            assert b["torque_error"] == pytest.approx(diag["torque_error"], rel=100 * rel, abs=1e-12)
+        else:
+            assert b.get("torque_error") is None
+    return policy, worst
 
 
 def assert_equivalent(batch, singles, tol):
@@ -66,15 +111,15 @@ def run_both(env_id, method, ck, seeds=SEEDS, steps=STEPS, events=()):
     return policy, batch, singles
 
 
+@pytest.mark.numeric
 @pytest.mark.parametrize("method", LEARNERS)
 @pytest.mark.parametrize("env_id", [ARM, ACROBOT, PENDULUM])
 def test_gradient_learner_batch_equals_episodes_one_at_a_time(env_id, method):
-    policy, batch, singles = run_both(env_id, method, pretrained.path(env_id, method))
+    policy, worst = lockstep(env_id, method, pretrained.path(env_id, method))
     assert isinstance(policy, BatchedControllerPolicy)  # vectorised, not the per-episode loop
     model = policy.controller.model
     assert isinstance(model, BatchedGradientModel)
-    assert_equivalent(batch, singles, TOL[env_id])
-    assert all(b.steps == STEPS and not b.diverged and b.diagnostics["adapted"] for b in batch)
+    assert all(model.adapted)
     assert (model.n_updates + model.n_rejected == 3).all()  # the first adaptation and two readaptations
 
 
@@ -127,6 +172,7 @@ def test_diverging_episode_ends_alone_as_alone():
         assert b.steps < STEPS if b.diverged else b.steps == STEPS
 
 
+@pytest.mark.numeric
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @pytest.mark.parametrize("method", LEARNERS)
 def test_episodes_out_of_step_adapt_at_their_own_steps(method):
@@ -152,7 +198,9 @@ def test_episodes_out_of_step_adapt_at_their_own_steps(method):
                 model.observe(xs[t, i], ys[t, i])
         if t in (6, 9, 106, 109, 206, 207, 229):
             expected = np.stack([model.predictor.predict(probe[i : i + 1])[0] for i, model in enumerate(singles)])
-            np.testing.assert_array_equal(batched.predict(probe, np.arange(n)), expected)
+            # the batched float32 networks against the per-episode ones: to 1e-5 of the outputs' scale
+            got = batched.predict(probe, np.arange(n))
+            np.testing.assert_allclose(got, expected, rtol=0, atol=1e-5 * float(np.abs(expected).max()))
             assert batched.adapted.tolist() == [model.adapted for model in singles]
     assert batched.n_updates.tolist() == [model.n_updates for model in singles]
     assert batched.n_rejected.tolist() == [model.n_rejected for model in singles]
@@ -160,6 +208,7 @@ def test_episodes_out_of_step_adapt_at_their_own_steps(method):
     assert (batched.n_updates + batched.n_rejected).tolist() == [3, 3, 3, 2]
 
 
+@pytest.mark.numeric
 @pytest.mark.parametrize("steps", [None, 0, 3])
 @pytest.mark.parametrize("method", LEARNERS)
 def test_adapt_batch_equals_adapt_task_by_task(method, steps):
@@ -182,13 +231,17 @@ def test_adapt_batch_equals_adapt_task_by_task(method, steps):
     assert result.fell_back[4]
     if method == "maml" and steps is None:
         assert result.fell_back[3]
+    # two computations (a batched matrix product against one task's, kernels the CPU picks): the
+    # float32 parameters after the steps to 1e-5 of each layer's scale, the support loss to 1e-5
     net = result.network
     for i, pred in enumerate(alone):
-        assert result.support_loss[i] == pred.support_loss or not np.isfinite(pred.support_loss)
+        if np.isfinite(pred.support_loss):
+            assert result.support_loss[i] == pytest.approx(pred.support_loss, rel=1e-5)
         for layers, own in ((net.weights, pred.net.weights), (net.biases, pred.net.biases)):
             for batched_layer, layer in zip(layers, own):  # a shared layer (ANIL's body) is 2-D
                 mine = batched_layer[i] if batched_layer.ndim == layer.ndim + 1 else batched_layer
-                np.testing.assert_array_equal(mine, layer)
+                scale = float(np.abs(np.asarray(layer)).max(initial=1.0))
+                np.testing.assert_allclose(mine, layer, rtol=0, atol=1e-5 * scale)
 
 
 def test_adapt_batch_refuses_bad_support_sets():
@@ -223,12 +276,12 @@ def sac_checkpoints(tmp_path_factory):
     return out
 
 
+@pytest.mark.numeric
 @pytest.mark.parametrize("method", ["ppo", "ppo-residual"])
 @pytest.mark.parametrize("env_id", [ARM, ACROBOT, PENDULUM])
 def test_rl_batch_equals_episodes_one_at_a_time(env_id, method):
-    policy, batch, singles = run_both(env_id, method, pretrained.path(env_id, method))
+    policy, _ = lockstep(env_id, method, pretrained.path(env_id, method), rel=STEP_TOL["rl"])
     assert isinstance(policy, BatchedHistoryRLPolicy)
-    assert_equivalent(batch, singles, SB3_TOL)
 
 
 def test_sac_non_finite_action_is_zero_torque_for_that_episode_alone(sac_checkpoints):
@@ -247,7 +300,7 @@ def test_sac_non_finite_action_is_zero_torque_for_that_episode_alone(sac_checkpo
         expected = np.stack([p.act(o) for p, o in zip(alone, obs)])
     finally:
         torch.distributions.Distribution.set_default_validate_args(validate)
-    np.testing.assert_allclose(actions, expected, rtol=0, atol=SB3_TOL[1])
+    np.testing.assert_allclose(actions, expected, rtol=0, atol=STEP_TOL["rl"] * limits.max())
     assert actions[1].tolist() == [0.0, 0.0] and np.all(np.abs(actions) <= limits)
     assert [d["fallbacks"] for d in batched.diagnostics()] == [p.diagnostics()["fallbacks"] for p in alone] == [0, 1, 0]
     with pytest.raises(ValueError, match=r"observations must have shape \(3, 12\)"):

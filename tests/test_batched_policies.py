@@ -26,7 +26,10 @@ ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 METHODS = ("oracle", "nominal", "pd", "regressor", "tldr")
 SEEDS = (3, 4, 5, 6)
 STEPS = 300
-TOL = 1e-9  # rad, the bar
+#: rad: these controllers and models are float64 NumPy, a batch's row the episode's to a few ulps
+#: of a batched product, and 300 steps of tracking keep that below 1e-9 rad (make test-kernels
+#: checks it under other kernels; the float32 networks: tests/test_batched_learned.py's lockstep)
+TOL = 1e-9
 
 
 def make_vec(env_id, n, **kwargs):
@@ -72,6 +75,7 @@ def run_singles(env_id, build, seeds=SEEDS, steps=STEPS, events=(), **env_kwargs
     return out
 
 
+@pytest.mark.numeric
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("env_id", ENVS)
 def test_batch_equals_episodes_one_at_a_time(env_id, method):

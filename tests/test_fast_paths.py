@@ -19,7 +19,7 @@ from tldr_gym.evaluation.batched import BatchedLinearRLS
 from tldr_gym.meta.nets import NumpyMLP, init_mlp, mlp_forward
 from tldr_gym.meta.tldr import TLDR, TLDRConfig
 
-pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
+pytestmark = [pytest.mark.numeric, pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")]
 
 
 # -- the RLS kernel's innovation inverses ----------------------------------------------------------

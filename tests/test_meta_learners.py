@@ -232,6 +232,7 @@ def test_tldr_normalized_lbfgs_fits_as_well(dipole_tasks):
     assert norm.history[-1]["relative_mse"] <= 2 * plain.history[-1]["relative_mse"]
 
 
+@pytest.mark.numeric
 def test_tldr_projected_refinement_improves_the_fit(dipole_tasks):
     train, _ = dipole_tasks
     cfg = {"steps": 200, "dtype": "float64"}
@@ -241,10 +242,19 @@ def test_tldr_projected_refinement_improves_the_fit(dipole_tasks):
         [relative_mse(L.features(t.x)[:, 0] @ w, t.y[:, 0]) for t, w in zip(train, L.train_weights)]
     )
     assert fit(proj) < 0.5 * fit(adam)
-    # the projected training weights are the (1e-8 ridge) least-squares weights of the final features
+    # the projected training weights are the ridge least-squares weights of the final features
+    # (Trainer.task_weights: ridge lam = 1e-8 mean diag(V^T V) + 1e-12 on V / s, y / s). Compared in
+    # the features' own metric, not per component: the ridge pulls the weak direction in by
+    # lam / sigma_min^2, a relative 3e-4 on a small component on one CPU, 5e-6 on another. With
+    # y - V w_ls orthogonal to V, ||V (w - w_ls)||^2 is the ridge fit's excess squared residual,
+    # <= s^2 lam ||w_ls||^2 by the ridge optimum: exact arithmetic's bound (measured 5e-6 of it),
+    # with 10x for the float64 round-off of the trainer's solve and of its features against NumPy's
+    s = proj.output_scale
     for t, w in zip(train, proj.train_weights):
-        w_ls, *_ = np.linalg.lstsq(proj.features(t.x)[:, 0], t.y[:, 0], rcond=None)
-        assert np.allclose(w, w_ls, rtol=1e-4, atol=1e-8)
+        v, y = proj.features(t.x)[:, 0], t.y[:, 0]
+        w_ls, *_ = np.linalg.lstsq(v, y, rcond=None)
+        lam = 1e-8 * np.mean(np.sum(v**2, axis=0)) / s**2 + 1e-12
+        assert np.sum((v @ (w - w_ls)) ** 2) <= 10 * s**2 * lam * (w_ls @ w_ls)
     # and the reported training fit is the fit of those weights
     assert proj.history[-1]["relative_mse"] == pytest.approx(
         np.mean([np.mean((proj.features(t.x)[:, 0] @ w - t.y[:, 0]) ** 2) for t, w in zip(train, proj.train_weights)])
