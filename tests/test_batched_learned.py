@@ -41,9 +41,10 @@ STEPS = 300  # the first adaptation (K = r) and two readaptations (every 100 tra
 #: equality to :func:`lockstep`.
 TOL = {ARM: (1e-6, 1e-5, 1e-5), ACROBOT: (1e-6, 1e-5, 1e-5), PENDULUM: (1e-6, 1e-5, 1e-5)}
 #: the torque of one control step given identical inputs, relative to the torque limits: a float32
-#: network's outputs to 1e-5 (its round-off is 6e-8 relative per operation; the measured worst is
-#: 2e-7 of the limits); the SB3 baselines predict one row at a time, bit for bit, but for the
-#: residual's batched float64 nominal torque (measured worst 3.2e-14 N m)
+#: network's outputs to 1e-5 (6e-8 relative round-off per operation; measured 4e-9 to 3.0e-8 of
+#: the limits over every learner and env, the worst MAML on the arm); the SB3 baselines predict
+#: one row at a time, bit for bit but for the residual's batched float64 nominal torque (measured
+#: worst 5.9e-17 of the limits)
 STEP_TOL = {"gradient": 1e-5, "rl": 1e-12}
 
 
