@@ -207,6 +207,7 @@ def learners_for(target: str) -> tuple[str, ...]:
     """The methods that apply to ``target`` (a system name or an env id): those with a preset for
     it, in registration order (tldr-rb, the rigid-body-structured TLDR, has presets for the
     joint chains only, not for the dipole)."""
+    _load_builtins()  # presets are the specs' own: the built-ins must be registered to be read
     return tuple(name for name, spec in _REGISTRY.items() if target in spec.presets)
 
 
