@@ -112,15 +112,24 @@ def main() -> None:
 
 
 def rewrite_config(env_id: str, method: str) -> None:
-    """The shipped checkpoint's ``config.json`` as the current code writes it (its tensors kept)."""
+    """The shipped checkpoint's files as the current code writes them: ``config.json`` (a field
+    added since, at its default; the seal) and the tensor file's header (its format string), the
+    tensors' values checked unchanged, dtype and bit for bit."""
+    from safetensors.numpy import load_file
+
     source = pretrained.path(env_id, method)
     learner = load(source, method=method, env_id=env_id)
     with tempfile.TemporaryDirectory(dir=source) as tmp:
         out = Path(learner.save(Path(tmp) / "ck", metadata=checkpoint_info(source)["metadata"]))
-        if (out / "model.safetensors").read_bytes() != (source / "model.safetensors").read_bytes():
+        old, new = load_file(source / "model.safetensors"), load_file(out / "model.safetensors")
+        same = old.keys() == new.keys() and all(
+            old[k].dtype == new[k].dtype and old[k].tobytes() == new[k].tobytes() for k in old
+        )
+        if not same:
             raise RuntimeError(f"{source}: re-saving changed the tensors; retrain instead")
+        os.replace(out / "model.safetensors", source / "model.safetensors")
         os.replace(out / "config.json", source / "config.json")
-    print(f"rewrote {source / 'config.json'}", flush=True)
+    print(f"rewrote {source}", flush=True)
 
 
 if __name__ == "__main__":
