@@ -195,7 +195,8 @@ def check_evaluate(out: Path, stdout: str, words: list[str]) -> None:
 
 def check_rollout(out: Path, stdout: str, words: list[str]) -> None:
     video = (out / _value(words, "--video")).read_bytes()
-    assert (video[:6] in (b"GIF87a", b"GIF89a") or video[4:8] == b"ftyp") and len(video) > 2000  # 25 H.264 frames: ~10 kB
+    # a GIF or an MP4 (its ftyp box); 25 H.264 frames compress to about 10 kB
+    assert (video[:6] in (b"GIF87a", b"GIF89a") or video[4:8] == b"ftyp") and len(video) > 2000
     _png(out / _value(words, "--plot"))
 
 
