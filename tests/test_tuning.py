@@ -302,3 +302,43 @@ def test_training_specs_take_the_shipped_tuned_config_only_where_it_beat_the_pre
     assert training_spec("tldr_gym/TwoLinkArm-v0", "anil") == training_spec(
         "tldr_gym/TwoLinkArm-v0", "anil", tuned=False
     )
+
+
+@pytest.mark.parametrize("newline", [False, True], ids=["torn", "torn-with-newline"])
+def test_a_torn_last_journal_line_is_recovered(tmp_path, quick_data, newline):
+    """A crash mid-append leaves the journal's last line cut short: the search resumes from the
+    record before it (Optuna used to fail with "Expecting ':' delimiter", no file named)."""
+    out = tmp_path / "s"
+    tune(_config(out, quick_data, 1))
+    journal = out / "study.journal"
+    data = journal.read_bytes()
+    last = data.rstrip(b"\n").rfind(b"\n") + 1
+    journal.write_bytes(data[: last + 30] + (b"\n" if newline else b""))
+    with pytest.warns(RuntimeWarning, match=f"{journal}: its last line was cut short"):
+        best = tune(_config(out, quick_data, 2))
+    assert best["trials"]["finished"] == 2
+    rows = _trials(out)  # the cut record (trial 0's end) is lost: that trial counts as interrupted, and reruns
+    again = tune(_config(out, quick_data, 2))  # the repaired journal reads back whole: nothing reruns
+    assert again["trials"]["finished"] == 2 and _trials(out) == rows
+
+
+def test_a_journal_damaged_before_its_last_line_names_the_file(tmp_path, quick_data):
+    out = tmp_path / "s"
+    tune(_config(out, quick_data, 1))
+    journal = out / "study.journal"
+    lines = journal.read_bytes().split(b"\n")
+    lines[1] = lines[1][:20]
+    journal.write_bytes(b"\n".join(lines))
+    with pytest.raises(ValueError, match=rf"{journal} is damaged at line 2 of \d+ .*--overwrite to start"):
+        tune(_config(out, quick_data, 2))
+
+
+def test_a_second_search_into_the_same_folder_is_refused(tmp_path, quick_data):
+    import fcntl
+
+    out = tmp_path / "s"
+    cfg = _config(out, quick_data, 1)
+    with open(out / "study.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(ValueError, match=f"another tldr-gym tune is running on {out}"):
+            tune(cfg)

@@ -16,10 +16,13 @@ Files are written to a temporary name and renamed into place (:func:`write_json`
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
+import re
 import shutil
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -33,26 +36,129 @@ def _tmp(path: Path) -> Path:
     return path.with_name(f".{path.name}.tmp{os.getpid()}")
 
 
-def write_text(path: str | Path, text: str) -> None:
-    """``text`` into ``path`` through a temporary file renamed into place."""
-    path = Path(path)
-    tmp = _tmp(path)
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+#: the errors that mean a folder cannot be written (rather than a bug)
+_READ_ONLY = (errno.EROFS, errno.EACCES, errno.EPERM)
+_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+def cannot_write(folder: str | Path, exc: OSError, what: str = "") -> ValueError:
+    """The error of a write into ``folder`` that failed with ``exc``: names the folder, the reason
+    and the way out (not a raw ``OSError`` traceback)."""
+    reason = os.strerror(exc.errno) if exc.errno else str(exc)
+    if exc.errno in _FULL:
+        advice = "free space on its disk or use another --out"
+    elif exc.errno in _READ_ONLY:
+        advice = "make it writable or use another --out"
+    else:
+        advice = "check the folder or use another --out"
+    doing = f" (writing {what})" if what else ""
+    return ValueError(f"--out {folder} cannot be written{doing}: {reason}; {advice}")
+
+
+def _put(tmp: Path, data: bytes) -> None:
+    with open(tmp, "wb") as f:
+        f.write(data)
 
 
 def write_bytes(path: str | Path, data: bytes) -> None:
-    """``data`` into ``path`` through a temporary file renamed into place."""
+    """``data`` into ``path`` through a temporary file renamed into place; a failed write (a full
+    disk, a read-only folder) is a ``ValueError`` naming the folder (:func:`cannot_write`) and
+    leaves no temporary file."""
     path = Path(path)
     tmp = _tmp(path)
     try:
-        tmp.write_bytes(data)
+        _put(tmp, data)
         os.replace(tmp, path)
+    except OSError as exc:
+        raise cannot_write(path.parent, exc, path.name) from None
     finally:
-        tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+
+
+def write_text(path: str | Path, text: str) -> None:
+    """``text`` into ``path`` through a temporary file renamed into place (:func:`write_bytes`)."""
+    write_bytes(path, text.encode("utf-8"))
+
+
+#: the temporary name of :func:`_tmp` (and the older ``name.tmpPID``): ``(pid)``
+_TMP_NAME = re.compile(r"^.+\.tmp(\d+)$")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: str | Path) -> list[str]:
+    """Delete the temporary files (``.NAME.tmpPID``) in ``folder`` left by a process that died
+    mid-write (killed, or the machine lost power): their process is gone, or is this one. Call it
+    holding the folder's lock (:func:`exclusive`). Returns the names deleted."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    gone = []
+    for p in sorted(folder.iterdir()):
+        m = _TMP_NAME.match(p.name)
+        if m and p.is_file() and (int(m.group(1)) == os.getpid() or not _alive(int(m.group(1)))):
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+            gone.append(p.name)
+    return gone
+
+
+def _open_lock(path: Path) -> Any:
+    return open(path, "a")
+
+
+@contextlib.contextmanager
+def exclusive(
+    directory: str | Path, command: str, lock_name: str | None = None, may_read_only: bool = False
+) -> Iterator[bool]:
+    """One ``tldr-gym COMMAND`` per output folder at a time: holds an ``flock`` on
+    ``DIR/<command>.lock`` (``lock_name`` replaces the name); a second process is refused with
+    ``ValueError("another tldr-gym COMMAND is running on DIR")``. Yields True; with
+    ``may_read_only``, False when the folder cannot be written (read-only: no lock file can be
+    made, nor anything else; the caller then only reads), otherwise that is a ``ValueError``
+    naming the folder (:func:`cannot_write`)."""
+    import fcntl
+
+    directory = Path(directory)
+    path = directory / (lock_name or f"{command}.lock")
+    try:
+        lock = _open_lock(path)
+    except OSError as exc:
+        if may_read_only and exc.errno in _READ_ONLY:
+            yield False
+            return
+        raise cannot_write(directory, exc, path.name) from None
+    with lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"another tldr-gym {command} is running on {directory}") from None
+        yield _can_create(directory) if may_read_only else True
+
+
+def _can_create(directory: Path) -> bool:
+    """Whether a file can be created in ``directory`` (an existing lock file opens in a folder
+    that is otherwise read-only)."""
+    probe = _tmp(directory / ".probe")
+    try:
+        probe.touch(exist_ok=False)
+    except FileExistsError:
+        return True
+    except OSError as exc:
+        if exc.errno in _READ_ONLY:
+            return False
+        raise cannot_write(directory, exc) from None
+    probe.unlink()
+    return True
 
 
 def write_json(path: str | Path, data: Any, **dumps: Any) -> None:

@@ -48,8 +48,8 @@ import functools
 import io
 import json
 import math
-import os
 import time
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -458,15 +458,51 @@ def setup_of(cfg: TuneConfig, space: Mapping[str, Param]) -> dict[str, Any]:
 @contextlib.contextmanager
 def _exclusive(directory: Path) -> Iterator[None]:
     """One search per directory at a time: a trial left running in the study is then known to be
-    an interrupted one, not another process's."""
-    import fcntl
+    an interrupted one, not another process's (:func:`tldr_gym.outputs.exclusive`)."""
+    from tldr_gym.outputs import exclusive
 
-    with open(directory / "study.lock", "w") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ValueError(f"another tldr-gym tune is running on {directory}") from None
+    with exclusive(directory, "tune", "study.lock"):
         yield
+
+
+def recover_journal(path: Path) -> bool:
+    """Check the Optuna journal ``path`` before it is opened, and repair a torn last line.
+
+    Each line of the journal is one JSON record, appended whole; a crash mid-append (a kill, a
+    power loss, a full disk) leaves the last line cut short, which Optuna then cannot read or,
+    worse, appends the next record onto. Such a last line is cut off (the records before it are
+    the whole study up to the crash: at most the last operation is lost, and the search redoes
+    it) with a warning naming the file. A damaged line anywhere else is a ``ValueError`` naming
+    the file and the line. Returns whether the file was repaired."""
+    if not path.is_file():
+        return False
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    if lines and lines[-1] == b"":
+        lines.pop()  # the file ends with a newline, as a whole record leaves it
+    bad = []
+    for i, line in enumerate(lines):
+        try:
+            json.loads(line)
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            bad.append(i)
+    if not bad:
+        return False
+    if bad != [len(lines) - 1]:
+        raise ValueError(
+            f"{path} is damaged at line {bad[0] + 1} of {len(lines)} (not a JSON record), so the search cannot be "
+            "resumed; restore the file from a copy, or rerun with --overwrite to start the search over"
+        )
+    keep = sum(len(line) + 1 for line in lines[:-1])  # up to the end of the last whole record
+    with open(path, "r+b") as f:
+        f.truncate(keep)
+    warnings.warn(
+        f"{path}: its last line was cut short (an interrupted write, {len(lines[-1])} bytes): removed, "
+        "the search resumes from the record before it",
+        RuntimeWarning,
+        stacklevel=2,
+    )
+    return True
 
 
 def open_study(cfg: TuneConfig, setup: Mapping[str, Any]) -> Any:
@@ -478,6 +514,7 @@ def open_study(cfg: TuneConfig, setup: Mapping[str, Any]) -> Any:
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    recover_journal(out / "study.journal")
     storage = JournalStorage(JournalFileBackend(str(out / "study.journal")))
     name = f"{cfg.env_id}:{cfg.method}"
     wanted = json.loads(json.dumps(setup))
@@ -640,9 +677,9 @@ def _preset_result(cfg: TuneConfig, setup: Mapping[str, Any], tasks: Sequence[An
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=1, default=float) + "\n")
-    os.replace(tmp, path)
+    from tldr_gym.outputs import write_json
+
+    write_json(path, data, default=float)
 
 
 def tune(cfg: TuneConfig, space: Mapping[str, Param] | None = None) -> dict[str, Any]:
@@ -663,6 +700,9 @@ def tune(cfg: TuneConfig, space: Mapping[str, Param] | None = None) -> dict[str,
     out.mkdir(parents=True, exist_ok=True)
     setup = setup_of(cfg, space)
     with _exclusive(out):
+        from tldr_gym.outputs import remove_stale_temporaries
+
+        remove_stale_temporaries(out)
         claim_directory(cfg)
         study = open_study(cfg, setup)
         _requeue_interrupted(study)
