@@ -128,10 +128,13 @@ def evaluate_command(args: argparse.Namespace) -> int:
     cfg = EvaluateConfig(**config_kwargs(args, EvaluateConfig), progress=not args.no_progress)
     doc = evaluate(cfg)
     print(doc["table"])
-    print(
-        f"\n{doc['ran']} episodes run, {doc['skipped']} reused; wrote {args.out}/tracking.json, tracking.md, "
-        "tracking_error.png, rmse_distribution.png" + (", shots_sweep.png" if args.sweep else "")
+    wrote = (
+        f"wrote {args.out}/tracking.json, tracking.md, tracking_error.png, rmse_distribution.png"
+        + (", shots_sweep.png" if args.sweep else "")
+        if doc["wrote"]
+        else f"{args.out} is read-only: reported, nothing written"
     )
+    print(f"\n{doc['ran']} episodes run, {doc['skipped']} reused; {wrote}")
     return 0
 
 

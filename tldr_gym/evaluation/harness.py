@@ -17,7 +17,9 @@ still written (as its batch completes) and read back per episode on a rerun.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import os
 import time
 import warnings
@@ -85,6 +87,10 @@ class EvaluateConfig:
     """"joblib", "dask" or "serial\""""
     scheduler: str | None = None
     """Dask scheduler address (backend="dask")"""
+    scheduler_timeout: float = 5.0
+    """seconds to wait for the Dask scheduler to answer before an error"""
+    worker_wait: float = 60.0
+    """seconds to wait for the Dask cluster to have a worker before an error"""
     progress: bool = True
     """show a progress bar"""
     batch_size: int | None = None
@@ -141,7 +147,9 @@ def check_output_dir(out: str | Path) -> Path:
 
 
 def check_scheduler(address: str, timeout: float = 5.0) -> str:
-    """A Dask scheduler address that answers (a clear error after ``timeout`` s, not a traceback)."""
+    """A Dask scheduler address that answers (a clear error after ``timeout`` s, not a traceback or
+    a hang): something listens there, and it replies to Dask's ``identity`` call in time (a port
+    that accepts and never answers used to block ``distributed.Client()`` for good)."""
     import socket
     from urllib.parse import urlparse
 
@@ -153,7 +161,41 @@ def check_scheduler(address: str, timeout: float = 5.0) -> str:
             pass
     except OSError as exc:
         raise ValueError(f"no Dask scheduler answers at {address} ({exc})") from None
+    reply = _identity(address, timeout)
+    if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+        why = f"{type(reply).__name__}: {reply}" if isinstance(reply, BaseException) else f"it replied {reply!r:.80}"
+        raise ValueError(f"no Dask scheduler answers at {address} within {timeout:g} s (it accepts connections; {why})")
     return address
+
+
+def _identity(address: str, timeout: float) -> Any:
+    """The reply of the Dask server at ``address`` to ``identity`` (or the exception), within
+    ``timeout`` s: on an event loop of its own, in a thread (the caller may run a loop already)."""
+    import asyncio
+    import threading
+
+    from distributed.comm import connect
+
+    async def ask() -> Any:
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    result: list[Any] = [TimeoutError()]
+
+    def run() -> None:
+        try:
+            result[0] = asyncio.run(asyncio.wait_for(ask(), timeout))
+        except BaseException as exc:  # reported, not raised, by the caller
+            result[0] = exc
+
+    thread = threading.Thread(target=run, name="tldr-gym-dask-probe", daemon=True)
+    thread.start()
+    thread.join(timeout + 1.0)
+    return result[0]
 
 
 def validate(cfg: EvaluateConfig) -> EvaluateConfig:
@@ -185,11 +227,15 @@ def validate(cfg: EvaluateConfig) -> EvaluateConfig:
         raise ValueError(f"bandwidth = {cfg.bandwidth!r} is invalid; valid range is (0, inf) rad/s")
     if not (isinstance(cfg.forgetting, (int, float)) and 0 < cfg.forgetting <= 1):
         raise ValueError(f"forgetting = {cfg.forgetting!r} is invalid; valid range is (0, 1]")
+    for name in ("scheduler_timeout", "worker_wait"):
+        value = getattr(cfg, name)
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < float("inf")):
+            raise ValueError(f"{name} = {value!r} is invalid; valid range is (0, inf) s")
     check_output_dir(cfg.out)
     for m in cfg.methods:
         check_checkpoint(m, cfg.env_id, cfg.checkpoints)
     if cfg.backend == "dask":
-        check_scheduler(cfg.scheduler)  # type: ignore[arg-type]
+        check_scheduler(cfg.scheduler, cfg.scheduler_timeout)  # type: ignore[arg-type]
     return cfg
 
 
@@ -284,13 +330,64 @@ def claim_folder(out: Path, config: dict[str, Any], overwrite: bool, checkpoints
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    from tldr_gym.outputs import write_json
+
+    write_json(path, data)
 
 
 #: what a finished episode's file must hold to be reused
 RESULT_KEYS = ("method", "episode", "seed", "rmse", "rmse_after_adaptation", "effort", "params", "shots", "job")
+#: the metrics of an episode record that must be finite numbers >= 0 (root mean squares, a
+#: largest absolute error)
+FINITE_KEYS = ("rmse", "rmse_after_adaptation", "transient_rmse", "steady_rmse", "max_error", "effort")
+#: the counters of an episode record: integers >= 0
+COUNT_KEYS = ("fallbacks", "warnings", "steps")
+#: what each of them must equal in the record's job
+JOB_FIELDS = ("method", "episode", "seed", "shots", "scenario")
+
+
+def record_digest(record: dict[str, Any]) -> str:
+    """The SHA-256 of an episode record's content (its job included) without its ``digest``: the
+    same for the record in memory and read back from its file (JSON keeps every float exactly)."""
+    import hashlib
+
+    body = {k: v for k, v in record.items() if k != "digest"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode("utf-8")).hexdigest()
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_record(r: Any, job: EpisodeJob) -> str | None:
+    """Why the episode record ``r`` (read from a file) cannot be reused as ``job``'s result, or None
+    when it can: its schema (keys, types, the metrics finite), its digest (:func:`record_digest`:
+    a record changed since it was written) and that it is ``job``'s (:meth:`EpisodeJob.key` and the
+    fields that repeat it). Once per file, not per step: this is what every reuse costs."""
+    if not isinstance(r, dict):
+        return "is not an episode result (not a JSON object)"
+    missing = [k for k in (*RESULT_KEYS, *FINITE_KEYS, *COUNT_KEYS, "digest") if k not in r]
+    if missing:
+        return f"is not an episode result (no {', '.join(missing)})"
+    if r["digest"] != record_digest(r):
+        return "does not match its digest (changed since it was written)"
+    bad = [k for k in FINITE_KEYS if not (_number(r[k]) and math.isfinite(r[k]) and r[k] >= 0)]
+    bad += [k for k in COUNT_KEYS if not (isinstance(r[k], int) and not isinstance(r[k], bool) and r[k] >= 0)]
+    bad += [k for k in ("torque_error", "rmse_after_change", "wall_time") if r.get(k) is not None and not _number(r[k])]
+    bad += [k for k in ("adapted", "diverged") if not isinstance(r.get(k), bool)]
+    if not (isinstance(r["params"], dict) and all(_number(v) for v in r["params"].values())):
+        bad.append("params")
+    if "trace" in r and not (isinstance(r["trace"], list) and all(_number(v) for v in r["trace"])):
+        bad.append("trace")
+    if bad:
+        return f"holds invalid values ({', '.join(bad)})"
+    key = json.loads(json.dumps(job.key()))
+    if r["job"] != key:
+        return "holds another job"
+    wrong = [k for k in JOB_FIELDS if r.get(k) != key.get(k)]
+    if wrong:
+        return f"disagrees with its job ({', '.join(wrong)})"
+    return None
 
 
 def _set_aside(path: Path, why: str) -> None:
@@ -303,20 +400,43 @@ def _set_aside(path: Path, why: str) -> None:
     )
 
 
-def _load_done(path: Path, job: EpisodeJob) -> dict[str, Any] | None:
-    """The finished result of ``job`` in ``path``, or None. A corrupted or foreign file is set
-    aside (renamed, named in a warning) so the episode reruns."""
+def _load_done(path: Path, job: EpisodeJob, writable: bool = True) -> dict[str, Any] | None:
+    """The finished result of ``job`` in ``path``, or None. A file that is unreadable or fails
+    :func:`check_record` is set aside (renamed, named in a warning) so the episode reruns; one of
+    another job (an older metrics version) is left to be replaced. In a read-only folder
+    (``writable`` False) nothing is moved: the episode only counts as not done."""
     if not os.path.lexists(path):
         return None
     try:
         r = json.loads(path.read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        _set_aside(path, f"is unreadable ({type(exc).__name__})")
-        return None
-    if not isinstance(r, dict) or any(k not in r for k in RESULT_KEYS):
-        _set_aside(path, "is not an episode result")
-        return None
-    return r if r["job"] == json.loads(json.dumps(job.key())) else None
+        why: str | None = f"is unreadable ({type(exc).__name__})"
+    else:
+        why = check_record(r, job)
+        if why == "holds another job":
+            return None
+    if why is None:
+        return r  # type: ignore[no-any-return]
+    if writable:
+        _set_aside(path, why)
+    else:
+        warnings.warn(f"episode file {path} {why}: not reused", RuntimeWarning, stacklevel=2)
+    return None
+
+
+def _watch_parent(parent: int, interval: float = 1.0) -> None:
+    """In a joblib (loky) worker: a daemon thread that ends the worker once ``parent`` (the
+    evaluate process) is gone. A parent killed outright (``kill -9``, the OOM killer) cannot shut
+    its workers down; without this they idle on for loky's 300 s timeout, a few hundred MB each,
+    or go on running the episodes queued to them."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="tldr-gym-parent-watch", daemon=True).start()
 
 
 def shutdown_workers() -> None:
@@ -349,18 +469,46 @@ def _run_parallel(jobs: Sequence[Any], cfg: EvaluateConfig, run: Any = run_job) 
 
         try:
             extra = plugins()  # a user's own methods and learners, for the worker processes
-            yield from Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(
-                delayed(run)(j, extra) for j in jobs
-            )
+            yield from Parallel(
+                n_jobs=cfg.n_jobs,
+                return_as="generator_unordered",
+                initializer=_watch_parent,
+                initargs=(os.getpid(),),
+            )(delayed(run)(j, extra) for j in jobs)
         finally:
             shutdown_workers()
     else:
-        from distributed import Client, as_completed
+        from distributed import as_completed
 
-        with Client(cfg.scheduler) as client:
+        with dask_client(cfg) as client:
             futures = client.map(run, list(jobs), plugins=plugins(), pure=False)
             for fut in as_completed(futures):
                 yield fut.result()
+
+
+@contextlib.contextmanager
+def dask_client(cfg: EvaluateConfig) -> Iterator[Any]:
+    """A Dask client of ``cfg.scheduler`` with at least one worker: a scheduler that does not
+    answer within ``cfg.scheduler_timeout`` s, or has no worker after ``cfg.worker_wait`` s, is a
+    ``ValueError`` naming it (not a hang)."""
+    from distributed import Client
+
+    check_scheduler(cfg.scheduler, cfg.scheduler_timeout)  # type: ignore[arg-type]
+    try:
+        client = Client(cfg.scheduler, timeout=cfg.scheduler_timeout)
+    except (OSError, TimeoutError) as exc:
+        raise ValueError(
+            f"no Dask scheduler answers at {cfg.scheduler} within {cfg.scheduler_timeout:g} s ({exc})"
+        ) from None
+    with client:
+        try:
+            client.wait_for_workers(1, timeout=cfg.worker_wait)
+        except TimeoutError:
+            raise ValueError(
+                f"the Dask scheduler at {cfg.scheduler} has no worker after {cfg.worker_wait:g} s; "
+                "start workers (dask worker ADDRESS) or use --backend joblib"
+            ) from None
+        yield client
 
 
 def _results(todo: Sequence[EpisodeJob], cfg: EvaluateConfig) -> Iterator[list[dict[str, Any]]]:
@@ -376,27 +524,59 @@ def evaluate(cfg: EvaluateConfig, checkpoints_may_change: bool = False) -> dict[
     """Run (or resume) a benchmark; writes ``tracking.json``, ``tracking.md`` and the plots.
     A folder holding another configuration is refused (:func:`claim_folder`; ``cfg.overwrite``
     replaces it)."""
-    from tqdm.auto import tqdm
-
-    from tldr_gym.evaluation import report
-    from tldr_gym.outputs import write_text
+    from tldr_gym.outputs import cannot_write, exclusive, plain, read_json, remove_stale_temporaries
 
     cfg = validate(cfg)
     jobs = make_jobs(cfg)
     out = Path(cfg.out)
     config = {**asdict(cfg), "checkpoint_sha256": {j.method: j.checkpoint_sha256 for j in jobs}}
-    claim_folder(out, config, cfg.overwrite, checkpoints_may_change)
     ep_dir = out / "episodes"
-    ep_dir.mkdir(parents=True, exist_ok=True)
-    _write_json(out / "config.json", config)
-    results: list[dict[str, Any]] = []
-    todo = []
-    for j in jobs:
-        done = _load_done(ep_dir / j.filename(), j)
-        if done is not None:
-            results.append(done)
-        else:
-            todo.append(j)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise cannot_write(out, exc) from None
+    with exclusive(out, "evaluate", may_read_only=True) as writable:
+        if not writable and cfg.overwrite:
+            raise ValueError(f"--out {out} is read-only: --overwrite cannot delete its results; use another --out")
+        claim_folder(out, config, cfg.overwrite, checkpoints_may_change)
+        if writable:
+            try:
+                ep_dir.mkdir(exist_ok=True)
+            except OSError as exc:
+                raise cannot_write(out, exc) from None
+            for folder in (out, ep_dir):
+                remove_stale_temporaries(folder)
+            if read_json(out / "config.json") != plain(config):
+                _write_json(out / "config.json", config)
+        results: list[dict[str, Any]] = []
+        todo = []
+        for j in jobs:
+            done = _load_done(ep_dir / j.filename(), j, writable)
+            if done is not None:
+                results.append(done)
+            else:
+                todo.append(j)
+        if todo and not writable:
+            raise ValueError(
+                f"--out {out} is read-only and {len(todo)} of its {len(jobs)} episodes are still to run; "
+                "use a writable --out (a finished run is reported from a read-only folder)"
+            )
+        doc = _run_and_report(cfg, jobs, todo, results, writable)
+    return doc
+
+
+def _run_and_report(
+    cfg: EvaluateConfig, jobs: list[EpisodeJob], todo: list[EpisodeJob], results: list[dict[str, Any]], writable: bool
+) -> dict[str, Any]:
+    """Run ``todo`` (the episodes of ``jobs`` not in ``results``), then summarise and, when the
+    folder is ``writable``, write the report."""
+    from tqdm.auto import tqdm
+
+    from tldr_gym.evaluation import report
+    from tldr_gym.outputs import cannot_write, write_text
+
+    out = Path(cfg.out)
+    ep_dir = out / "episodes"
     by_key = {json.dumps(j.key(), sort_keys=True): j for j in todo}
     t0 = time.perf_counter()
     steps = episode_steps(cfg.env_id)
@@ -413,6 +593,7 @@ def evaluate(cfg: EvaluateConfig, checkpoints_may_change: bool = False) -> dict[
         for batch in _results(todo, cfg):
             for r in batch:
                 job = by_key[json.dumps(r["job"], sort_keys=True)]
+                r["digest"] = record_digest(r)
                 _write_json(ep_dir / job.filename(), r)
                 results.append(r)
             bar.update(len(batch) * steps)
@@ -441,7 +622,7 @@ def evaluate(cfg: EvaluateConfig, checkpoints_may_change: bool = False) -> dict[
         "start_on_reference": cfg.start_on_reference,
         "shots": shots,
         "bandwidth": cfg.bandwidth,
-        "results": [{k: v for k, v in r.items() if k not in ("trace", "job")} for r in main],
+        "results": [{k: v for k, v in r.items() if k not in ("trace", "job", "digest")} for r in main],
         "summary": summary,
         "ran": len(todo),
         "skipped": len(jobs) - len(todo),
@@ -459,11 +640,9 @@ def evaluate(cfg: EvaluateConfig, checkpoints_may_change: bool = False) -> dict[
         adaptive = adaptive_methods()
         sweep_rows = [r for r in results if r["method"] in adaptive]
         doc["shots_sweep"] = report.sweep_summary(sweep_rows)
-        report.plot_sweep(out / "shots_sweep.png", doc["shots_sweep"], f"{cfg.env_id} ({cfg.split})")
     # the true model is the floor only where it knows everything that acts and sees the exact state
     oracle_is_floor = cfg.sensing == "ideal" and cfg.scenario != "disturbance"
     doc["below_the_oracle"] = report.below_the_oracle(summary) if oracle_is_floor else []
-    _write_json(out / "tracking.json", doc)
     table = report.markdown_table(summary, title)
     if doc["below_the_oracle"]:
         table += "\n\n" + "\n".join(f"> **check**: {line}" for line in doc["below_the_oracle"])
@@ -471,8 +650,16 @@ def evaluate(cfg: EvaluateConfig, checkpoints_may_change: bool = False) -> dict[
         table += "\n\n| method | K | median RMSE after adaptation (rad) |\n|---|---:|---:|\n" + "\n".join(
             f"| {s['method']} | {s['shots']} | {s['median_rmse_after_adaptation']:.2e} |" for s in doc["shots_sweep"]
         )
-    write_text(out / "tracking.md", table + "\n")
-    report.plot_traces(out / "tracking_error.png", main, 0.01, title)
-    report.plot_distribution(out / "rmse_distribution.png", main, cfg.methods, title)
+    if writable:  # a finished run in a read-only folder is reported, nothing written
+        _write_json(out / "tracking.json", doc)
+        write_text(out / "tracking.md", table + "\n")
+        try:
+            if cfg.sweep:
+                report.plot_sweep(out / "shots_sweep.png", doc["shots_sweep"], f"{cfg.env_id} ({cfg.split})")
+            report.plot_traces(out / "tracking_error.png", main, 0.01, title)
+            report.plot_distribution(out / "rmse_distribution.png", main, cfg.methods, title)
+        except OSError as exc:
+            raise cannot_write(out, exc, "a plot") from None
+    doc["wrote"] = writable
     doc["table"] = table
     return doc

@@ -78,9 +78,29 @@ def bootstrap_ci(
     return [float(np.percentile(medians, tail)), float(np.percentile(medians, 100 - tail))]
 
 
+def _finite(rs: Sequence[dict[str, Any]], key: str) -> list[dict[str, Any]]:
+    """The results of ``rs`` whose ``key`` is a finite number (the ones a cell of ``key`` uses)."""
+    return [
+        r for r in rs if isinstance(r.get(key), (int, float)) and not isinstance(r[key], bool) and np.isfinite(r[key])
+    ]
+
+
 def _median(rs: Sequence[dict[str, Any]], key: str) -> float | None:
-    v = [r[key] for r in rs if r.get(key) is not None]
+    v = [r[key] for r in _finite(rs, key)]
     return float(np.median(v)) if v else None
+
+
+#: the summary cells that are medians of one episode metric (``median_<metric>``)
+_CELL_METRICS = (
+    "steady_rmse",
+    "rmse",
+    "rmse_after_adaptation",
+    "transient_rmse",
+    "max_error",
+    "torque_error",
+    "effort",
+    "rmse_after_change",
+)
 
 
 def summarise(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> list[dict[str, Any]]:
@@ -96,9 +116,12 @@ def summarise(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> list
         rs = by_method.get(m, [])
         if not rs:
             continue
-        rmse = np.array([r["rmse"] for r in rs])
-        seeds = [r.get("training_seed") for r in rs]
-        with_steady = [r for r in rs if "steady_rmse" in r]
+        with_rmse = _finite(rs, "rmse")
+        if not with_rmse:
+            continue
+        rmse = np.array([r["rmse"] for r in with_rmse])
+        seeds = [r.get("training_seed") for r in with_rmse]
+        with_steady = _finite(rs, "steady_rmse")
         steady = [r["steady_rmse"] for r in with_steady]
         steady_seeds = [r.get("training_seed") for r in with_steady]
         row: dict[str, Any] = {
@@ -121,6 +144,13 @@ def summarise(results: Sequence[dict[str, Any]], methods: Sequence[str]) -> list
         }
         if any("rmse_after_change" in r for r in rs):
             row["median_rmse_after_change"] = _median(rs, "rmse_after_change")
+        # the cells that use fewer episodes than the row's (a metric missing or not finite in some):
+        # how many each used, which the table states (a metric no episode has, torque_error of a
+        # model-free method, is a blank cell, not a count)
+        used = {k: len(_finite(rs, k)) for k in _CELL_METRICS if any(k in r for r in rs)}
+        short = {k: n for k, n in used.items() if 0 < n < len(rs) or (n == 0 and any(r.get(k) is not None for r in rs))}
+        if short:
+            row["episodes_used"] = short
         rows.append(row)
     return rows
 
@@ -141,8 +171,9 @@ def below_the_oracle(summary: Sequence[dict[str, Any]]) -> list[str]:
     ]
 
 
-def _e(value: float | None) -> str:
-    return "" if value is None or not np.isfinite(value) else f"{value:.2e}"
+def _e(value: float | None, used: int | None = None) -> str:
+    cell = "" if value is None or not np.isfinite(value) else f"{value:.2e}"
+    return cell if used is None else f"{cell} (n={used})"
 
 
 def markdown_table(summary: Sequence[dict[str, Any]], title: str | None = None) -> str:
@@ -164,7 +195,9 @@ def markdown_table(summary: Sequence[dict[str, Any]], title: str | None = None) 
     head += " median effort (N m) | fallbacks | diverged |"
     sep += "---:|---:|---:|"
     lines = ([f"**{title}**", ""] if title else []) + [head, sep]
+    # a cell over fewer episodes than its row's (a metric missing or not finite) says how many: (n=7)
     for s in summary:
+        used = s.get("episodes_used") or {}
         med = s.get("median_steady_rmse")
         cell = ""
         if med is not None:
@@ -172,15 +205,21 @@ def markdown_table(summary: Sequence[dict[str, Any]], title: str | None = None) 
             cell = f"{med:.2e} [{lo:.2e}, {hi:.2e}]"
             if med == best:
                 cell = f"**{cell}**"
+        if "steady_rmse" in used:
+            cell += f" (n={used['steady_rmse']})"
+
+        def e(key: str, s: dict[str, Any] = s, used: dict[str, int] = used) -> str:
+            return _e(s.get(f"median_{key}"), used.get(key))
+
         line = (
-            f"| {s['method']} | {s['episodes']} | {cell} | {_e(s['median_rmse'])} | {_e(s['p90_rmse'])} | "
-            f"{_e(s.get('median_rmse_after_adaptation'))} | {_e(s.get('median_transient_rmse'))} | "
-            f"{_e(s.get('median_max_error'))} | {_e(s.get('median_torque_error'))} |"
+            f"| {s['method']} | {s['episodes']} | {cell} | {e('rmse')} | {_e(s['p90_rmse'], used.get('rmse'))} | "
+            f"{e('rmse_after_adaptation')} | {e('transient_rmse')} | {e('max_error')} | {e('torque_error')} |"
         )
         if change:
-            line += f" {_e(s.get('median_rmse_after_change'))} |"
+            line += f" {e('rmse_after_change')} |"
         effort = s.get("median_effort")
-        line += f" {effort:.2f} | {s['fallbacks']} | {s['diverged']} |" if effort is not None else " | | |"
+        n_effort = f" (n={used['effort']})" if "effort" in used else ""
+        line += f" {effort:.2f}{n_effort} | {s['fallbacks']} | {s['diverged']} |" if effort is not None else " | | |"
         lines.append(line)
     return "\n".join(lines)
 
