@@ -290,7 +290,8 @@ def test_a_checkpoint_that_does_not_match_its_config_is_refused(tiny, tmp_path):
     def arch(h):
         h["policy_kwargs"]["net_arch"] = [64, 64]
 
-    with pytest.raises(ValueError, match="the weights do not fit the policy"):
+    # refused from the weights file's header, before a policy of that size is built
+    with pytest.raises(ValueError, match=r"net_arch' = \[64, 64\] is not the weights file's network"):
         make_policy("sac-residual", env, checkpoint=_edited(ck, tmp_path / "c", arch))
 
 

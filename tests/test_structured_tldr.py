@@ -125,6 +125,9 @@ def test_a_checkpoint_without_the_new_fields_loads_bit_identically(tmp_path):
     for k in ("velocity_inputs", "structure"):
         del header["config"][k]
     (path / "config.json").write_text(json.dumps(header))
+    from tldr_gym.meta.checkpoints import rehash
+
+    rehash(path)  # the seal covers the config: an old checkpoint you trust is re-sealed once
     back = load(path)
     assert back.config == learner.config and back.config.velocity_inputs == 0
     x = inputs(rng, 5, 2)

@@ -518,6 +518,8 @@ _NET_ARCH_LAYERS = {
     "ppo": {"pi": "mlp_extractor.policy_net.", "vf": "mlp_extractor.value_net."},
     "sac": {"pi": "actor.latent_pi.", "qf": "critic.qf0."},
 }
+#: the networks whose listed layers end in their output layer (SAC's Q-network: width 1), not a hidden one
+_WITH_OUTPUT_LAYER = {("sac", "qf")}
 
 
 def check_net_arch(path: Path, algo: str, kwargs: dict[str, Any]) -> None:
@@ -536,6 +538,8 @@ def check_net_arch(path: Path, algo: str, kwargs: dict[str, Any]) -> None:
                 key=lambda k: int(k[len(prefix) :].split(".")[0]),
             )
         ]
+        if (algo, key) in _WITH_OUTPUT_LAYER:
+            held = held[:-1]
         if list(declared or []) != held:
             raise ValueError(
                 f"RL checkpoint {path}: field 'policy_kwargs.net_arch' = {arch!r} is not the weights file's "
