@@ -1,4 +1,8 @@
-"""Every registered env: the Gymnasium contract, determinism, exact ground truth, bad input."""
+"""Every registered env: the Gymnasium contract, determinism, exact ground truth, bad input.
+
+Determinism, clones and copies are compared bitwise (same code path and inputs); the closed-form
+model against MuJoCo to a tolerance stated at each comparison.
+"""
 
 import copy
 import pickle
@@ -89,6 +93,7 @@ def test_true_model_equals_mj_inverse_on_random_states(env_id):
         q, qd, qdd = rng.uniform(-np.pi, np.pi, env.n_dof), rng.normal(0, 3, env.n_dof), rng.normal(0, 10, env.n_dof)
         expected = inverse_dynamics(env.model, scratch, q, qd, qdd)
         x = env.system.inputs(q, qd, qdd)
+        # closed form vs mj_inverse, float64 on torques up to ~40 N m: measured 1.4e-14, 1e-9 has margin
         np.testing.assert_allclose(env.true_features(x) @ env.true_weights, expected, atol=1e-9)
 
 
@@ -102,11 +107,14 @@ def test_true_model_explains_every_simulated_step(env_id, split):
     for _ in range(200):
         obs, _, _, _, info = env.step(env.action_space.sample())
         x = info["model_input"]
+        # closed form on MuJoCo's qacc vs the applied joint torque (up to ~60 N m): measured 4e-13 (~1e-14
+        # relative, the forward solve's round-off), atol 1e-8 has margin on any CPU
         np.testing.assert_allclose(u.true_features(x) @ info["true_weights"], info["joint_torque"], atol=1e-8)
         q, qd = state_from_observation(obs, u.n_dof)
         if obs_prev is not None:
-            np.testing.assert_allclose(x[2 * u.n_dof : 3 * u.n_dof], obs_prev[2 * u.n_dof : 3 * u.n_dof])
-        np.testing.assert_allclose(qd, u.state[1])
+            # bitwise: the model input's velocity is the previous observation's, copied
+            np.testing.assert_array_equal(x[2 * u.n_dof : 3 * u.n_dof], obs_prev[2 * u.n_dof : 3 * u.n_dof])
+        np.testing.assert_array_equal(qd, u.state[1])  # bitwise: the observation copies the state
         obs_prev = obs
 
 
@@ -139,6 +147,8 @@ def test_acrobot_accelerations_match_gymnasium_book_equations():
         _, _, _, truncated, info = env.step(np.array([torque]))
         assert not truncated
         *_, dd1, dd2, _ = gym_acrobot._dsdt(np.array([*q, *qd, torque]))
+        # Gymnasium's book equations in Python floats vs MuJoCo's forward dynamics, both float64:
+        # round-off ~1e-14 on accelerations ~10 rad/s^2, so 1e-8 has margin on any CPU
         np.testing.assert_allclose(info["qacc"], [dd1, dd2], rtol=1e-8, atol=1e-8)
 
 
@@ -165,7 +175,7 @@ def test_bad_actions_raise_and_large_ones_are_clipped(env_id):
         env.step(np.zeros(5))
     limits = np.asarray(env.unwrapped.torque_limits)
     _, _, _, _, info = env.step(np.full(shape, 1e6))
-    np.testing.assert_array_equal(info["applied_torque"], limits)
+    np.testing.assert_array_equal(info["applied_torque"], limits)  # bitwise: clipping returns the limits
 
 
 @pytest.mark.parametrize(
@@ -247,7 +257,8 @@ def test_info_reports_ground_truth():
     assert {"params", "true_weights", "reference"} <= set(info)
     _, _, _, _, info = env.step(np.zeros(2))
     assert {"params", "true_weights", "qacc", "applied_torque", "reference", "diverged"} <= set(info)
-    np.testing.assert_allclose(info["true_weights"], env.unwrapped.system.weights(info["params"]))
+    # bitwise: the same system.weights on the same params
+    np.testing.assert_array_equal(info["true_weights"], env.unwrapped.system.weights(info["params"]))
     assert info["reference"].shape == (3, 2)
 
 
@@ -264,10 +275,11 @@ def test_set_params_mid_episode_keeps_state_and_matches_fresh_reset():
     np.testing.assert_array_equal(u.state[1], qd)
     _, _, _, _, info = env.step(np.array([3.0, -1.0]))
     assert info["params"].mass2 == 1.8
-    np.testing.assert_allclose(
+    np.testing.assert_allclose(  # closed form vs MuJoCo as in test_true_model_explains_every_simulated_step
         u.true_features(info["model_input"]) @ info["true_weights"], info["joint_torque"], atol=1e-8
     )
     fresh = mujoco.MjModel.from_xml_string(u.xml(new))
+    # the in-place update vs a fresh compile: the same masses summed, at most in another order (rtol 1e-7)
     np.testing.assert_allclose(u.model.body_subtreemass, fresh.body_subtreemass)
     with pytest.raises(ValueError, match="'mass2' = -1.0 is invalid"):
         u.set_params({"mass2": -1.0})
