@@ -55,6 +55,7 @@ def _arm_tasks(n_tasks, seed):
     return system, grid_tasks("arm", "train", n_tasks=n_tasks, n_points=60, seed=seed, damping=True)
 
 
+@pytest.mark.numeric  # lstsq: LAPACK/BLAS kernels
 @pytest.mark.parametrize("k", [7, 14])
 def test_an_exact_model_recovers_p_and_the_parameters_from_s_equal_r(k):
     system, train = _arm_tasks(20, seed=0)
@@ -70,6 +71,7 @@ def test_an_exact_model_recovers_p_and_the_parameters_from_s_equal_r(k):
     assert ident.parameter_error < 1e-8 and ident.parameter_error_unknown < 1e-8
     assert ident.P.shape == (7, 7)
     if k == 7:  # no reduction: w* = A w, so P is the map itself
+        # lstsq on exact float64 data with a Gaussian 7 x 7 A (cond ~1e2): error ~eps * cond^2 ~1e-12, 1e-8 has margin
         np.testing.assert_allclose(ident.P, A, atol=1e-8)
     out = identify_env(model, system, train, test, ("r", "all"), draws=3, seed=0, shots=30)
     assert out["target"]["met"] and out["learned_rank"] == k
@@ -87,6 +89,7 @@ def test_reference_parameters_come_from_the_physical_parameters():
     system, tasks = _arm_tasks(1, seed=4)
     p = tasks[0].params
     ref = reference_parameters(system, p)
+    # the same products and sums in float64, maybe in another order: a few ulps, pytest.approx's 1e-6 is wide
     assert ref["th1"] == pytest.approx(p.inertia1 + p.mass1 * p.com1**2 + p.mass2 * p.length1**2)
     assert ref["th3"] == pytest.approx(p.mass2 * p.length1 * p.com2)
     assert ref["th4"] == pytest.approx(p.mass1 * p.com1 + p.mass2 * p.length1)
@@ -120,7 +123,7 @@ def test_the_known_tasks_are_drawn_deterministically_from_the_seed():
     noisy.train_weights = noisy.train_weights + 1e-3 * np.random.default_rng(2).normal(size=noisy.train_weights.shape)
     first = identify(noisy, system, train, train[0].x, seed=5)
     again = identify(noisy, system, train, train[0].x, seed=5)
-    np.testing.assert_array_equal(first.P, again.P)
+    np.testing.assert_array_equal(first.P, again.P)  # bitwise: same code path and inputs
     assert first.known == tuple(choose_known_tasks(12, 7, "r", seed=5))
 
 

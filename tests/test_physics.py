@@ -43,6 +43,8 @@ def test_features_times_weights_is_inverse_dynamics(name):
     q, qd, qdd = random_states(rng, system.n_dof)
     tau = system.inverse_dynamics(params, q, qd, qdd)
     x = system.inputs(q, qd, qdd)
+    # regressor vs direct M qdd + h, float64 sums of <= 7 terms ~15 on torques ~20: round-off ~1e-14
+    # (measured 7e-15), 1e-12 holds on any CPU; forward_dynamics solves M (cond <= ~15): measured 6e-15
     np.testing.assert_allclose(system.features(x) @ system.weights(params), tau, atol=1e-12)
     np.testing.assert_allclose(system.forward_dynamics(params, q, qd, tau), qdd, atol=1e-10)
 
@@ -56,6 +58,7 @@ def test_acrobot_elbow_row_is_the_second_row_of_the_arm():
         elbow = acrobot(damping=damping, rows="elbow")
         assert elbow.rank == rank and elbow.n_outputs == 1
         expected = arm(damping=damping).targets(params, x)[:, 1]
+        # the elbow row's own features vs the arm's second row: float64 sums of a few terms ~10, 1e-12 holds
         np.testing.assert_allclose(elbow.targets(params, x)[:, 0], expected, atol=1e-12)
     assert np.abs(full).max() > 1  # a non-trivial check
 
@@ -66,7 +69,7 @@ def test_mass_matrix_is_symmetric_positive_definite():
     for split in SPLITS:
         params = system.distribution.sample(rng, split)
         M = system.mass_matrix(params, rng.uniform(-np.pi, np.pi, (100, 2)))
-        np.testing.assert_allclose(M, np.swapaxes(M, -1, -2))
+        np.testing.assert_allclose(M, np.swapaxes(M, -1, -2))  # off-diagonals from one expression: rtol 1e-7 wide
         assert np.all(np.linalg.eigvalsh(M) > 0)
 
 
@@ -88,11 +91,13 @@ def test_gymnasium_acrobot_book_equations_match():
         torque = rng.uniform(-2, 2)
         *_, dd1, dd2, _ = gym_acrobot._dsdt(np.array([*q, *qd, torque]))
         ours = system.forward_dynamics(params, q, qd, np.array([0.0, torque]))
+        # our solve vs Gymnasium's book equations, both float64 on accelerations ~10: round-off ~1e-14
         np.testing.assert_allclose(ours, [dd1, dd2], rtol=1e-10, atol=1e-10)
 
 
 def test_pendulum_weights_are_physical():
     p = PendulumParams(mass=2.0, length=1.0, com=0.5, inertia=0.1, damping=0.3)
+    # the same products in float64, possibly in another order: a few ulps, rtol 1e-7 is wide
     np.testing.assert_allclose(Pendulum().weights(p), [0.1 + 2 * 0.25, 2 * 9.81 * 0.5, 0.3])
     assert Pendulum(damping=False).rank == 2
 
@@ -105,6 +110,7 @@ def test_dipole_field_is_minus_gradient_of_potential():
         [(system.potential(params, x + h * e) - system.potential(params, x - h * e)) / (2 * h) for e in np.eye(2)],
         axis=-1,
     )
+    # central differences, h = 1e-6: truncation ~h^2 and cancellation ~eps/h = 2e-10, so 1e-6 holds
     np.testing.assert_allclose(system.field(params, x), -grad, rtol=1e-6, atol=1e-6)
 
 
@@ -112,6 +118,7 @@ def test_dipole_authors_setup():
     assert len(Dipole.train_tasks()) == 9 and len(Dipole.test_tasks()) == 4
     train, test = Dipole.train_grid(), Dipole.test_grid()
     assert train.shape == (400, 2) and test.shape == (400, 2)
+    # bitwise: the grid ends are the given bounds; 1.1 a linspace end, to round-off
     assert train[:, 0].min() == -1 and train[:, 1].min() == 0.1 and test[:, 0].max() == pytest.approx(1.1)
 
 

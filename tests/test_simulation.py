@@ -42,6 +42,8 @@ def test_updated_model_equals_fresh_compile(env_id, split):
             env.step(action)
             data.ctrl[:] = action
             mujoco.mj_step(fresh, data)
+        # the same MuJoCo step on models equal here bitwise (measured 0, and qpos 0); the tolerances admit
+        # a compile that sums in another order (~1e-16) grown over this 300-step open-loop horizon
         np.testing.assert_allclose(env.state[0], data.qpos, atol=1e-10)
 
 
@@ -60,7 +62,8 @@ def computed_torque_rmse(env_id, seed, split, kp=100.0, kd=20.0):
         tau = system.inverse_dynamics(params, q, qd, qdd)
         obs, _, terminated, truncated, info = env.step(tau[list(system.actuated)])
         assert not (terminated or info["diverged"])
-        np.testing.assert_allclose(info["applied_torque"], tau[list(system.actuated)])  # never saturated
+        # bitwise: an unsaturated action is applied as given
+        np.testing.assert_array_equal(info["applied_torque"], tau[list(system.actuated)])
         errors.append(info["tracking_error"])
     errors = np.array(errors)
     return np.sqrt(np.mean(errors[200:] ** 2)), np.sqrt(np.mean(errors**2))
