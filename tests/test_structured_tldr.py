@@ -1,6 +1,11 @@
 """TLDR's rigid-body structure (``velocity_inputs``, ``structure="rigid_body"``, the "tldr-rb" learner):
 columns exactly affine in q'' and quadratic in q', torch and NumPy agree, checkpoints, rank
-truncation and the joint-count check."""
+truncation and the joint-count check.
+
+The networks are float64 of width 8 (except the float32 closed-form-head test): NumPy vs torch and one
+point vs a batch differ by reordered sums, ~1e-15 of the columns' size, so they are compared to 1e-12 of
+it; checkpoints round-trip bitwise (same parameters, same code path).
+"""
 
 import numpy as np
 import pytest
@@ -47,7 +52,7 @@ def test_rigid_body_resolves_the_structure_and_the_network_sees_only_sin_cos(arm
 def test_columns_are_affine_in_accelerations_and_quadratic_in_velocities(arm_model):
     rng = np.random.default_rng(1)
     x = inputs(rng, 5, 2)
-    scale = np.abs(arm_model.columns(x)).max()
+    scale = np.abs(arm_model.columns(x)).max()  # differences of columns ~scale vanish to ~1e-15 * scale
 
     def along(i, h):
         e = np.zeros(8)
@@ -72,6 +77,7 @@ def test_columns_are_affine_in_accelerations_and_quadratic_in_velocities(arm_mod
     assert np.abs(cross(ev, ew)).max() > 1e-6 * scale
 
 
+@pytest.mark.numeric  # NumPy vs torch kernels
 def test_torch_and_numpy_columns_agree(arm_model):
     rng = np.random.default_rng(2)
     x = inputs(rng, 7, 2)
@@ -79,7 +85,9 @@ def test_torch_and_numpy_columns_agree(arm_model):
     torch_cols = arm_model.net.torch_columns(torch.from_numpy(x)).numpy()
     assert np.abs(np_cols - torch_cols).max() < 1e-12 * np.abs(np_cols).max()
     # one point as a vector, and the features-major layout of training
-    assert np.allclose(arm_model.columns(x[3]), np_cols[3], rtol=1e-13, atol=0)
+    # another kernel path: 1e-12 of the columns' size as above, not per element (rtol=1e-13, atol=0 would
+    # fail on an element near 0 under a reordered sum)
+    assert np.abs(arm_model.columns(x[3]) - np_cols[3]).max() < 1e-12 * np.abs(np_cols).max()
     net = arm_model.net
     xt = ((torch.from_numpy(x) - net.input_mean) / net.input_std).T
     cols_t = net.columns_t(xt).reshape(2, net.n_columns(), 7).permute(2, 0, 1).numpy() * net.output_scale
@@ -134,6 +142,7 @@ def test_a_checkpoint_without_the_new_fields_loads_bit_identically(tmp_path):
     assert np.array_equal(back.columns(x), learner.columns(x))
 
 
+@pytest.mark.numeric  # SVD and einsum in torch
 def test_truncate_rank_keeps_the_structured_predictions():
     rng = np.random.default_rng(6)
     learner = make_learner("tldr-rb", 8, 2, 6, **TINY)
@@ -146,6 +155,7 @@ def test_truncate_rank_keeps_the_structured_predictions():
     W_new, singular = net.truncate_rank(W, X, M, rank_tol=1e-8)
     assert net.rank == 3 and W_new.shape == (5, 3) and len(singular) == 5  # min(T, r)
     after = torch.einsum("tnmr,tr->tnm", net.torch_columns(X), W_new)
+    # W has exact rank 3: the dropped singular values are float64 round-off (~1e-15 relative), 1e-9 is wide
     assert torch.allclose(after, before, rtol=1e-9, atol=1e-9 * float(before.abs().max()))
     x = X[0].numpy()
     assert np.allclose(net.numpy_columns(x), net.torch_columns(X[0]).numpy(), rtol=1e-12, atol=1e-12)
@@ -222,6 +232,7 @@ def test_generic_velocity_structure_without_rigid_body():
     learner.meta_train([TaskData(x, rng.standard_normal((20, 1)))])
     assert learner.net.blocks == 1 + 1 + 2 + 3 and learner.net.net_inputs == 2
     assert learner.joints is None  # no joint-count check without the rigid-body layout
+    # float64 NumPy vs torch: reordered sums ~1e-15, rtol 1e-12 with np.allclose's atol 1e-8
     assert np.allclose(learner.columns(x), learner.net.torch_columns(torch.from_numpy(x)).numpy(), rtol=1e-12)
 
 
@@ -274,6 +285,7 @@ def test_the_closed_form_head_fits_the_last_layer_far_better_than_adam_alone():
     assert error(closed) < 0.5 * error(plain)
 
 
+@pytest.mark.numeric  # float32 torch vs float64 NumPy
 def test_the_closed_form_head_keeps_torch_and_numpy_in_step_and_round_trips(tmp_path):
     rng = np.random.default_rng(13)
     learner = make_learner(
@@ -284,7 +296,7 @@ def test_the_closed_form_head_keeps_torch_and_numpy_in_step_and_round_trips(tmp_
     np.testing.assert_allclose(
         learner.columns(x),
         learner.net.torch_columns(torch.from_numpy(x).float()).double().numpy(),
-        rtol=1e-4,
+        rtol=1e-4,  # the float32 torch pass vs float64 NumPy on the same weights: float32 round-off ~1e-6
         atol=1e-5,
     )
     back = load(learner.save(tmp_path / "ck"), method="tldr-rb")
