@@ -27,11 +27,14 @@ EXACT = {
 }
 
 
+@pytest.mark.numeric  # pinv: LAPACK's SVD
 def test_polynomial_weights_differentiate_polynomials_exactly():
     offsets = np.arange(-6, 8)
     t = offsets * 0.01
     cubic = 1 + 2 * t - 3 * t**2 + 4 * t**3
     slope_at_half_step = 2 - 6 * 0.005 + 12 * 0.005**2
+    # pinv of a 14 x 4 Vandermonde matrix, then weights summing to |w| ~ 60 on values ~1: round-off
+    # ~60 eps (measured 2.7e-15 relative, 2e-16 for the value), far inside 1e-9 and 1e-12
     np.testing.assert_allclose(polynomial_weights(offsets, 0.5, 3, 1, 0.01) @ cubic, slope_at_half_step, rtol=1e-9)
     np.testing.assert_allclose(polynomial_weights(offsets, 0.0, 3, 0, 0.01) @ cubic, 1.0, rtol=1e-12)
 
@@ -58,6 +61,8 @@ def test_estimated_transitions_match_the_true_ones_when_sensing_is_exact(delay):
     assert len(estimates) == 200 + 1 - estimator.window + 1  # the reset sample counts
     for k, (x, y) in enumerate(estimates[5:], start=estimator.lag - 1 + 5):
         x_true, y_true = truth[k]
+        # the torques and angles are exact up to round-off (sin/cos of the same angles, the torque
+        # bookkeeping); the velocities and accelerations carry the polynomial fit's error, not round-off
         np.testing.assert_allclose(y, y_true, atol=1e-12)
         np.testing.assert_allclose(x[:4], x_true[:4], atol=1e-9)  # angles: measured exactly here
         np.testing.assert_allclose(x[4:6], x_true[4:6], atol=1e-4)  # velocities: the fit's value
@@ -73,6 +78,7 @@ def test_the_acceleration_noise_is_the_documented_noise_gain_times_the_velocity_
         out = est.update(np.zeros(1), 0.01 * rng.standard_normal(1), np.zeros(1))
         if out is not None:
             qdd.append(out[0][3])
+    # a sample std over 4000 seeded draws: the tolerance is statistical, not round-off
     assert np.std(qdd) == pytest.approx(0.01 * est.noise_gain, rel=0.05)
     assert est.noise_gain < 20  # 16.9/s with the defaults: 7x below the raw forward difference's 141/s
 
@@ -118,6 +124,7 @@ def test_policies_in_realistic_sensing_see_measurements_and_estimates_only(groun
     assert ep.steps == 40
 
 
+@pytest.mark.numeric  # the batched and per-episode paths: other kernels
 def test_realistic_evaluation_batched_equals_one_at_a_time_and_scores_on_the_truth(tmp_path):
     results = {}
     for batch in (None, 3):
@@ -138,6 +145,9 @@ def test_realistic_evaluation_batched_equals_one_at_a_time_and_scores_on_the_tru
         assert doc["below_the_oracle"] == []  # the oracle is no floor with noisy sensing: no bug check
     for key, single in results[None].items():
         batched = results[3][key]
+        # batched vs per-episode over 1000 steps: the tracking loop contracts (stable error dynamics, a
+        # converging RLS), so round-off does not grow: measured <= 3e-14 relative (oracle's torque error
+        # is round-off itself, ~1e-15, hence the absolute 1e-12); 1e-9 and 1e-6 leave margin
         assert batched["steady_rmse"] == pytest.approx(single["steady_rmse"], rel=1e-9)
         assert batched["torque_error"] == pytest.approx(single["torque_error"], rel=1e-6, abs=1e-12)
     oracle = [r for k, r in results[None].items() if k[0] == "oracle"]
