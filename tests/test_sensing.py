@@ -1,4 +1,9 @@
-"""Realistic sensing: measured angles and velocities, actuator gain error, noise and delay; the truth in info."""
+"""Realistic sensing: measured angles and velocities, actuator gain error, noise and delay; the truth in info.
+
+Determinism, clones, copies, clipping and a product of two floats (one correctly rounded IEEE operation) are
+compared bitwise: same inputs, same results on any CPU. The noise statistics are compared to a statistical
+tolerance over seeded draws; computations against the closed form or another library to a stated round-off.
+"""
 
 import pickle
 
@@ -63,7 +68,8 @@ def test_ideal_observation_is_the_exact_state_and_info_has_no_measurements():
     env = gym.make(ARM)
     states, infos, observations = run(env, 50)
     for (q, qd), obs, info in zip(states, observations, infos):
-        np.testing.assert_array_equal(obs[:6], np.concatenate([np.cos(q), np.sin(q), qd]))
+        # the env's math.cos/sin (libm) vs NumPy's (its own SIMD loops on some CPUs): 1 ulp apart at most
+        np.testing.assert_allclose(obs[:6], np.concatenate([np.cos(q), np.sin(q), qd]), rtol=0, atol=1e-15)
         assert not {"measured_q", "measured_qd", "commanded_torque", "actuator_gain"} & set(info)
 
 
@@ -75,7 +81,7 @@ def test_realistic_measurements_differ_from_the_truth_by_the_documented_levels()
     measured_q = np.array([i["measured_q"] for i in infos])
     measured_qd = np.array([i["measured_qd"] for i in infos])
     counts = measured_q / DEFAULTS.angle_resolution
-    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)  # on the encoder's grid
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)  # on the encoder's grid, to ~eps * counts
     assert DEFAULTS.angle_resolution == 2 * np.pi / 2**16
     angle_error = (measured_q - q).ravel()
     expected = np.sqrt(DEFAULTS.angle_noise**2 + DEFAULTS.angle_resolution**2 / 12)
@@ -158,17 +164,21 @@ def test_scoring_entries_stay_the_truth(env_id):
         q0, qd0 = base.state
         obs, reward, _, _, info = env.step(a)
         q1, qd1 = base.state
+        # semi-implicit Euler's qd1 = qd0 + dt qacc, recovered up to cancellation ~eps |qd| / dt ~1e-13
         np.testing.assert_allclose(info["qacc"], (qd1 - qd0) / base.dt, rtol=0, atol=1e-9)
-        np.testing.assert_array_equal(info["model_input"][: 2 * base.n_dof], np.concatenate([np.sin(q0), np.cos(q0)]))
+        np.testing.assert_allclose(  # math.sin/cos vs NumPy's: 1 ulp apart at most
+            info["model_input"][: 2 * base.n_dof], np.concatenate([np.sin(q0), np.cos(q0)]), rtol=0, atol=1e-15
+        )
         predicted = base.true_features(info["model_input"]) @ info["true_weights"]
-        np.testing.assert_allclose(predicted, info["joint_torque"], atol=1e-9)
+        np.testing.assert_allclose(predicted, info["joint_torque"], atol=1e-9)  # closed form vs MuJoCo: ~1e-13
         tracked = list(base.tracked_joints)
+        # the same difference and wrap, maybe in another order: a few ulps of pi
         np.testing.assert_allclose(info["tracking_error"], wrap_angle(q1[tracked] - info["reference"][0]), atol=1e-12)
         k = len(tracked)
         ref_qd = info["reference"][1]
         effort = np.sum((info["commanded_torque"] / np.asarray(base.torque_limits)) ** 2)
         expected = -(np.sum(info["tracking_error"] ** 2) + 0.1 * np.sum((qd1[tracked] - ref_qd) ** 2) + 1e-3 * effort)
-        assert reward == pytest.approx(expected, rel=1e-12, abs=1e-15)
+        assert reward == pytest.approx(expected, rel=1e-12, abs=1e-15)  # the same sum, maybe reordered: ulps
         assert k == len(ref_qd)
 
 
