@@ -1,4 +1,8 @@
-"""Friction and disturbance scenarios: the torques are the documented laws and explain the dynamics exactly."""
+"""Friction and disturbance scenarios: the torques are the documented laws and explain the dynamics exactly.
+
+The friction torque and the seeded draws are compared bitwise (the env calls the same friction_torque on the
+same inputs); the closed form against MuJoCo and the tabulated disturbance to the round-off stated there.
+"""
 
 import gymnasium as gym
 import mujoco
@@ -31,6 +35,7 @@ def transitions(env_id, n_steps, seed=0, **kwargs):
 def test_friction_torque_is_the_smooth_coulomb_law():
     qd = np.array([-2.0, -0.1, 0.0, 0.1, 2.0])
     np.testing.assert_array_equal(friction_torque(qd, 0.4), -0.4 * np.tanh(qd / FRICTION_VELOCITY))
+    # tanh(10 / 0.25) is 1 to within 1e-34: the law's saturation, exact in float64 up to an ulp
     np.testing.assert_allclose(friction_torque(np.array([10.0, -10.0]), [0.3, 0.5]), [-0.3, 0.5], atol=1e-12)
     assert friction_torque(0.0, 1.0) == 0.0
     np.testing.assert_array_equal(friction_torque(np.ones((4, 2)), np.array([1.0, 2.0]), v_s=1.0).shape, (4, 2))
@@ -50,6 +55,7 @@ def test_friction_is_applied_as_documented_and_explains_the_dynamics_exactly(env
         np.testing.assert_array_equal(info["friction_torque"], friction_torque(qd0, coef, FRICTION_VELOCITY))
         # the rigid-body torque of the logged transition = the actuators' + friction
         rigid = inverse_dynamics(base.model, scratch, q0, qd0, info["qacc"])
+        # mj_inverse and the closed form vs MuJoCo's forward step, float64 on torques ~60 N m: round-off ~1e-13
         np.testing.assert_allclose(rigid, info["joint_torque"] + info["friction_torque"], atol=1e-8)
         # V* w* no longer equals the label joint_torque: it differs by exactly the friction torque
         predicted = base.true_features(info["model_input"]) @ info["true_weights"]
@@ -79,11 +85,12 @@ def test_disturbance_is_smooth_bounded_and_explains_the_dynamics_exactly(env_id)
     # smooth: below 1 Hz, the torque changes by at most 2 pi f_max dt |bound| per step
     assert np.all(np.abs(np.diff(d, axis=0)) <= 2 * np.pi * DISTURBANCE_MAX_FREQUENCY * base.dt * bound + 1e-12)
     t = np.arange(len(steps)) * base.dt
+    # the env tabulates per block, its times k dt formed otherwise than arange * dt: ulps in t and the sines
     np.testing.assert_allclose(d, base.disturbance(t), atol=1e-12)
     for _, info in steps:
         predicted = base.true_features(info["model_input"]) @ info["true_weights"]
         expected = info["joint_torque"] + info["friction_torque"] + info["disturbance_torque"]
-        np.testing.assert_allclose(predicted, expected, atol=1e-8)
+        np.testing.assert_allclose(predicted, expected, atol=1e-8)  # closed form vs MuJoCo, as above
 
 
 def test_the_nominal_setting_of_the_scenarios_leaves_draws_and_ideal_steps_alone():
