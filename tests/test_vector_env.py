@@ -1,4 +1,9 @@
-"""The vector env: bit-for-bit the single envs, Gymnasium's autoreset and info batching, bad input."""
+"""The vector env: bit-for-bit the single envs, Gymnasium's autoreset and info batching, bad input.
+
+Every comparison of the vector env with the single envs is bitwise by design: the same operations on the
+same inputs (MuJoCo's step per sub-env, and NumPy's sin, cos, remainder and square equal to Python's, which
+test_numpy_arithmetic_is_pythons_on_this_platform checks, so a platform where they differ fails there by name).
+"""
 
 import copy
 import dataclasses
@@ -190,7 +195,7 @@ def test_a_diverging_sub_env_truncates_alone_and_keeps_its_last_finite_state():
     np.testing.assert_array_equal(obs[1, : 3 * n_dof], before[1, : 3 * n_dof])
     obs, rewards, terminated, truncated, info = envs.step(actions[6])  # sub-env 1 resets, the others go on
     assert rewards[1] == 0.0 and info["_qacc"].tolist() == [True, False, True] and info["time"].tolist()[1] == 0.0
-    assert info["time"][0] == info["time"][2] == pytest.approx(0.07)
+    assert info["time"][0] == info["time"][2] == pytest.approx(0.07)  # 7 dt: ulps off the decimal 0.07
 
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
