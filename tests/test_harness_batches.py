@@ -14,6 +14,10 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 
 KEYS = ("rmse", "steady_rmse", "rmse_after_adaptation")
 EXACT = ("fallbacks", "diverged", "steps", "seed", "params", "shots", "adapted")
+# Batched vs one job per episode: different BLAS/Numba kernels (round-off apart), full 1000-step episodes.
+# The tracking loops contract (stable error dynamics, converging RLS/adaptation), so the round-off does not
+# grow over the episode: measured worst 2.6e-14 (TLDR's trace), 6e-15 on the RMSEs, 0 for PD/MAML and on
+# the acrobot's classical methods. An absolute 1e-9 on values ~1e-2..1 leaves 5 orders of margin.
 TOL = 1e-9
 
 
@@ -98,6 +102,7 @@ def test_resume_with_batches_runs_only_the_missing_episode(tmp_path):
             assert after[key]["wall_time"] == r["wall_time"]  # reused, not rerun
 
 
+@pytest.mark.numeric  # batched vs per-episode kernels, on a small case (the others take ~30 s each)
 def test_batched_result_keys_equal_run_job(tmp_path):
     jobs = [EpisodeJob("tldr_gym/Pendulum-v0", "test", "regressor", i, 100 + i, 3, trace=(i == 0)) for i in range(2)]
     batch = run_batch(jobs)

@@ -103,7 +103,7 @@ def test_coda_non_finite_loss_returns_the_prior_with_a_warning(trained, pendulum
     with pytest.warns(RuntimeWarning, match="returning the prior"):
         pred = learner.adapt(task.x[:10], task.y[:10] * 1e150)
     assert pred.fell_back and not np.isfinite(pred.support_loss)
-    np.testing.assert_array_equal(pred.predict(task.x), learner.prior().predict(task.x))
+    np.testing.assert_array_equal(pred.predict(task.x), learner.prior().predict(task.x))  # bitwise: the prior itself
 
 
 @pytest.mark.parametrize("scale", [1e150, 1e300])
@@ -124,6 +124,8 @@ def test_tldr_support_loss_is_the_relative_support_mse(trained, pendulum):
     learner = trained["tldr"]
     task = pendulum[1][1]
     pred = learner.adapt(task.x[:20], task.y[:20])
+    # float64 both (adaptation is NumPy): the residuals V w - y recomputed through the predictor, cancellation
+    # ~eps |y| / |residual| ~1e-14 relative; pytest.approx's 1e-6 is wide
     assert pred.support_loss == pytest.approx(support_mse(pred, task.x[:20], task.y[:20]) / learner.output_scale**2)
     assert learner.prior().support_loss is None and learner.prior().fell_back is False
 
@@ -136,7 +138,7 @@ def features(x):
 
 def test_linear_predictor_as_the_controllers_build_it():
     x = np.array([[0.3, -1.0], [1.2, 0.5]])
-    p = LinearPredictor(features, [2.0, -1.0])
+    p = LinearPredictor(features, [2.0, -1.0])  # below: V w vs the same 2-term sum, a few ulps (rtol 1e-7)
     np.testing.assert_allclose(p.predict(x)[:, 0], 2 * np.sin(x[:, 0]) - x[:, 1] ** 2)
     assert p.predict(x[0]).shape == (1,) and p.features(x[0]).shape == (1, 2)
     p.weights = np.array([1.0, 0.0])  # an online estimator assigns the weights
@@ -170,4 +172,5 @@ def test_tldr_affine_bias_feature_is_declared(pendulum):
     x = pendulum[1][0].x[:5]
     assert callable(learner.bias_feature) and learner.bias_feature(x).shape == (5, 1)
     prior = learner.prior()
+    # the predictor's product and the test's, maybe other kernels: float64 sums of 3 terms, ulps (rtol 1e-7)
     np.testing.assert_allclose(prior.predict(x), learner.features(x) @ prior.weights + learner.bias_feature(x))

@@ -61,6 +61,7 @@ def test_history_holds_exactly_the_last_h_transitions(env_id):
         e = (o[3 * n : 3 * n + k] - q + np.pi) % (2 * np.pi) - np.pi
         return [e / interface.error_scale, (o[3 * n + k : 3 * n + 2 * k] - qd) / (10 * interface.error_scale)]
 
+    # bitwise: the interface's float64 operations in the same order (rl_obs.features), then the float32 cast
     np.testing.assert_array_equal(obs, np.concatenate([o, *errors(o), np.zeros(h * entry)]).astype(np.float32))
     for t in range(1, 7):
         obs, _, _, _, info = env.step(rng.uniform(-1.2, 1.2, len(limits)).astype(np.float32))
@@ -75,7 +76,7 @@ def test_history_holds_exactly_the_last_h_transitions(env_id):
                 if i >= 0
                 else np.zeros(entry)
             )
-        np.testing.assert_array_equal(obs, np.concatenate(expected).astype(np.float32))
+        np.testing.assert_array_equal(obs, np.concatenate(expected).astype(np.float32))  # bitwise, as above
     assert np.all(np.abs(np.array(torques)) <= 0.5 * limits)
 
 
@@ -96,7 +97,7 @@ def test_residual_action_is_the_nominal_torque_plus_a_bounded_correction(env_id)
         _, _, _, _, info = env.step(a.astype(np.float32))
         tau_nominal = nominal.act_observation(o)
         correction = RESIDUAL_FRACTION * limits * np.clip(a.astype(np.float32), -1, 1)
-        np.testing.assert_allclose(
+        np.testing.assert_allclose(  # the same sum, maybe another order: ulps of torques <= 60 N m, ~1e-14
             info["torque"], np.clip(tau_nominal + correction, -limits, limits), rtol=0, atol=1e-12
         )
         assert np.all(np.abs(info["torque"] - tau_nominal) <= RESIDUAL_FRACTION * limits + 1e-12)
@@ -107,7 +108,7 @@ def test_residual_action_is_the_nominal_torque_plus_a_bounded_correction(env_id)
     o, info = raw.reset(seed=3)
     for _ in range(40):
         _, _, _, _, info = zero.step(np.zeros(len(limits), np.float32))
-        np.testing.assert_allclose(info["torque"], nominal.act_observation(o), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(info["torque"], nominal.act_observation(o), rtol=0, atol=1e-12)  # as above
         o, *_ = raw.step(info["torque"])
 
 
@@ -152,6 +153,8 @@ def test_training_writes_the_learning_curve_and_keeps_its_best_policy(tiny):
     for s in header["training"]["validation_seeds"]:
         ep = rollout(env, policy, seed=s)
         scores.append(episode_metrics(ep["tracking_error"], ep["applied_torque"], 0, 1000)["steady_rmse"])
+    # the training's scoring and this rollout: the same float32 network on float64 inputs equal up to ulps
+    # (same machine, same process), in a contracting tracking loop that does not grow them; rtol 1e-6 has margin
     np.testing.assert_allclose(np.median(scores), best["median_steady_rmse"], rtol=1e-6)
 
 
@@ -184,11 +187,11 @@ def test_save_load_reproduces_the_actions_bit_for_bit(tiny):
     for _ in range(60):
         a, _ = model.predict(obs[None], deterministic=True)
         b, _ = policy.predict(obs[None], deterministic=True)
-        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, b)  # bitwise: the same network, weights and torch ops on the same input
         obs, _, _, _, info = train_env.step(a[0])
         torques.append(info["torque"])
     ep = rollout(env, HistoryRLPolicy(policy, interface, env), seed=11, max_steps=60, record=("applied_torque",))
-    np.testing.assert_array_equal(ep["applied_torque"], np.array(torques))
+    np.testing.assert_array_equal(ep["applied_torque"], np.array(torques))  # bitwise: the same interface code
 
 
 def test_the_batch_acts_as_its_episodes_one_at_a_time(tiny):
@@ -206,7 +209,9 @@ def test_the_batch_acts_as_its_episodes_one_at_a_time(tiny):
     env = gym.make(PENDULUM)
     for ep, s in zip(batch, [5, 6, 7]):
         alone = rollout(env, make_policy("sac-residual", env, checkpoint=ck), seed=s, max_steps=200)
-        # the nominal torque's batched round-off alone (the network sees one row at a time)
+        # the nominal torque's batched round-off alone (the network sees one row at a time): ~1e-15 on
+        # torques ~10 N m, over 200 steps of a contracting loop; 1e-12 leaves margin (not marked numeric:
+        # the module's 50 s training fixture would dominate make test-kernels)
         np.testing.assert_allclose(ep["tracking_error"], alone["tracking_error"], rtol=0, atol=1e-12)
         np.testing.assert_allclose(ep["applied_torque"], alone["applied_torque"], rtol=0, atol=1e-12)
 
@@ -255,6 +260,7 @@ def test_loading_never_unpickles_and_a_zip_needs_the_trust_flag(tiny, tmp_path, 
     out = import_sb3_zip(tmp_path / "mine.zip", tmp_path / "mine", PENDULUM, "sac-residual", trust_pickle=True)
     rebuilt, _ = load_policy(out, env)
     x = make_env(PENDULUM, interface).reset(seed=0)[0][None]
+    # bitwise: the same weights (safetensors round-trip) through the same torch code on the same input
     np.testing.assert_array_equal(rebuilt.predict(x, deterministic=True)[0], model.predict(x, deterministic=True)[0])
 
 
