@@ -22,7 +22,7 @@ import json
 import os
 import re
 import shutil
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +83,30 @@ def write_text(path: str | Path, text: str) -> None:
 
 #: the temporary name of :func:`_tmp` (and the older ``name.tmpPID``): ``(pid)``
 _TMP_NAME = re.compile(r"^.+\.tmp(\d+)$")
+
+
+def save_figure(fig: Any, path: str | Path, **savefig: Any) -> Path:
+    """A Matplotlib figure into ``path`` (its format from the suffix), rendered in memory and
+    written through :func:`write_bytes`: a failed save leaves the previous file."""
+    import io
+
+    path = Path(path)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=path.suffix.lstrip(".") or "png", **savefig)
+    write_bytes(path, buffer.getvalue())
+    return path
+
+
+def write_csv(path: str | Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:
+    """A CSV of ``header`` and ``rows`` into ``path`` through :func:`write_text`."""
+    import csv
+    import io
+
+    buffer = io.StringIO(newline="")
+    writer = csv.writer(buffer)
+    writer.writerow(header)
+    writer.writerows(rows)
+    write_text(path, buffer.getvalue())
 
 
 def remove_stale_temporaries(folder: str | Path) -> list[str]:

@@ -24,7 +24,6 @@ per setting and parameter) and ``identification.png``.
 
 from __future__ import annotations
 
-import csv
 import tempfile
 import time
 from collections.abc import Sequence
@@ -378,16 +377,16 @@ def _json_default(value: Any) -> Any:
 
 
 def _write_csv(payload: dict[str, Any], path: Path) -> None:
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["setting", "known_tasks", "draws", "parameter", "median_relative_error", "best_draw", "worst_draw"])
-        for label, res in payload["settings"].items():
-            for name, v in res["test_relative_error_median"].items():
-                w.writerow(
-                    [label, res["known_tasks"], res["draws"], name, v["median"], v["best_draw"], v["worst_draw"]]
-                )
-            fe = res["feature_error"]
-            w.writerow([label, res["known_tasks"], res["draws"], "feature_error", fe["median"], fe["min"], fe["max"]])
+    from tldr_gym.outputs import write_csv
+
+    rows = []
+    for label, res in payload["settings"].items():
+        for name, v in res["test_relative_error_median"].items():
+            rows.append([label, res["known_tasks"], res["draws"], name, v["median"], v["best_draw"], v["worst_draw"]])
+        fe = res["feature_error"]
+        rows.append([label, res["known_tasks"], res["draws"], "feature_error", fe["median"], fe["min"], fe["max"]])
+    header = ["setting", "known_tasks", "draws", "parameter", "median_relative_error", "best_draw", "worst_draw"]
+    write_csv(path, header, rows)
 
 
 def plot_env_identification(payload: dict[str, Any], path: Path) -> None:
@@ -424,5 +423,7 @@ def plot_env_identification(payload: dict[str, Any], path: Path) -> None:
         fontsize=9,
     )
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    from tldr_gym.outputs import save_figure
+
+    save_figure(fig, path, dpi=110)
     plt.close(fig)

@@ -262,8 +262,9 @@ def _new_figure(figsize: tuple[float, float]) -> Figure:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=120, bbox_inches="tight")
-    return path
+    from tldr_gym.outputs import save_figure
+
+    return save_figure(fig, path, dpi=120, bbox_inches="tight")
 
 
 def traces_figure(results: Sequence[dict[str, Any]], dt: float, title: str) -> Figure | None:

@@ -235,8 +235,9 @@ def plot_curve(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return path
+    from tldr_gym.outputs import save_figure
+
+    return save_figure(fig, path, dpi=110)
 
 
 def _build_model(cfg: RLConfig, venv: Any) -> BaseAlgorithm:
@@ -427,10 +428,9 @@ def write_curve(
     plot: bool = True,
 ) -> None:
     """``out/learning_curve.csv`` (and ``.png``)."""
-    with open(out / CURVE_FILE, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(curve[0]))
-        writer.writeheader()
-        writer.writerows(curve)
+    from tldr_gym.outputs import write_csv
+
+    write_csv(out / CURVE_FILE, list(curve[0]), ([row.get(k, "") for k in curve[0]] for row in curve))
     if plot:
         plot_curve(out / "learning_curve.png", curve, title, baselines)
 

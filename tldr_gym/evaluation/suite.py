@@ -23,6 +23,7 @@ from typing import Any
 from tldr_gym.defaults import DEFAULTS, default_shots
 from tldr_gym.evaluation.data import collect_training_data, data_spec
 from tldr_gym.evaluation.training import train_for_env, trained_spec, training_spec
+from tldr_gym.outputs import write_text
 
 SUITE_ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "tldr-rb", "maml", "coda", "ppo", "ppo-residual")
@@ -441,7 +442,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     out = Path(cfg.out)
     claim_suite(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "suite.json").write_text(json.dumps(asdict(cfg), indent=1))
+    write_text(out / "suite.json", json.dumps(asdict(cfg), indent=1))
     t0 = time.perf_counter()
 
     # 1. each env's meta-training data, collected once; then the training jobs not done yet
@@ -543,7 +544,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         + f"\n\nThis run: training {t_train:.0f} s, total {wall:.0f} s (what it reused from earlier runs, checkpoints "
         "and episodes, is not counted).\n"
     )
-    (out / "summary.md").write_text(text)
+    write_text(out / "summary.md", text)
     from tldr_gym.evaluation import report
 
     for mode in dict.fromkeys(r["sensing"] for r in rows):
@@ -551,7 +552,8 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         if chosen:
             title = f"steady tracking error per reference family, {mode} sensing"
             report.plot_families(out / f"steady_by_family-{mode}.png", chosen, title)
-    (out / "summary.json").write_text(
+    write_text(
+        out / "summary.json",
         json.dumps(
             {
                 "rows": rows,
@@ -562,7 +564,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
                 "quick": cfg.quick,
             },
             indent=1,
-        )
+        ),
     )
     print(f"\nbenchmark: done in {wall:.0f} s (training {t_train:.0f} s); wrote {out}/summary.md")
     if cfg.quick:

@@ -905,5 +905,7 @@ def plot_trials(
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    from tldr_gym.outputs import save_figure
+
+    save_figure(fig, path, dpi=100)
     plt.close(fig)

@@ -6,7 +6,6 @@ the configs it used, and returns the results. Every draw is seeded.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import time
 import warnings
@@ -33,7 +32,7 @@ from tldr_gym.meta.registry import (
     learners_for,
     make_learner,
 )
-from tldr_gym.outputs import write_json
+from tldr_gym.outputs import save_figure, write_json
 
 #: TLDR overrides of the identification runs (Figure 3) on top of its system presets; the few-shot runs
 #: do not use them. The acrobot's feature error is its fit error amplified some 46x along the
@@ -147,10 +146,9 @@ def system_checkpoint_identity(
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    from tldr_gym.outputs import write_csv
+
+    write_csv(path, list(rows[0]), ([row.get(k, "") for k in rows[0]] for row in rows))
 
 
 def _plt():
@@ -262,7 +260,7 @@ def plot_fewshot(payload: dict[str, Any], path: Path) -> None:
     """Write :func:`fewshot_figure` to ``path``."""
     plt = _plt()
     fig = fewshot_figure(payload)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -351,7 +349,7 @@ def plot_dipole(tldr, maml, test, path: Path, seed: int = 0, n_shots: int = 2, t
             ax.set_ylabel("x2")
     fig.suptitle(f"Dipole potential and field after {n_shots} shots (red crosses)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -551,7 +549,7 @@ def plot_identification(payload: dict[str, Any], path: Path) -> None:
     ax.legend()
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

@@ -82,5 +82,7 @@ def write_tuned(best: Mapping[str, Any], root: str | Path | None = None) -> Path
         }
     _check(data, best["env_id"], best["method"], path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1) + "\n")
+    from tldr_gym.outputs import write_text
+
+    write_text(path, json.dumps(data, indent=1) + "\n")
     return path
