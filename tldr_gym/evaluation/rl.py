@@ -499,16 +499,11 @@ def save_policy(
 
 def _file_layers(path: Path) -> dict[str, tuple[int, ...]]:
     """The shapes of the weights file's tensors from its header alone (no tensor read)."""
-    weights = path / WEIGHTS_FILE
-    size = weights.stat().st_size
+    from tldr_gym.meta.checkpoints import safetensors_shapes
+
     try:
-        with open(weights, "rb") as f:
-            n = int.from_bytes(f.read(8), "little")
-            if not 0 < n <= size - 8:
-                raise ValueError(f"its header length {n} does not fit a file of {size} bytes")
-            table = json.loads(f.read(n))
-        return {k: tuple(int(d) for d in v["shape"]) for k, v in table.items() if k != "__metadata__"}
-    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+        return safetensors_shapes(path / WEIGHTS_FILE)
+    except ValueError as exc:
         raise ValueError(f"RL checkpoint {path}: malformed {WEIGHTS_FILE} ({exc})") from None
 
 

@@ -364,20 +364,30 @@ def read_header(directory: str | Path) -> dict[str, Any]:
     return validate_header(meta, cfg_path)
 
 
+def safetensors_shapes(path: str | Path) -> dict[str, tuple[int, ...]]:
+    """The shapes a safetensors file's own header lists, read without the tensors (its first
+    bytes only); ``ValueError`` saying what is wrong with a malformed or truncated file."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            if not 0 < n <= size - 8:
+                raise ValueError(f"its header length {n} does not fit a file of {size} bytes")
+            table = json.loads(f.read(n))
+        return {k: tuple(int(d) for d in v["shape"]) for k, v in table.items() if k != "__metadata__"}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise ValueError(str(exc)) from None
+
+
 def tensor_file_shapes(directory: str | Path, header: Mapping[str, Any]) -> dict[str, tuple[int, ...]]:
     """The tensors' shapes as the tensor file's own header lists them, read without the tensors
     (its first bytes only), checked against the header's shape table ``tensors``: what a learner's
     config implies is compared with it before anything of that size is allocated."""
     directory, _, ten_path = checkpoint_files(directory)
-    size = ten_path.stat().st_size
     try:
-        with open(ten_path, "rb") as f:
-            n = int.from_bytes(f.read(8), "little")
-            if not 0 < n <= size - 8:
-                raise ValueError(f"its header length {n} does not fit a file of {size} bytes")
-            table = json.loads(f.read(n))
-        shapes = {k: tuple(int(d) for d in v["shape"]) for k, v in table.items() if k != "__metadata__"}
-    except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+        shapes = safetensors_shapes(ten_path)
+    except ValueError as exc:
         raise ValueError(f"malformed or truncated tensor file {ten_path}: {exc}") from None
     declared = {k: tuple(v) for k, v in header["tensors"].items()}
     if declared != shapes:
