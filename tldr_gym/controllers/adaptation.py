@@ -38,6 +38,7 @@ import numpy as np
 from tldr_gym.controllers.models import FeatureMap, LinearPredictor
 from tldr_gym.controllers.rls import RLSState
 from tldr_gym.meta.interface import Predictor
+from tldr_gym.physics.friction import FRICTION_VELOCITY
 
 
 def _features_of(features: FeatureMap, x: np.ndarray) -> np.ndarray:
@@ -121,10 +122,8 @@ def true_weights_of(info: Mapping[str, Any], friction: bool = False) -> np.ndarr
 
 def with_friction(features: FeatureMap, n_dof: int) -> FeatureMap:
     """``features`` and, per joint, the column of the smooth Coulomb law: ``tanh(q'_j / v_s)`` in
-    row ``j`` (:func:`~tldr_gym.envs.scenarios.friction_torque`); with the coefficients as their
+    row ``j`` (:func:`~tldr_gym.physics.friction.friction_torque`); with the coefficients as their
     weights, the actuator torques of an env with friction (``joint_torque = V* w* - friction_torque``)."""
-    from tldr_gym.envs.scenarios import FRICTION_VELOCITY
-
     eye = np.eye(n_dof)
 
     def columns(x: np.ndarray) -> np.ndarray:
