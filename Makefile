@@ -12,18 +12,19 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install --quiet -c constraints.txt torch==2.13.0
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test]"
 	# compile Numba's control kernels now (about 30 s), not in the first episode
-	$(BIN)/python -m tldr_gym.compiled || echo "warning: the control kernels were not compiled ahead; the first episode compiles them"
+	$(BIN)/python -m tldr_gym.evaluation.warmup || echo "warning: the control kernels were not compiled ahead; the first episode compiles them"
 	touch $(STAMP)
 
 install: $(STAMP)
 
 CODE := tldr_gym tests benchmarks scripts
 
-# ruff (lint and format) and mypy, then the tests: `make test` is what CI runs
+# ruff (lint and format), mypy and the layer contract (.importlinter), then the tests: `make test` is what CI runs
 lint: $(STAMP)
 	$(BIN)/ruff check $(CODE)
 	$(BIN)/ruff format --check $(CODE)
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 test: lint
 	$(BIN)/python -m pytest -n 2 tests

@@ -52,8 +52,8 @@ def main() -> None:
     from tldr_gym.controllers import tldr_model
     from tldr_gym.controllers.baselines import make_controller
     from tldr_gym.defaults import default_shots
-    from tldr_gym.evaluation.methods import make_policy
-    from tldr_gym.evaluation.policy import ControllerPolicy
+    from tldr_gym.policies.methods import make_policy
+    from tldr_gym.policies.policy import ControllerPolicy
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument(
@@ -77,8 +77,8 @@ def main() -> None:
         shots = default_shots(env.unwrapped.system.rank)
         ck = args.checkpoints / env_id.split("/")[-1] if args.checkpoints else None
         if ck is None or not (ck / "tldr").exists():
-            from tldr_gym.evaluation.data import env_tasks
             from tldr_gym.meta import make_learner
+            from tldr_gym.training.transitions import env_tasks
 
             tasks = env_tasks(env_id, 6, 100, seed=0, rows="both")
             learner = make_learner(

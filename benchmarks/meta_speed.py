@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from tldr_gym.meta import make_learner
-from tldr_gym.meta.data import grid_tasks
+from tldr_gym.meta.tasks import grid_tasks
 
 
 def median_seconds(fn, repeats: int) -> float:

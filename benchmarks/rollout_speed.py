@@ -3,9 +3,9 @@
 For each env and method, the same ``--episodes`` seeded episodes of ``--steps`` steps run three ways
 side by side in one process: ``sequential`` (N = 1) runs them one after another through
 :func:`tldr_gym.evaluation.loop.rollout` with the per-episode policy
-(:func:`~tldr_gym.evaluation.methods.make_policy`, built outside the clock, as the harness builds one
+(:func:`~tldr_gym.policies.methods.make_policy`, built outside the clock, as the harness builds one
 per episode); ``batched`` (N = episodes) runs them in lockstep through
-:func:`tldr_gym.evaluation.batched.rollout_batch` with :func:`~tldr_gym.evaluation.batched.batched_policy`
+:func:`tldr_gym.evaluation.loop.rollout_batch` with :func:`~tldr_gym.policies.methods.batched_policy`
 on one :class:`~tldr_gym.envs.vector.TrackingVectorEnv`; ``mj_step`` writes stored controls and calls
 ``mujoco.mj_step`` on the episodes' own models, the floor. Each time covers env steps, ``act`` and
 ``observe`` (resets included); rounds go round-robin over the contenders so machine noise hits all
@@ -14,7 +14,7 @@ the neighbours, never sped up: the minimum is the cost, and the ratios to ``mj_s
 minima). ``ratio`` is sequential over batched (the batch's speed-up).
 Learners and the PPO baselines are the shipped pretrained checkpoints (MAML, ANIL, CoDA adapt in
 batches: their ``adapt_batch``). An RL method with no shipped policy (``sac``, ``sac-residual``) is
-trained here with :func:`tldr_gym.evaluation.rl.train_rl` for ``--rl-steps`` steps (default 2000)
+trained here with :func:`tldr_gym.training.rl.train_rl` for ``--rl-steps`` steps (default 2000)
 into a temporary directory, outside the clock; a policy that little trained tracks badly, but its
 cost per step is the trained one's (the same network).
 
@@ -42,10 +42,10 @@ from gymnasium.vector import AutoresetMode
 
 import tldr_gym
 from tldr_gym import pretrained
-from tldr_gym.evaluation.batched import batched_policy, rollout_batch
-from tldr_gym.evaluation.loop import rollout
-from tldr_gym.evaluation.methods import check_methods, get_method, make_policy
-from tldr_gym.evaluation.rl import RL_ALGOS, RLConfig, train_rl
+from tldr_gym.evaluation.loop import rollout, rollout_batch
+from tldr_gym.policies.methods import batched_policy, check_methods, get_method, make_policy
+from tldr_gym.policies.rl_checkpoints import RL_ALGOS
+from tldr_gym.training.rl import RLConfig, train_rl
 
 ENV_IDS = ("tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 METHODS = ("oracle", "regressor", "tldr", "tldr-rb", "maml", "anil", "coda", "ppo-residual")

@@ -20,8 +20,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from tldr_gym.evaluation.methods import adaptive_methods
-from tldr_gym.evaluation.suite import Case, env_name
+from tldr_gym.benchmark.suite import Case, env_name
+from tldr_gym.policies.methods import adaptive_methods
 
 Column = tuple[str, dict[str, dict[str, Any]]]  # (header, method -> summary row)
 

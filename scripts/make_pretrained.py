@@ -32,9 +32,9 @@ from joblib import Parallel, delayed
 import tldr_gym  # noqa: F401
 from tldr_gym import pretrained
 from tldr_gym.evaluation import EvaluateConfig, evaluate
-from tldr_gym.evaluation.data import collect_training_data
-from tldr_gym.evaluation.training import data_file, train_for_env, trained_spec, training_spec
 from tldr_gym.meta import checkpoint_info, load
+from tldr_gym.training.learners import data_file, train_for_env, trained_spec, training_spec
+from tldr_gym.training.transitions import collect_training_data
 
 ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 METHODS = ("tldr", "tldr-rb", "maml", "anil", "coda")

@@ -35,7 +35,8 @@ def baselines(env_id: str, seeds: list[int]) -> dict[str, float]:
     import gymnasium as gym
 
     from tldr_gym.evaluation.loop import rollout
-    from tldr_gym.evaluation.methods import episode_metrics, make_policy
+    from tldr_gym.evaluation.metrics import episode_metrics
+    from tldr_gym.policies.methods import make_policy
 
     env = gym.make(env_id, split="train")
     out = {}
@@ -49,7 +50,8 @@ def baselines(env_id: str, seeds: list[int]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tldr_gym.evaluation.rl import RLConfig, split_method, train_rl, write_curve
+    from tldr_gym.policies.rl_checkpoints import split_method
+    from tldr_gym.training.rl import RLConfig, train_rl, write_curve
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--runs", nargs="+", required=True, metavar="ENV:METHOD:STEPS")

@@ -6,7 +6,7 @@ Each search is ``tldr-gym tune --env tldr_gym/<Env> --method <M> --trials N --ou
 docs/results/tuning/<Env>/<M>``. The studies' journals are not committed, so a committed folder
 cannot be resumed: ``tune`` refuses it unless ``--overwrite`` (passed on when given), which
 replaces its ``best.json``, ``trials.csv`` and ``tuning.png``. ``--write-tuned`` also writes the
-chosen configs into the package (``tldr_gym/evaluation/tuned``). A search of your own goes under
+chosen configs into the package (``tldr_gym/training/tuned``). A search of your own goes under
 ``runs/``: ``tldr-gym tune ... --out runs/tuning/<Env>/<M>``.
 """
 

@@ -12,19 +12,14 @@ from test_batched_policies import _blow_up_heavy_ones, make_vec, run_singles
 
 from tldr_gym import pretrained
 from tldr_gym.controllers.learned import gradient_model
-from tldr_gym.evaluation.batched import (
-    BatchedControllerPolicy,
-    PerEpisodePolicies,
-    _row,
-    batched_policy,
-    rollout_batch,
-)
-from tldr_gym.evaluation.batched_learned import BatchedGradientModel, BatchedHistoryRLPolicy
-from tldr_gym.evaluation.loop import rollout
-from tldr_gym.evaluation.methods import make_policy
-from tldr_gym.evaluation.rl import RLConfig, load_policy, train_rl
-from tldr_gym.evaluation.rl_obs import HistoryRLPolicy
+from tldr_gym.evaluation.loop import rollout, rollout_batch
 from tldr_gym.meta import checkpoint_info, load
+from tldr_gym.policies.batched import BatchedControllerPolicy, PerEpisodePolicies, _row
+from tldr_gym.policies.batched_learned import BatchedGradientModel, BatchedHistoryRLPolicy
+from tldr_gym.policies.methods import batched_policy, make_policy
+from tldr_gym.policies.rl import HistoryRLPolicy
+from tldr_gym.policies.rl_checkpoints import load_policy
+from tldr_gym.training.rl import RLConfig, train_rl
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")
 

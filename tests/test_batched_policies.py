@@ -8,17 +8,11 @@ from gymnasium.vector import AutoresetMode
 from tldr_gym import pretrained
 from tldr_gym.controllers import FixedModel, TorqueFunction
 from tldr_gym.controllers.baselines import make_controller
-from tldr_gym.evaluation.batched import (
-    BatchedControllerPolicy,
-    BatchedTrackingController,
-    PerEpisodePolicies,
-    batched_policy,
-    rollout_batch,
-)
 from tldr_gym.evaluation.episode import payload_event
-from tldr_gym.evaluation.loop import Event, rollout
-from tldr_gym.evaluation.methods import make_policy
-from tldr_gym.evaluation.policy import ControllerPolicy
+from tldr_gym.evaluation.loop import Event, rollout, rollout_batch
+from tldr_gym.policies.batched import BatchedControllerPolicy, BatchedTrackingController, PerEpisodePolicies
+from tldr_gym.policies.methods import batched_policy, make_policy
+from tldr_gym.policies.policy import ControllerPolicy
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 

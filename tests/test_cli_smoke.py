@@ -112,7 +112,7 @@ def check_envs(out: Path, stdout: str, words: list[str]) -> None:
 
 
 def check_paper(out: Path, stdout: str, words: list[str]) -> None:
-    from tldr_gym.meta.experiments import QUICK_PAPER
+    from tldr_gym.paper.experiments import QUICK_PAPER
 
     summary = _json(out / "summary.json")
     assert set(summary) == {"dipole", "acrobot"}
@@ -226,8 +226,8 @@ def make_sb3_zip(tmp: Path, words: list[str]) -> None:
     the README's ``import-rl`` command reads it."""
     import stable_baselines3 as sb3
 
-    from tldr_gym.evaluation.rl import make_env
-    from tldr_gym.evaluation.rl_obs import RLInterface
+    from tldr_gym.policies.rl import RLInterface
+    from tldr_gym.training.rl import make_env
 
     env = make_env(_value(words, "--env"), RLInterface.default(False, 8))
     model = sb3.SAC("MlpPolicy", env, device="cpu", seed=0, policy_kwargs={"net_arch": [32]})
@@ -263,7 +263,7 @@ def test_the_readme_runs_every_subcommand():
 
 def test_paper_quick_help_states_its_budget(capsys):
     from tldr_gym.cli import main
-    from tldr_gym.meta.experiments import QUICK_PAPER
+    from tldr_gym.paper.experiments import QUICK_PAPER
 
     with pytest.raises(SystemExit):
         main(["paper", "--help"])

@@ -16,7 +16,7 @@ from tldr_gym.controllers import (
 )
 from tldr_gym.controllers.baselines import classical_controller, make_controller, weight_prior
 from tldr_gym.evaluation.loop import rollout
-from tldr_gym.evaluation.policy import ControllerPolicy
+from tldr_gym.policies.policy import ControllerPolicy
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 

@@ -12,8 +12,8 @@ from tldr_gym.controllers import tldr_model
 from tldr_gym.controllers.baselines import make_controller
 from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.evaluation.loop import rollout
-from tldr_gym.evaluation.policy import ControllerPolicy
 from tldr_gym.meta import LinearPredictor, TaskLinearLearner
+from tldr_gym.policies.policy import ControllerPolicy
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::RuntimeWarning")
 
@@ -83,8 +83,8 @@ def test_tldr_path_with_exact_features_tracks_like_the_oracle(env_id):
 @pytest.fixture(scope="module")
 def tiny_checkpoints(tmp_path_factory):
     """Tiny TLDR, MAML and CoDA checkpoints for the pendulum (a few optimiser steps each)."""
-    from tldr_gym.evaluation.data import env_tasks
     from tldr_gym.meta import make_learner
+    from tldr_gym.training.transitions import env_tasks
 
     root = tmp_path_factory.mktemp("ck")
     tasks = env_tasks("tldr_gym/Pendulum-v0", 4, 60, seed=0, rows="both")
@@ -146,8 +146,8 @@ def test_adaptive_controller_default_shots_are_the_true_rank():
     """The README's loop: a learner with more features than the true rank still adapts after
     K = r shots, r the env's true rank."""
     from tldr_gym.controllers import adaptive_controller
-    from tldr_gym.evaluation.data import env_tasks
     from tldr_gym.meta import make_learner
+    from tldr_gym.training.transitions import env_tasks
 
     tasks = env_tasks("tldr_gym/Pendulum-v0", 3, 40, seed=0, rows="both")
     learner = make_learner("tldr", 4, 1, 5, steps=20).meta_train(tasks)

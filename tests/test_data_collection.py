@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from tldr_gym.evaluation.data import env_tasks
 from tldr_gym.physics import acrobot
+from tldr_gym.training.transitions import env_tasks
 
 
 @pytest.mark.parametrize(

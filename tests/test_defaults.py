@@ -6,6 +6,7 @@ import inspect
 import gymnasium as gym
 import pytest
 
+from tldr_gym.benchmark.suite import SuiteConfig
 from tldr_gym.cli import build_parser
 from tldr_gym.controllers import TrackingController, adaptive_controller
 from tldr_gym.controllers.baselines import classical_controller, make_controller
@@ -14,8 +15,7 @@ from tldr_gym.defaults import DEFAULTS, default_shots
 from tldr_gym.envs import ENVS, TrackingEnv
 from tldr_gym.evaluation.episode import EpisodeJob
 from tldr_gym.evaluation.harness import EvaluateConfig, main_shots
-from tldr_gym.evaluation.methods import MethodContext, make_policy
-from tldr_gym.evaluation.suite import SuiteConfig
+from tldr_gym.policies.methods import MethodContext, make_policy
 
 
 def default_of(fn, name):

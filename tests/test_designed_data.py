@@ -7,7 +7,8 @@ import pytest
 
 import tldr_gym  # noqa: F401
 from tldr_gym.envs.scenarios import friction_torque
-from tldr_gym.evaluation.data import (
+from tldr_gym.training.learners import data_file, training_spec
+from tldr_gym.training.transitions import (
     DESIGNED_BOX,
     TrainingDataSpec,
     closed_loop_tasks,
@@ -16,7 +17,6 @@ from tldr_gym.evaluation.data import (
     designed_states,
     load_training_data,
 )
-from tldr_gym.evaluation.training import data_file, training_spec
 
 ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 BOX = tuple(DESIGNED_BOX.values())

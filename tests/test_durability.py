@@ -15,7 +15,7 @@ import pytest
 
 from tldr_gym import pretrained
 from tldr_gym.meta import load, make_learner
-from tldr_gym.meta.data import grid_tasks
+from tldr_gym.meta.tasks import grid_tasks
 
 ENV = "tldr_gym/Pendulum-v0"
 
@@ -158,7 +158,7 @@ def test_a_huge_declared_network_is_refused_before_allocation(tmp_path, tasks):
 def test_a_ppo_net_arch_edit_is_refused_before_building_the_policy(tmp_path):
     import gymnasium as gym
 
-    from tldr_gym.evaluation.rl import load_policy
+    from tldr_gym.policies.rl_checkpoints import load_policy
 
     ck = tmp_path / "ppo"
     shutil.copytree(pretrained.path("Pendulum-v0", "ppo"), ck)
@@ -183,8 +183,8 @@ def test_tldr_rb_refuses_inputs_that_overflow_its_features():
 
 # -- item 12: a corrupted training-data cache is set aside and recollected ------------------------
 def test_a_corrupted_data_cache_is_set_aside_and_recollected(tmp_path):
-    from tldr_gym.evaluation.data import collect_training_data, load_training_data
-    from tldr_gym.evaluation.training import training_spec
+    from tldr_gym.training.learners import training_spec
+    from tldr_gym.training.transitions import collect_training_data, load_training_data
 
     spec = training_spec(ENV, "tldr", quick=True)["data"]
     path = tmp_path / "data.npz"

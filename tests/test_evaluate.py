@@ -8,7 +8,7 @@ import pytest
 from tldr_gym.cli import main
 from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.evaluation.episode import EpisodeJob, run_job
-from tldr_gym.evaluation.methods import episode_metrics
+from tldr_gym.evaluation.metrics import episode_metrics
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")
 

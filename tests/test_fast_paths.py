@@ -15,9 +15,9 @@ import torch
 from tldr_gym.controllers import LinearPredictor, LinearRLSModel
 from tldr_gym.controllers.baselines import classical_controller
 from tldr_gym.controllers.rls import innovation_inverse
-from tldr_gym.evaluation.batched import BatchedLinearRLS
 from tldr_gym.meta.nets import NumpyMLP, init_mlp, mlp_forward
 from tldr_gym.meta.tldr import TLDR, TLDRConfig
+from tldr_gym.policies.batched import BatchedLinearRLS
 
 pytestmark = [pytest.mark.numeric, pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")]
 

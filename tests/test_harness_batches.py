@@ -171,7 +171,7 @@ def test_dask_batches_on_a_local_cluster(tmp_path):
 
 
 def test_suite_batch_size_checked_and_passed_on(tmp_path):
-    from tldr_gym.evaluation.suite import SuiteConfig
+    from tldr_gym.benchmark.suite import SuiteConfig
 
     with pytest.raises(ValueError, match="batch_size"):
         SuiteConfig(out=str(tmp_path / "b"), batch_size=0).budgets()

@@ -8,17 +8,17 @@ import pytest
 
 from tldr_gym import pretrained
 from tldr_gym.cli import main
-from tldr_gym.evaluation.identification import (
+from tldr_gym.meta.base import TaskData
+from tldr_gym.meta.identify import choose_known_tasks, identify, known_task_count
+from tldr_gym.meta.tasks import grid_tasks
+from tldr_gym.physics import arm
+from tldr_gym.training.identification import (
     EnvIdentifyConfig,
     check_config,
     identify_env,
     reference_parameters,
     task_linear_methods,
 )
-from tldr_gym.meta.base import TaskData
-from tldr_gym.meta.data import grid_tasks
-from tldr_gym.meta.identify import choose_known_tasks, identify, known_task_count
-from tldr_gym.physics import arm
 
 
 class _Adapted:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tldr_gym.meta import LinearPredictor, learner_names, make_learner
-from tldr_gym.meta.data import grid_tasks
+from tldr_gym.meta.tasks import grid_tasks
 
 # tldr-rb reads a chain's (sin q, cos q, q', q''), not these toy inputs: tests/test_structured_tldr.py
 GENERIC = tuple(m for m in learner_names() if m != "tldr-rb")

@@ -11,8 +11,8 @@ from safetensors.torch import load_file
 
 from tldr_gym.meta import checkpoint_info, learner_names, load, make_learner
 from tldr_gym.meta.checkpoints import safetensors_bytes, seal
-from tldr_gym.meta.data import grid_tasks
 from tldr_gym.meta.maml import MAML
+from tldr_gym.meta.tasks import grid_tasks
 from tldr_gym.meta.tldr import TLDR
 
 TINY = {

@@ -7,8 +7,8 @@ import pytest
 
 from tldr_gym.cli import main
 from tldr_gym.meta import make_learner
-from tldr_gym.meta.data import experiment_system, grid_tasks
 from tldr_gym.meta.identify import fit_linear_map, identify, identify_task, physical_parameters
+from tldr_gym.meta.tasks import experiment_system, grid_tasks
 
 
 @pytest.mark.parametrize("system", ["dipole", "pendulum", "acrobot", "arm"])

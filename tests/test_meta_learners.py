@@ -9,7 +9,7 @@ import torch
 from tldr_gym.meta import LinearPredictor as MetaLinearPredictor
 from tldr_gym.meta import TaskLinearLearner, learner_names, make_learner
 from tldr_gym.meta.base import MetaLearner, Predictor, TaskData
-from tldr_gym.meta.data import grid_tasks, relative_mse
+from tldr_gym.meta.tasks import grid_tasks, relative_mse
 from tldr_gym.meta.tldr import TLDR, LinearPredictor, infer_rank
 
 # tldr-rb reads a chain's (sin q, cos q, q', q''), not these toy inputs: tests/test_structured_tldr.py

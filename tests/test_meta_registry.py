@@ -24,10 +24,10 @@ from tldr_gym.meta import (
     register_learner,
     unregister_learner,
 )
-from tldr_gym.meta.common import config_from_dict
-from tldr_gym.meta.data import experiment_system, grid_tasks
 from tldr_gym.meta.maml import MAMLConfig
+from tldr_gym.meta.tasks import experiment_system, grid_tasks
 from tldr_gym.meta.tldr import TLDRConfig
+from tldr_gym.meta.validation import config_from_dict
 
 BUILTIN = ("tldr", "tldr-rb", "maml", "anil", "coda")
 
@@ -158,7 +158,7 @@ def test_unknown_names_list_the_valid_ones():
 
 
 def test_the_methods_that_apply_are_those_with_a_preset(toy):
-    from tldr_gym.meta.experiments import check_methods, default_methods
+    from tldr_gym.paper.experiments import check_methods, default_methods
 
     # tldr-rb reads a joint chain's (sin q, cos q, q', q''): the paper's chains, not the dipole
     assert learners_for("dipole") == ("tldr", "maml", "anil", "coda", "shrunk-mean")
@@ -181,7 +181,7 @@ def test_the_methods_that_apply_are_those_with_a_preset(toy):
 
 
 def test_steps_cap_the_lbfgs_iterations():
-    from tldr_gym.meta.experiments import IDENTIFY_PRESETS, learner_config
+    from tldr_gym.paper.experiments import IDENTIFY_PRESETS, learner_config
 
     assert learner_preset("tldr", "dipole")[1]["lbfgs_steps"] == 3000
     assert learner_config("dipole", "tldr", steps=500)["steps"] == 500
@@ -309,7 +309,7 @@ def test_fewshot_plot_ticks_the_shot_counts_and_explains_its_marks():
     import matplotlib
 
     matplotlib.use("Agg")
-    from tldr_gym.meta.experiments import fewshot_figure, method_color
+    from tldr_gym.paper.experiments import fewshot_figure, method_color
 
     shots = [1, 2, 3, 5, 10, 20, 50]
     rows = [

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tldr_gym.evaluation import EvaluateConfig, evaluate
-from tldr_gym.evaluation.methods import episode_metrics
+from tldr_gym.evaluation.metrics import episode_metrics
 from tldr_gym.evaluation.report import below_the_oracle, bootstrap_ci, markdown_table, summarise
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning")

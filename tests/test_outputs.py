@@ -90,8 +90,8 @@ def test_train_refuses_another_method_in_a_checkpoint_folder(tmp_path, capsys):
 
 
 def test_tune_refuses_results_without_their_study_and_another_method(tmp_path, capsys):
-    from tldr_gym.evaluation.data import collect_training_data
-    from tldr_gym.evaluation.training import training_spec
+    from tldr_gym.training.learners import training_spec
+    from tldr_gym.training.transitions import collect_training_data
 
     out = tmp_path / "t"
     collect_training_data(training_spec(ENV, "maml", quick=True)["data"], str(out / "training_data.npz"))

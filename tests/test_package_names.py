@@ -50,7 +50,7 @@ def test_lazy_names_are_their_objects_after_every_submodule_is_imported():
 def test_rollout_is_the_function_whatever_is_imported_first():
     # a fresh interpreter: the submodule imported before the package attribute is first read
     code = (
-        "import tldr_gym.evaluation.loop, tldr_gym.evaluation.episode, tldr_gym.evaluation.batched\n"
+        "import tldr_gym.evaluation.loop, tldr_gym.evaluation.episode, tldr_gym.policies.batched\n"
         "import inspect, tldr_gym.evaluation as e\n"
         "from tldr_gym.evaluation import rollout\n"
         "assert inspect.isfunction(e.rollout) and e.rollout is rollout, e.rollout\n"

@@ -8,9 +8,9 @@ import pytest
 
 from tldr_gym import pretrained
 from tldr_gym.evaluation import EvaluateConfig, evaluate
-from tldr_gym.evaluation.methods import make_policy
-from tldr_gym.evaluation.training import trained_spec, training_spec
 from tldr_gym.meta import checkpoint_info, load
+from tldr_gym.policies.methods import make_policy
+from tldr_gym.training.learners import trained_spec, training_spec
 
 ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 METHODS = ("tldr", "tldr-rb", "maml", "anil", "coda")
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*WARN.*:UserWarning", "ignore::
 
 
 def test_every_env_and_learned_method_is_shipped():
-    from tldr_gym.evaluation.rl import RL_METHODS  # the RL baselines: tests/test_rl_baselines.py
+    from tldr_gym.policies.rl_checkpoints import RL_METHODS
 
     assert sorted((e, m) for e, m in pretrained.available() if m not in RL_METHODS) == sorted(SHIPPED)
     assert {k for k in pretrained.index() if k[1] not in RL_METHODS} == set(SHIPPED)

@@ -13,8 +13,8 @@ from tldr_gym.controllers.estimation import TransitionEstimator, polynomial_weig
 from tldr_gym.envs.sensing import GROUND_TRUTH_KEYS, MEASURED_KEYS, measured_info
 from tldr_gym.evaluation import EvaluateConfig, evaluate
 from tldr_gym.evaluation.loop import rollout
-from tldr_gym.evaluation.measured import MODEL_KEYS, MeasuredPolicy, transition_estimator
-from tldr_gym.evaluation.policy import BasePolicy, ControllerPolicy
+from tldr_gym.policies.measured import MODEL_KEYS, MeasuredPolicy, transition_estimator
+from tldr_gym.policies.policy import BasePolicy, ControllerPolicy
 
 #: realistic sensing with every error off but the one-step actuation delay (32-bit encoders)
 EXACT = {
@@ -158,7 +158,7 @@ def test_realistic_evaluation_batched_equals_one_at_a_time_and_scores_on_the_tru
 
 def test_realistic_sensing_floors_the_least_squares_models_noise_variance():
     from tldr_gym.defaults import DEFAULTS
-    from tldr_gym.evaluation.methods import make_policy
+    from tldr_gym.policies.methods import make_policy
 
     env = gym.make("tldr_gym/TwoLinkArm-v0")
     for method, kwargs in (("regressor", {}), ("tldr", {"checkpoints": "pretrained"})):

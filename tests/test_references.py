@@ -52,7 +52,7 @@ def test_the_chirp_sweeps_up():
 @pytest.mark.parametrize("name", list(REFERENCE_FAMILIES))
 def test_envs_track_every_family_with_the_true_model(name):
     from tldr_gym.evaluation.loop import rollout
-    from tldr_gym.evaluation.methods import make_policy
+    from tldr_gym.policies.methods import make_policy
 
     env = gym.make(ENV, split="test", reference=name)
     rmse = []

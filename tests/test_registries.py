@@ -9,9 +9,9 @@ import torch
 
 from tldr_gym.cli import main
 from tldr_gym.evaluation import EvaluateConfig, evaluate
-from tldr_gym.evaluation.methods import BasePolicy, MethodSpec, check_methods, register_method, unregister_method
 from tldr_gym.meta.base import MetaLearner, Predictor
 from tldr_gym.meta.registry import LearnerSpec, register_learner, unregister_learner
+from tldr_gym.policies.methods import BasePolicy, MethodSpec, check_methods, register_method, unregister_method
 
 ENV = "tldr_gym/Pendulum-v0"
 

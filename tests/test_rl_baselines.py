@@ -15,18 +15,10 @@ from tldr_gym import pretrained
 from tldr_gym.cli import main
 from tldr_gym.controllers.baselines import classical_controller
 from tldr_gym.evaluation.loop import rollout
-from tldr_gym.evaluation.methods import make_policy
-from tldr_gym.evaluation.rl import (
-    RL_METHODS,
-    RLConfig,
-    check_rl_checkpoint,
-    import_sb3_zip,
-    load_policy,
-    make_env,
-    split_method,
-    train_rl,
-)
-from tldr_gym.evaluation.rl_obs import RESIDUAL_FRACTION, HistoryRLPolicy, RLInterface, RLObservation
+from tldr_gym.policies.methods import make_policy
+from tldr_gym.policies.rl import RESIDUAL_FRACTION, HistoryRLPolicy, RLInterface, RLObservation
+from tldr_gym.policies.rl_checkpoints import RL_METHODS, check_rl_checkpoint, load_policy, split_method
+from tldr_gym.training.rl import RLConfig, import_sb3_zip, make_env, train_rl
 
 PENDULUM, ARM, ACROBOT = "tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0"
 
@@ -147,7 +139,7 @@ def test_training_writes_the_learning_curve_and_keeps_its_best_policy(tiny):
     # the saved policy scores what the curve says on the same validation episodes
     env = gym.make(PENDULUM, split="train")
     policy = make_policy("sac-residual", env, checkpoint=ck)
-    from tldr_gym.evaluation.methods import episode_metrics
+    from tldr_gym.evaluation.metrics import episode_metrics
 
     scores = []
     for s in header["training"]["validation_seeds"]:
@@ -195,8 +187,9 @@ def test_save_load_reproduces_the_actions_bit_for_bit(tiny):
 
 
 def test_the_batch_acts_as_its_episodes_one_at_a_time(tiny):
-    from tldr_gym.evaluation.batched import batched_policy, rollout_batch
-    from tldr_gym.evaluation.batched_learned import BatchedHistoryRLPolicy
+    from tldr_gym.evaluation.loop import rollout_batch
+    from tldr_gym.policies.batched_learned import BatchedHistoryRLPolicy
+    from tldr_gym.policies.methods import batched_policy
 
     root, _ = tiny
     ck = root / "sac-residual"
@@ -316,7 +309,7 @@ SUITE = dict(
 
 
 def test_the_suite_trains_the_rl_baselines_with_retrain_rl(tmp_path):
-    from tldr_gym.evaluation.suite import SuiteConfig, run_suite
+    from tldr_gym.benchmark.suite import SuiteConfig, run_suite
 
     run_suite(SuiteConfig(out=str(tmp_path), retrain_rl=True, rl_steps=64, **SUITE))
     header = json.loads((tmp_path / "checkpoints" / "Pendulum-v0" / "sac-residual" / "config.json").read_text())
@@ -349,15 +342,17 @@ def test_a_shipped_policy_loads_and_matches_its_config(env_id, method):
     assert training["selected_step"] <= training["steps_trained"]
     assert (path / "policy.safetensors").stat().st_size < 2_000_000
     env = gym.make(env_id)
-    policy = pretrained.load(env_id, method)
+    policy = make_policy(method, env, checkpoints="pretrained")
     assert isinstance(policy, HistoryRLPolicy)
+    with pytest.raises(ValueError, match="is an RL policy, not a learner"):
+        pretrained.load(env_id, method)
     ep = rollout(env, policy, seed=100_000, max_steps=100)
     assert ep.steps == 100 and not ep.diverged
     assert pretrained.index()[(env_id, method)]["median_steady_rmse"] > 0
 
 
 def test_the_suite_uses_the_shipped_policies_without_retrain_rl(tmp_path):
-    from tldr_gym.evaluation.suite import SuiteConfig, run_suite
+    from tldr_gym.benchmark.suite import SuiteConfig, run_suite
 
     run_suite(SuiteConfig(out=str(tmp_path), **{**SUITE, "methods": ("nominal", "ppo-residual")}))
     copied = tmp_path / "checkpoints" / "Pendulum-v0" / "ppo-residual" / "policy.safetensors"

@@ -186,7 +186,7 @@ def test_the_pretrained_arm_model_refuses_the_pendulum_env():
     import gymnasium as gym
 
     from tldr_gym import pretrained
-    from tldr_gym.evaluation.methods import make_policy
+    from tldr_gym.policies.methods import make_policy
 
     if ("tldr_gym/TwoLinkArm-v0", "tldr-rb") not in pretrained.available():
         pytest.skip("no shipped tldr-rb checkpoint")

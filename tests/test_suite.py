@@ -4,17 +4,17 @@ import json
 
 import pytest
 
-from tldr_gym.evaluation.data import load_training_data
-from tldr_gym.evaluation.suite import SuiteConfig, run_suite
+from tldr_gym.benchmark.suite import SuiteConfig, run_suite
+from tldr_gym.training.transitions import load_training_data
 
 
 def test_the_suite_trains_what_train_env_trains():
     """One recipe: the suite's training spec is the env's data spec plus the learner's env preset
     (or the tuned config that beat it: tests/test_tuning.py)."""
-    from tldr_gym.evaluation.data import data_spec
-    from tldr_gym.evaluation.training import training_spec
-    from tldr_gym.evaluation.tuned import tuned_config
     from tldr_gym.meta.registry import learner_preset
+    from tldr_gym.training.learners import training_spec
+    from tldr_gym.training.transitions import data_spec
+    from tldr_gym.training.tuned import tuned_config
 
     arm = training_spec("tldr_gym/TwoLinkArm-v0", "tldr")  # the tuned arm TLDR did not beat the preset
     assert "tuned" not in arm and arm["rank"] == 14 and arm["config"]["hidden"] == [64, 64]
@@ -69,7 +69,7 @@ def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_
     import gymnasium as gym
     import numpy as np
 
-    from tldr_gym.evaluation.data import closed_loop_tasks, data_spec, off_manifold_labels
+    from tldr_gym.training.transitions import closed_loop_tasks, data_spec, off_manifold_labels
 
     env = gym.make("tldr_gym/Acrobot-v0", split="train")
     env.reset(seed=3)
@@ -120,7 +120,7 @@ def test_training_seeds_are_trained_apart_and_pooled_per_case(tmp_path):
     assert rows["tldr"]["seeds"] == 2 and rows["tldr"]["episodes"] == 4  # 2 episodes x 2 seeds
     assert rows["nominal"]["seeds"] == 1 and rows["nominal"]["episodes"] == 2
     assert (tmp_path / "Pendulum-v0" / "test" / "seed1" / "tracking.json").exists()
-    from tldr_gym.evaluation.suite import Case, pooled
+    from tldr_gym.benchmark.suite import Case, pooled
 
     realistic = {"table": "**t**", "results": []}
     rows = [{"method": "oracle", "rmse": 1.0, "steady_rmse": 1.0}, {"method": "tldr", "rmse": 0.1, "steady_rmse": 0.1}]
@@ -143,7 +143,7 @@ def test_unknown_families_sensing_modes_and_scenarios_are_rejected_before_any_wo
 
 
 def test_the_suite_cases_name_their_folders_by_what_differs_from_the_defaults():
-    from tldr_gym.evaluation.suite import Case, suite_cases
+    from tldr_gym.benchmark.suite import Case, suite_cases
 
     cfg = SuiteConfig(
         envs=("tldr_gym/TwoLinkArm-v0",), references=("sinusoids", "chirp"), sensing=("ideal", "realistic")

@@ -16,11 +16,12 @@ import optuna
 import pytest
 
 from tldr_gym.cli import main
-from tldr_gym.evaluation.data import collect_training_data, load_training_data
 from tldr_gym.evaluation.harness import SPLIT_SEEDS
-from tldr_gym.evaluation.training import training_spec
-from tldr_gym.evaluation.tuned import tuned_config, tuned_path, write_tuned
-from tldr_gym.evaluation.tuning import (
+from tldr_gym.meta.base import TaskData
+from tldr_gym.training.learners import training_spec
+from tldr_gym.training.transitions import collect_training_data, load_training_data
+from tldr_gym.training.tuned import tuned_config, tuned_path, write_tuned
+from tldr_gym.training.tuning import (
     MAX_EPISODES,
     VALIDATION_SEED,
     Choice,
@@ -35,7 +36,6 @@ from tldr_gym.evaluation.tuning import (
     tune,
     validation_seeds,
 )
-from tldr_gym.meta.base import TaskData
 
 ENV = "tldr_gym/Pendulum-v0"
 
@@ -283,9 +283,9 @@ def test_the_cli_lists_tune_and_takes_its_defaults_from_the_config(capsys):
 
 
 def test_training_specs_take_the_shipped_tuned_config_only_where_it_beat_the_preset():
-    from tldr_gym.evaluation.training import training_spec
-    from tldr_gym.evaluation.tuned import tuned_config
     from tldr_gym.meta.registry import learner_preset
+    from tldr_gym.training.learners import training_spec
+    from tldr_gym.training.tuned import tuned_config
 
     better = tuned_config("tldr_gym/Pendulum-v0", "maml")
     assert better is not None and better["better_than_preset"]

@@ -10,8 +10,10 @@ import os
 if "DISPLAY" not in os.environ:
     os.environ.setdefault("MUJOCO_GL", "egl")
 
+from tldr_gym import _moved
 from tldr_gym.envs import register_envs
 
 __version__ = "0.1.0"
 
 register_envs()
+_moved.install()  # the import paths of the layout before 0.2, deprecated

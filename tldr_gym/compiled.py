@@ -1,4 +1,4 @@
-"""Numba's compiled kernels: a one-line notice the first time they compile, and a warm-up.
+"""Numba's compiled kernels: which are cached, and a one-line notice the first time they compile.
 
 The control loop's kernels (:mod:`tldr_gym.controllers.law_kernels`, :mod:`tldr_gym.controllers.rls`,
 TLDR's network pass in :mod:`tldr_gym.meta.nets`, the batched env step in
@@ -6,16 +6,17 @@ TLDR's network pass in :mod:`tldr_gym.meta.nets`, the batched env step in
 (Numba's ``cache=True``: beside the sources, or under ``NUMBA_CACHE_DIR``). A fresh install
 spends about 30 s of its first episode compiling them; :func:`notice_compilation` says so on
 stderr, once per process, when a kernel starts compiling (Numba's cache held no valid entry).
-``python -m tldr_gym.compiled`` (what ``make install`` runs) compiles them all ahead.
+``python -m tldr_gym.evaluation.warmup`` (what ``make install`` runs) compiles them all ahead,
+by running short episodes.
 """
 
 from __future__ import annotations
 
 import importlib
 import sys
-import time
 from collections.abc import Iterable
 from types import ModuleType
+from typing import Any
 
 #: the modules holding the control loop's kernels
 KERNEL_MODULES = (
@@ -81,62 +82,7 @@ def notice_compilation() -> None:
     _listening = True
 
 
-def warm_up(progress: bool = True) -> float:
-    """Compile every kernel with the argument types the benchmark uses: per env, a short episode
-    under the regressor (computed torque / PFL + RLS) and under the shipped TLDR model (its NumPy
-    network pass), then a batched evaluation of both (the vector env, the batched laws and RLS,
-    the model scores). Returns the seconds it took."""
-    import tempfile
+def __getattr__(name: str) -> Any:  # names that moved out in 0.2, deprecated
+    from tldr_gym._moved import moved_name
 
-    import gymnasium as gym
-
-    from tldr_gym import pretrained
-    from tldr_gym.envs import env_ids
-    from tldr_gym.evaluation.harness import EvaluateConfig, evaluate
-    from tldr_gym.evaluation.loop import rollout
-    from tldr_gym.evaluation.methods import make_policy
-
-    t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="tldr-gym-warm-up-") as tmp:
-        for env_id in env_ids():
-            if progress:
-                print(f"  {env_id}", flush=True)
-            methods = ["regressor"] + (["tldr"] if (env_id, "tldr") in pretrained.available() else [])
-            env = gym.make(env_id)
-            for method in methods:
-                policy = make_policy(method, env, checkpoints=pretrained.ROOT / env_id.split("/")[-1])
-                rollout(env, policy, seed=0, max_steps=20)
-            env.close()
-            out = f"{tmp}/{env_id.split('/')[-1]}"
-            evaluate(
-                EvaluateConfig(
-                    env_id,
-                    methods,
-                    out,
-                    episodes=2,
-                    checkpoints=str(pretrained.ROOT / env_id.split("/")[-1]),
-                    n_jobs=1,
-                    batch_size=2,
-                    progress=False,
-                )
-            )
-    return time.perf_counter() - t0
-
-
-def main() -> int:
-    cold = cold_kernels()
-    if not cold:
-        print("tldr-gym: the control kernels are compiled (Numba's cache is warm)")
-        return 0
-    from tldr_gym import compiled  # the module the kernels report to (this file may run as __main__)
-
-    compiled._announced = True  # the line below says it
-    print(f"tldr-gym: compiling {len(cold)} control kernels once (about 30 s; cached afterwards)", flush=True)
-    seconds = warm_up()
-    left = cold_kernels()
-    print(f"tldr-gym: compiled in {seconds:.0f} s" + (f"; still not cached: {', '.join(left)}" if left else ""))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return moved_name("tldr_gym.compiled", name)

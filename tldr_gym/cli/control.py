@@ -6,13 +6,13 @@ import argparse
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
+    from tldr_gym.benchmark.suite import SuiteConfig
     from tldr_gym.cli.options import add_field, optional_int
     from tldr_gym.envs import env_ids
     from tldr_gym.evaluation.harness import BACKENDS, EvaluateConfig
-    from tldr_gym.evaluation.methods import method_names
-    from tldr_gym.evaluation.rl import RLConfig
-    from tldr_gym.evaluation.suite import SuiteConfig
     from tldr_gym.physics.parameters import SPLITS
+    from tldr_gym.policies.methods import method_names
+    from tldr_gym.training.rl import RLConfig
 
     E = EvaluateConfig
     p = sub.add_parser("evaluate", help="run control methods on the same seeded episodes and report tracking RMSE")
@@ -85,7 +85,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="convert your own stable-baselines3 .zip into a tldr-gym RL checkpoint (safetensors + JSON); "
         "the .zip is unpickled, so only with --trust-pickle",
     )
-    p.add_argument("zip", help="the stable-baselines3 .zip (trained on tldr_gym.evaluation.rl_obs.RLObservation)")
+    p.add_argument("zip", help="the stable-baselines3 .zip (trained on tldr_gym.policies.rl.RLObservation)")
     add_field(p, R, "env_id", "--env", required=True, help=f"a registered id: {', '.join(env_ids())}")
     p.add_argument("--method", default="sac", help="sac, sac-residual, ppo or ppo-residual (default sac)")
     add_field(p, R, "history")
@@ -141,7 +141,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
 def train_rl_command(args: argparse.Namespace) -> int:
     from tldr_gym.cli.options import config_kwargs
-    from tldr_gym.evaluation.rl import RLConfig, train_rl
+    from tldr_gym.training.rl import RLConfig, train_rl
 
     meta = train_rl(RLConfig(**config_kwargs(args, RLConfig)), progress=not args.no_progress)
     if meta.get("reused"):
@@ -162,7 +162,7 @@ def train_rl_command(args: argparse.Namespace) -> int:
 
 
 def import_rl_command(args: argparse.Namespace) -> int:
-    from tldr_gym.evaluation.rl import import_sb3_zip
+    from tldr_gym.training.rl import import_sb3_zip
 
     out = import_sb3_zip(
         args.zip,
@@ -179,8 +179,8 @@ def import_rl_command(args: argparse.Namespace) -> int:
 
 
 def benchmark_command(args: argparse.Namespace) -> int:
+    from tldr_gym.benchmark.suite import SuiteConfig, run_suite
     from tldr_gym.cli.options import config_kwargs
-    from tldr_gym.evaluation.suite import SuiteConfig, run_suite
 
     run_suite(SuiteConfig(**config_kwargs(args, SuiteConfig)))
     return 0

@@ -205,8 +205,8 @@ def train(args) -> int:
         return train_env(args)
     from tldr_gym.meta import config_class
     from tldr_gym.meta.checkpoints import claim_checkpoint
-    from tldr_gym.meta.common import config_from_dict
-    from tldr_gym.meta.experiments import learner_config, system_checkpoint_identity, train_learner
+    from tldr_gym.meta.validation import config_from_dict
+    from tldr_gym.paper.experiments import learner_config, system_checkpoint_identity, train_learner
 
     overrides = _overrides(args.set)
     cfg = learner_config(args.system, args.method, overrides, args.steps)
@@ -226,7 +226,7 @@ def train_env(args) -> int:
     import time
     from pathlib import Path
 
-    from tldr_gym.evaluation.training import train_for_env, training_spec
+    from tldr_gym.training.learners import train_for_env, training_spec
 
     if args.set:
         raise ValueError("--set applies to --system; an --env model is the benchmark's (its preset and data)")
@@ -249,7 +249,7 @@ def train_env(args) -> int:
 
 def fewshot(args) -> int:
     _setup(args)
-    from tldr_gym.meta.experiments import FewShotConfig, run_fewshot, summary_lines
+    from tldr_gym.paper.experiments import FewShotConfig, run_fewshot, summary_lines
 
     per_method: dict = {}
     for key, value in _overrides(args.set).items():
@@ -299,7 +299,7 @@ def identify(args) -> int:
         if getattr(args, name) != default:
             raise ValueError(f"--{name} applies to --env; --system trains its own TLDR")
     _setup(args)
-    from tldr_gym.meta.experiments import IdentifyConfig, run_identify, summary_lines
+    from tldr_gym.paper.experiments import IdentifyConfig, run_identify, summary_lines
 
     if args.every < 1:
         raise ValueError(f"--every = {args.every} is invalid; valid range is integers >= 1")
@@ -321,7 +321,7 @@ def identify(args) -> int:
 def identify_env(args, known: tuple[int | str, ...] | None) -> int:
     if args.set or args.steps is not None:
         raise ValueError("--set and --steps apply to --system; --env identifies a trained model")
-    from tldr_gym.evaluation.identification import EnvIdentifyConfig, check_config, run_env_identify
+    from tldr_gym.training.identification import EnvIdentifyConfig, check_config, run_env_identify
 
     cfg = EnvIdentifyConfig(
         env_id=args.env,
@@ -356,7 +356,7 @@ def identify_env(args, known: tuple[int | str, ...] | None) -> int:
 
 def paper(args) -> int:
     _setup(args)
-    from tldr_gym.meta.experiments import reproduce_paper
+    from tldr_gym.paper.experiments import reproduce_paper
 
     summary = reproduce_paper(
         args.out,

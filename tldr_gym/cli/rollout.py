@@ -11,7 +11,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     from tldr_gym.cli.options import add_field
     from tldr_gym.envs import env_ids
     from tldr_gym.evaluation.harness import EvaluateConfig
-    from tldr_gym.evaluation.methods import method_names
+    from tldr_gym.policies.methods import method_names
 
     E = EvaluateConfig  # the options evaluate has, with its defaults and help
     p = sub.add_parser("rollout", help="run one episode and record it as a video (.mp4) or GIF (.gif)")
@@ -94,8 +94,8 @@ def rollout_command(args: argparse.Namespace) -> int:
     )
     from tldr_gym.evaluation.harness import EvaluateConfig, check_output_dir
     from tldr_gym.evaluation.loop import rollout
-    from tldr_gym.evaluation.methods import check_checkpoint, get_method, make_policy
     from tldr_gym.physics.parameters import check_split
+    from tldr_gym.policies.methods import check_checkpoint, get_method, make_policy
 
     spec = env_spec(args.env)
     check_split(args.split)

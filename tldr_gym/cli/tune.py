@@ -8,7 +8,7 @@ import argparse
 def add_commands(sub: argparse._SubParsersAction) -> None:
     from tldr_gym.cli.options import add_field
     from tldr_gym.envs import env_ids
-    from tldr_gym.evaluation.tuning import TuneConfig, tunable_methods
+    from tldr_gym.training.tuning import TuneConfig, tunable_methods
 
     T = TuneConfig
     p = sub.add_parser(
@@ -39,7 +39,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--write-tuned",
         action="store_true",
-        help="write the chosen config into the package's tuned configs (tldr_gym/evaluation/tuned/<env>/<method>.json)",
+        help="write the chosen config into the package's tuned configs (tldr_gym/training/tuned/<env>/<method>.json)",
     )
     p.set_defaults(func=tune_command)
 
@@ -48,8 +48,8 @@ def tune_command(args: argparse.Namespace) -> int:
     import optuna
 
     from tldr_gym.cli.options import config_kwargs
-    from tldr_gym.evaluation.tuned import write_tuned
-    from tldr_gym.evaluation.tuning import TuneConfig, tune, validate_config
+    from tldr_gym.training.tuned import write_tuned
+    from tldr_gym.training.tuning import TuneConfig, tune, validate_config
 
     cfg = validate_config(TuneConfig(**config_kwargs(args, TuneConfig), progress=not args.no_progress))
     if args.write_tuned and cfg.quick:

@@ -27,7 +27,7 @@ Works on one episode (samples of shape ``(n,)``) or a batch in lockstep (``(N, n
 :meth:`TransitionEstimator.reset_from` and :meth:`TransitionEstimator.observe_info` take an env's
 ``info`` (its measurements, :func:`~tldr_gym.envs.sensing.measured_info`): what a controller built
 for a realistic env (``TrackingController(sensing="realistic")``) and the harness's measured
-policies (:mod:`tldr_gym.evaluation.measured`) both call. :func:`check_measured` refuses an
+policies (:mod:`tldr_gym.policies.measured`) both call. :func:`check_measured` refuses an
 ``info`` that holds the simulator's ground truth.
 """
 

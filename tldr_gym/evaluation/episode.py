@@ -87,8 +87,8 @@ class EpisodeJob:
         return d
 
     def policy_kwargs(self) -> dict[str, Any]:
-        """The arguments of :func:`~tldr_gym.evaluation.methods.make_policy` (and of
-        :func:`~tldr_gym.evaluation.batched.batched_policy`) this episode's policy is built with,
+        """The arguments of :func:`~tldr_gym.policies.methods.make_policy` (and of
+        :func:`~tldr_gym.policies.methods.batched_policy`) this episode's policy is built with,
         besides its method, env, shots and seed. In realistic sensing the least-squares models
         assume the sensors' noise, and the wrapper of :func:`_measured` scores on the ground truth."""
         realistic = self.sensing != "ideal"
@@ -136,9 +136,9 @@ def payload_event(step: int) -> Any:
 
 def _measured(policy: Any, job: EpisodeJob, env: Any, batched: bool = False) -> Any:
     """``policy`` as it runs in realistic sensing: measurements only, transitions estimated
-    (:mod:`tldr_gym.evaluation.measured`), the torque error scored on the ground truth."""
-    from tldr_gym.evaluation.measured import MeasuredBatchedPolicy, MeasuredPolicy, transition_estimator
-    from tldr_gym.evaluation.methods import get_method
+    (:mod:`tldr_gym.policies.measured`), the torque error scored on the ground truth."""
+    from tldr_gym.policies.measured import MeasuredBatchedPolicy, MeasuredPolicy, transition_estimator
+    from tldr_gym.policies.methods import get_method
 
     wrapper = MeasuredBatchedPolicy if batched else MeasuredPolicy
     ground_truth = get_method(job.method).needs == "ground_truth"
@@ -160,12 +160,12 @@ def _env(env_id: str, kwargs: tuple[tuple[str, Any], ...]) -> Any:
 
 def run_job(job: EpisodeJob, plugins: Any = None) -> dict[str, Any]:
     """Run one episode; the result row of ``tracking.json`` (plus diagnostics). ``plugins``
-    (:class:`~tldr_gym.evaluation.methods.Plugins`) registers a user's own methods and learners in
+    (:class:`~tldr_gym.policies.methods.Plugins`) registers a user's own methods and learners in
     a worker process first."""
     import torch
 
     from tldr_gym.evaluation.loop import rollout
-    from tldr_gym.evaluation.methods import make_policy
+    from tldr_gym.policies.methods import make_policy
 
     if plugins is not None:
         plugins.install()
@@ -209,7 +209,7 @@ def episode_result(
     change_at: int | None,
 ) -> dict[str, Any]:
     """The result row of ``tracking.json`` for one finished episode (``run_job`` and ``run_batch`` alike)."""
-    from tldr_gym.evaluation.methods import episode_metrics
+    from tldr_gym.evaluation.metrics import episode_metrics
 
     errors = ep["tracking_error"]
     m = episode_metrics(errors, ep["applied_torque"], job.shots, n_steps, dt)
@@ -304,8 +304,10 @@ def run_batch(jobs: list[EpisodeJob], plugins: Any = None) -> list[dict[str, Any
     tell which episode raised it) is counted for every episode of the batch."""
     import torch
 
-    from tldr_gym.evaluation.batched import PerEpisodePolicies, batched_policy, rollout_batch
-    from tldr_gym.evaluation.batched_learned import BatchedGradientModel
+    from tldr_gym.evaluation.loop import rollout_batch
+    from tldr_gym.policies.batched import PerEpisodePolicies
+    from tldr_gym.policies.batched_learned import BatchedGradientModel
+    from tldr_gym.policies.methods import batched_policy
 
     if not jobs:
         return []

@@ -30,7 +30,7 @@ from typing import Any
 
 from tldr_gym.defaults import DEFAULTS, default_shots
 from tldr_gym.evaluation.episode import EpisodeJob, batch_key, check_scenario, check_sensing, run_batch, run_job
-from tldr_gym.evaluation.methods import (
+from tldr_gym.policies.methods import (
     adaptive_methods,
     check_checkpoint,
     check_methods,
@@ -50,7 +50,7 @@ class EvaluateConfig:
     env_id: str
     """a registered env id"""
     methods: list[str]
-    """methods to run (see :data:`tldr_gym.evaluation.methods.METHODS`)"""
+    """methods to run (see :data:`tldr_gym.policies.methods.METHODS`)"""
     out: str
     """output directory"""
     episodes: int = 20

@@ -20,13 +20,11 @@ from typing import TYPE_CHECKING, Any
 from tldr_gym.meta.registry import (
     LearnerSpec,
     check_method,
-    checkpoint_info,
     config_class,
     get_learner,
     learner_names,
     learner_preset,
     learners_for,
-    load,
     make_learner,
     register_learner,
     unregister_learner,
@@ -37,6 +35,8 @@ if TYPE_CHECKING:
     from tldr_gym.meta.predictors import LinearPredictor
 
 _LAZY = {
+    "load": "tldr_gym.meta.checkpoints",
+    "checkpoint_info": "tldr_gym.meta.checkpoints",
     "MetaLearner": "tldr_gym.meta.base",
     "Predictor": "tldr_gym.meta.base",
     "TaskData": "tldr_gym.meta.base",

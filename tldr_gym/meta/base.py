@@ -34,7 +34,9 @@ from tldr_gym.meta.checkpoints import (
     tensor_file_shapes,
     write_checkpoint,
 )
-from tldr_gym.meta.common import (
+from tldr_gym.meta.interface import Predictor, TaskData
+from tldr_gym.meta.nets import input_statistics, torch_dtype
+from tldr_gym.meta.validation import (
     check_positive_int,
     check_tasks,
     check_xy,
@@ -43,8 +45,6 @@ from tldr_gym.meta.common import (
     pad_tasks,
     stack_xy,
 )
-from tldr_gym.meta.interface import Predictor, TaskData
-from tldr_gym.meta.nets import input_statistics, torch_dtype
 
 if TYPE_CHECKING:
     from tldr_gym.meta.predictors import LinearPredictor

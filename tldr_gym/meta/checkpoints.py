@@ -21,12 +21,16 @@ import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
-from tldr_gym.meta.common import is_int, is_number
+from tldr_gym.meta.registry import check_method, get_learner
+from tldr_gym.meta.validation import is_int, is_number
+
+if TYPE_CHECKING:
+    from tldr_gym.meta.base import MetaLearner
 
 CHECKPOINT_FORMAT = "tldr-gym-meta/3"
 #: formats this version recognises but refuses (they carry no checksum)
@@ -282,8 +286,7 @@ def validate_header(meta: Any, where: Any) -> dict[str, Any]:
     config's rank field (null for a method without one); the learner class's ``_check_header``
     checks its own fields.
     """
-    from tldr_gym.meta.common import config_from_dict
-    from tldr_gym.meta.registry import get_learner
+    from tldr_gym.meta.validation import config_from_dict
 
     if not isinstance(meta, dict):
         raise ValueError(f"checkpoint {where}: the header must be a JSON object, got {type(meta).__name__}")
@@ -443,3 +446,38 @@ def expect_shapes(tensors: Mapping[str, torch.Tensor], expected: Mapping[str, tu
                 f"checkpoint {where}: tensor {k!r} has shape {tuple(tensors[k].shape)}, the config "
                 f"implies {tuple(shape)}"
             )
+
+
+def checkpoint_info(path: str | Path) -> dict[str, Any]:
+    """The validated header of a checkpoint (method, dimensions, rank, config, output scale,
+    history, metadata, tensor shapes and checksum), without reading its tensors."""
+    return read_header(path)
+
+
+def load(
+    path: str | Path, method: str | None = None, env_id: str | None = None, system: str | None = None
+) -> MetaLearner:
+    """Load a checkpoint directory written by any registered learner's ``save``.
+
+    ``method``, ``env_id`` and ``system``, when given, must match what the checkpoint holds
+    (its method, and the ``env_id`` or ``system`` its metadata records); a mismatch, or a
+    checkpoint that records no env or system when one is asked for, raises ``ValueError``
+    before any tensor is read.
+    """
+    where = checkpoint_files(path)[0]
+    header = checkpoint_info(path)
+    if method is not None and header["method"] != method:
+        check_method(method)
+        raise ValueError(f"checkpoint {where} holds method {header['method']!r}, asked for {method!r}")
+    for key, asked in (("env_id", env_id), ("system", system)):
+        if asked is None:
+            continue
+        held = header["metadata"].get(key)
+        if held is None:
+            raise ValueError(
+                f"checkpoint {where} records no {key} in its metadata, asked for {asked!r}: "
+                "retrain it with the metadata, or load it without the check"
+            )
+        if held != asked:
+            raise ValueError(f"checkpoint {where} was trained for {key} {held!r}, asked for {asked!r}")
+    return get_learner(header["method"]).learner_cls.load(path)

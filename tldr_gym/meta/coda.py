@@ -24,9 +24,7 @@ from tqdm.auto import tqdm
 
 from tldr_gym.meta.base import MetaLearner, TaskData
 from tldr_gym.meta.checkpoints import expect_shapes
-from tldr_gym.meta.common import check_field_types, check_positive, check_positive_int
-from tldr_gym.meta.data import experiment_system
-from tldr_gym.meta.gradient_common import (
+from tldr_gym.meta.gradient import (
     AdaptationGuard,
     BatchedAdaptation,
     BatchedAdaptationGuard,
@@ -36,6 +34,8 @@ from tldr_gym.meta.gradient_common import (
 )
 from tldr_gym.meta.nets import check_activation, init_mlp, layer_sizes, torch_dtype
 from tldr_gym.meta.registry import LearnerSpec, register_learner
+from tldr_gym.meta.tasks import experiment_system
+from tldr_gym.meta.validation import check_field_types, check_positive, check_positive_int
 
 
 @dataclass
@@ -250,7 +250,7 @@ class CoDA(MetaLearner):
         tasks' losses (``torch.func.grad_and_value``; task ``i``'s loss depends on its context
         alone, so row ``i`` is its own gradient), then Adam's update written out with
         torch.optim.Adam's operations and defaults, row by row the same floats. The guard decides
-        per task (:class:`~tldr_gym.meta.gradient_common.BatchedAdaptationGuard`). Task ``i`` gets
+        per task (:class:`~tldr_gym.meta.gradient.BatchedAdaptationGuard`). Task ``i`` gets
         the network, support loss, fallback and warning that ``adapt(xs[i], ys[i])`` gives.
         """
         cfg = self.config

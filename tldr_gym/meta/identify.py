@@ -32,6 +32,9 @@ import numpy as np
 from tldr_gym.meta.base import TaskData
 from tldr_gym.physics import TaskLinearSystem
 
+#: what an identify run writes (``tldr-gym identify``, on a system or an env)
+IDENTIFY_FILES = ("identification.json", "identification.csv", "identification.png")
+
 KNOWN_TASK_NAMES = ("r", "all")
 """the named choices of ``known_tasks`` besides a count"""
 

@@ -6,7 +6,7 @@ points and a query set; ``inner_steps`` SGD steps on the support loss adapt the 
 loss of the adapted parameters, differentiated through the inner steps (second order unless
 ``first_order``). Adaptation at test time is ``adapt_steps`` (50, as in the paper) SGD steps,
 guarded: a step to non-finite parameters, or a support loss diverging above the prior's, stops it
-and the best parameters seen are kept (see :class:`~tldr_gym.meta.gradient_common.AdaptationGuard`).
+and the best parameters seen are kept (see :class:`~tldr_gym.meta.gradient.AdaptationGuard`).
 :meth:`MAML.adapt_batch` adapts to ``n`` support sets at once (the SGD steps ``vmap``-ed over
 the tasks), each task as :meth:`~tldr_gym.meta.base.MetaLearner.adapt` alone adapts it.
 """
@@ -24,8 +24,7 @@ from tqdm.auto import tqdm
 
 from tldr_gym.meta.base import MetaLearner, TaskData
 from tldr_gym.meta.checkpoints import expect_shapes
-from tldr_gym.meta.common import check_field_types, check_positive, check_positive_int
-from tldr_gym.meta.gradient_common import (
+from tldr_gym.meta.gradient import (
     AdaptationGuard,
     BatchedAdaptation,
     BatchedAdaptationGuard,
@@ -44,6 +43,7 @@ from tldr_gym.meta.nets import (
     torch_dtype,
 )
 from tldr_gym.meta.registry import LearnerSpec, register_learner
+from tldr_gym.meta.validation import check_field_types, check_positive, check_positive_int
 
 
 @dataclass
@@ -211,7 +211,7 @@ class MAML(MetaLearner):
 
         The SGD steps of every task still stepping are one ``torch.func.vmap`` of
         ``grad_and_value`` over the tasks; the guard decides per task
-        (:class:`~tldr_gym.meta.gradient_common.BatchedAdaptationGuard`). Task ``i`` gets the
+        (:class:`~tldr_gym.meta.gradient.BatchedAdaptationGuard`). Task ``i`` gets the
         parameters, support loss, fallback and warning that ``adapt(xs[i], ys[i])`` gives (the
         same float operations, up to the rounding of the batched products: bit for bit on the
         arm's and the acrobot's support sets).

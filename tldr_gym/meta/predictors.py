@@ -6,8 +6,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from tldr_gym.meta.common import as_batch
 from tldr_gym.meta.interface import Predictor
+from tldr_gym.meta.validation import as_batch
 
 FeatureMap = Callable[[np.ndarray], np.ndarray]
 """``V``: inputs (N, d) -> features (N, m, r)"""

@@ -1,7 +1,7 @@
 """The learner registry: one :class:`LearnerSpec` per method name, and everything that reads it.
 
 Each learner registers itself at the bottom of its own module (``register_learner(LearnerSpec(...))``);
-:func:`make_learner`, :func:`load`, :func:`learner_names`, :func:`learner_preset` and
+:func:`make_learner`, :func:`tldr_gym.meta.checkpoints.load`, :func:`learner_names`, :func:`learner_preset` and
 :func:`learners_for` (the methods that apply to a system or env: those with a preset) know a
 method only through its spec, so a learner defined anywhere (a test file, a plug-in) works with
 them once registered.
@@ -18,9 +18,9 @@ import copy
 import dataclasses
 import importlib
 import re
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -97,8 +97,11 @@ def _config_values(spec: LearnerSpec, rank: Any, config: Mapping[str, Any]) -> d
 def register_learner(spec: LearnerSpec) -> LearnerSpec:
     """Add ``spec`` to the registry; raises ``ValueError`` for a taken name or an inconsistent spec
     (every preset is built into a config, so a bad preset fails here, not at training)."""
-    from tldr_gym.meta.base import MetaLearner
-    from tldr_gym.meta.common import config_from_dict, is_int
+    from tldr_gym.meta.validation import config_from_dict, is_int
+
+    # A MetaLearner subclass exists only once tldr_gym.meta.base is imported: look it up there
+    # rather than import it (the learners' base class loads checkpoints through this registry).
+    base = sys.modules.get("tldr_gym.meta.base")
 
     if not isinstance(spec, LearnerSpec):
         raise ValueError(f"register_learner needs a LearnerSpec, got {type(spec).__name__}")
@@ -114,7 +117,7 @@ def register_learner(spec: LearnerSpec) -> LearnerSpec:
         )
     if not dataclasses.is_dataclass(spec.config_cls) or not isinstance(spec.config_cls, type):
         raise ValueError(f"learner {spec.name!r}: config_cls must be a dataclass type, got {spec.config_cls!r}")
-    if not (isinstance(spec.learner_cls, type) and issubclass(spec.learner_cls, MetaLearner)):
+    if not (isinstance(spec.learner_cls, type) and base is not None and issubclass(spec.learner_cls, base.MetaLearner)):
         raise ValueError(f"learner {spec.name!r}: learner_cls must subclass MetaLearner, got {spec.learner_cls!r}")
     if getattr(spec.learner_cls, "name", None) != spec.name:
         raise ValueError(
@@ -231,47 +234,14 @@ def make_learner(method: str, input_dim: int, n_outputs: int, rank: int | str | 
     a method without one (MAML, ANIL) ignores it. ``config`` holds fields of the method's config
     dataclass (unknown names or values of the wrong kind raise ``ValueError``).
     """
-    from tldr_gym.meta.common import config_from_dict
+    from tldr_gym.meta.validation import config_from_dict
 
     spec = get_learner(method)
     values = _config_values(spec, rank, config)
     return spec.learner_cls(input_dim, n_outputs, config_from_dict(spec.config_cls, values))
 
 
-def checkpoint_info(path: str | Path) -> dict[str, Any]:
-    """The validated header of a checkpoint (method, dimensions, rank, config, output scale,
-    history, metadata, tensor shapes and checksum), without reading its tensors."""
-    from tldr_gym.meta.checkpoints import read_header
+def __getattr__(name: str) -> Any:  # names that moved out in 0.2, deprecated
+    from tldr_gym._moved import moved_name
 
-    return read_header(path)
-
-
-def load(
-    path: str | Path, method: str | None = None, env_id: str | None = None, system: str | None = None
-) -> MetaLearner:
-    """Load a checkpoint directory written by any registered learner's ``save``.
-
-    ``method``, ``env_id`` and ``system``, when given, must match what the checkpoint holds
-    (its method, and the ``env_id`` or ``system`` its metadata records); a mismatch, or a
-    checkpoint that records no env or system when one is asked for, raises ``ValueError``
-    before any tensor is read.
-    """
-    from tldr_gym.meta.checkpoints import checkpoint_files
-
-    where = checkpoint_files(path)[0]
-    header = checkpoint_info(path)
-    if method is not None and header["method"] != method:
-        check_method(method)
-        raise ValueError(f"checkpoint {where} holds method {header['method']!r}, asked for {method!r}")
-    for key, asked in (("env_id", env_id), ("system", system)):
-        if asked is None:
-            continue
-        held = header["metadata"].get(key)
-        if held is None:
-            raise ValueError(
-                f"checkpoint {where} records no {key} in its metadata, asked for {asked!r}: "
-                "retrain it with the metadata, or load it without the check"
-            )
-        if held != asked:
-            raise ValueError(f"checkpoint {where} was trained for {key} {held!r}, asked for {asked!r}")
-    return get_learner(header["method"]).learner_cls.load(path)
+    return moved_name("tldr_gym.meta.registry", name)

@@ -10,10 +10,10 @@ is in the checkpoint's metadata; ``tests/test_pretrained.py`` checks it against 
 code). ``scripts/make_pretrained.py`` retrains them all; ``index.json`` holds the tracking error
 each reached when it was made (``tldr-gym evaluate``, K = r, the first episodes of the test split).
 
-The RL baselines (``ppo``, ``ppo-residual``: :mod:`tldr_gym.evaluation.rl`) are shipped beside
+The RL baselines (``ppo``, ``ppo-residual``: :mod:`tldr_gym.training.rl`) are shipped beside
 them, each a ``policy.safetensors`` and the ``config.json`` that made it
 (``scripts/train_rl_baselines.py`` trains them; ``tests/test_rl_baselines.py`` checks them);
-``load`` gives their benchmark policy.
+``tldr_gym.policies.make_policy(method, env, checkpoints="pretrained")`` builds their policy.
 """
 
 from __future__ import annotations
@@ -47,17 +47,18 @@ def path(env: str, method: str) -> Path:
 
 
 def load(env: str, method: str) -> Any:
-    """The pretrained learner, validated against its method and env (an RL baseline: its
-    benchmark policy, :class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy`)."""
-    from tldr_gym.evaluation.rl import RL_METHODS
+    """The pretrained learner of ``method`` for ``env``, validated against both.
+
+    An RL baseline is a policy, not a learner: build it with
+    ``tldr_gym.policies.make_policy(method, env, checkpoints="pretrained")`` (this package holds
+    files and the learners' loader, below the policies)."""
     from tldr_gym.meta import load as load_checkpoint
 
-    if method in RL_METHODS:
-        import gymnasium as gym
-
-        from tldr_gym.evaluation.methods import make_policy
-
-        return make_policy(method, gym.make(env_id(env)), checkpoint=path(env, method))
+    if (path(env, method) / "policy.safetensors").is_file():  # the RL checkpoints' weights file
+        raise ValueError(
+            f"{method!r} is an RL policy, not a learner: build it with "
+            f"tldr_gym.policies.make_policy({method!r}, gym.make({env_id(env)!r}), checkpoints='pretrained')"
+        )
     return load_checkpoint(path(env, method), method=method, env_id=env_id(env))
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tldr_gym.meta.common import check_field_types, check_positive, check_positive_int
 from tldr_gym.meta.nets import check_activation, layer_sizes, torch_dtype
+from tldr_gym.meta.validation import check_field_types, check_positive, check_positive_int
 
 INNER_MODES = ("adam", "least_squares")
 REFINE_MODES = ("joint", "projected")

@@ -13,15 +13,15 @@ import torch
 
 from tldr_gym.meta.base import TaskData, TaskLinearLearner
 from tldr_gym.meta.checkpoints import expect_shapes, header_numbers, header_positive
-from tldr_gym.meta.common import as_batch
-from tldr_gym.meta.data import experiment_system
 from tldr_gym.meta.nets import layer_sizes
 from tldr_gym.meta.predictors import LinearPredictor
 from tldr_gym.meta.registry import LearnerSpec, register_learner
+from tldr_gym.meta.tasks import experiment_system
 from tldr_gym.meta.tldr.adapter import posterior, prior_moments
 from tldr_gym.meta.tldr.config import TLDRConfig
 from tldr_gym.meta.tldr.network import FeatureNetwork
 from tldr_gym.meta.tldr.trainers import Trainer
+from tldr_gym.meta.validation import as_batch
 
 
 class TLDR(TaskLinearLearner):

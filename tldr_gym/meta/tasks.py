@@ -1,4 +1,4 @@
-"""Task datasets of the closed-form systems on grids (env rollouts: :mod:`tldr_gym.evaluation.data`).
+"""Task datasets of the closed-form systems on grids (env rollouts: :mod:`tldr_gym.training.transitions`).
 
 Inputs follow the paper: the dipole's position, or ``(sin q, cos q, q', q'')`` per joint for the
 dynamical systems; targets are the potential or the joint torques. The acrobot's target is the

@@ -1,7 +1,7 @@
 """Hyper-parameters chosen by ``tldr-gym tune``, shipped as data: one JSON file per env and method,
-``tldr_gym/evaluation/tuned/<env name>/<method>.json``.
+``tldr_gym/training/tuned/<env name>/<method>.json``.
 
->>> from tldr_gym.evaluation.tuned import tuned_config
+>>> from tldr_gym.training.tuned import tuned_config
 >>> tuned = tuned_config("tldr_gym/Pendulum-v0", "maml")   # None when that pair was never tuned
 >>> tuned["rank"], tuned["config"]                          # what learner_preset returns, tuned
 
@@ -34,8 +34,8 @@ def tuned_path(env_id: str, method: str, root: str | Path | None = None) -> Path
 
 
 def _check(data: Any, env_id: str, method: str, where: Path) -> dict[str, Any]:
-    from tldr_gym.meta.common import config_from_dict
     from tldr_gym.meta.registry import config_class, get_learner
+    from tldr_gym.meta.validation import config_from_dict
 
     if not isinstance(data, dict) or any(k not in data for k in KEYS):
         raise ValueError(f"tuned config {where} is invalid; it must be an object with the keys {', '.join(KEYS)}")

@@ -126,7 +126,7 @@ def model_tasks(
     ``metadata["training"]["data"]``; cached in ``data_path``, a temporary file if None), and
     ``n_test`` held-out tasks collected the same way with another seed, with their physical
     parameters."""
-    from tldr_gym.evaluation.data import closed_loop_tasks, collect_training_data, env_tasks, load_training_data
+    from tldr_gym.training.transitions import closed_loop_tasks, collect_training_data, env_tasks, load_training_data
 
     spec = data_spec
     if spec["env_id"] != env_id:
@@ -188,8 +188,8 @@ def identify_env(
     ``train[t]`` must be the task of ``learner.train_weights[t]``; ``test`` tasks carry their
     physical parameters (or at least their true weights). Returns the per-setting results.
     """
-    from tldr_gym.meta.data import draw_shots
     from tldr_gym.meta.identify import identify, known_task_count, physical_parameters, relative_error
+    from tldr_gym.meta.tasks import draw_shots
 
     r, k = system.rank, int(np.asarray(learner.train_weights).shape[1])
     settings: list[tuple[int | str, bool]] = [(kt, True) for kt in known_tasks]
@@ -310,13 +310,13 @@ def run_env_identify(
     ``out`` holds one configuration's (``identification.json``'s ``config``): the same is redone,
     another refused unless ``overwrite``, which deletes the three files first."""
     from tldr_gym.envs import env_spec
-    from tldr_gym.meta.experiments import IDENTIFY_FILES
+    from tldr_gym.meta.identify import IDENTIFY_FILES
     from tldr_gym.outputs import claim_record
 
     env_id = check_config(config)
     claim_record(out, "identification.json", "config", asdict(config), IDENTIFY_FILES, overwrite, "an identify run")
     t0 = time.perf_counter()
-    from tldr_gym.evaluation.training import training_spec
+    from tldr_gym.training.learners import training_spec
 
     learner, metadata, directory = load_model(env_id, config.method, config.checkpoint)
     training = metadata.get("training")

@@ -4,12 +4,12 @@ Every learner (TLDR, MAML, ANIL, CoDA) gets the same number of trials over its d
 space (:func:`search_space`), and every trial is scored the same way:
 
 1. train the learner with the trial's config on the env's meta-training data, the benchmark's
-   (:func:`~tldr_gym.evaluation.training.training_spec`'s data spec, collected once per search
+   (:func:`~tldr_gym.training.learners.training_spec`'s data spec, collected once per search
    into ``DIR/training_data.npz`` and reused by every trial);
 2. run it closed loop (computed torque or PFL, adapted online after K = r shots, exactly as
    ``tldr-gym evaluate`` runs it) on a few validation episodes, and score the trial by the
    median of their steady tracking RMSE (the second half of each episode,
-   :func:`~tldr_gym.evaluation.methods.episode_metrics`);
+   :func:`~tldr_gym.evaluation.metrics.episode_metrics`);
 3. run the learner's unadapted prior (``learner.prior()`` as a fixed model) on the same episodes,
    so the log says whether adapting helps.
 
@@ -151,8 +151,8 @@ def check_method(method: str) -> str:
     """``method`` if it can be tuned; ``ValueError`` listing the tunable ones otherwise."""
     valid = tunable_methods()
     if method not in valid:
-        from tldr_gym.evaluation.methods import method_names
         from tldr_gym.meta.registry import learner_names
+        from tldr_gym.policies.methods import method_names
 
         if method in learner_names():
             why = "is not tunable (a learned method without a declared search space)"
@@ -186,8 +186,8 @@ def search_space(method: str, env_id: str, quick: bool = False) -> dict[str, Par
 def trial_setting(method: str, env_id: str, params: Mapping[str, Any], quick: bool = False) -> dict[str, Any]:
     """The training spec of one trial: the method's env training spec (its preset and data) with
     the trial's ``params`` applied (``width`` sets every hidden layer, ``rank`` the rank)."""
-    from tldr_gym.evaluation.training import training_spec
     from tldr_gym.meta.registry import config_class, get_learner
+    from tldr_gym.training.learners import training_spec
 
     spec = training_spec(env_id, method, quick=quick, tuned=False)
     config = dict(spec["config"])
@@ -280,7 +280,7 @@ class TrialDiverged(RuntimeError):
 
 def train_learner(spec: Mapping[str, Any], tasks: Sequence[Any]) -> tuple[Any, float]:
     """Meta-train the learner of training spec ``spec`` on ``tasks`` (what
-    :func:`~tldr_gym.evaluation.training.train_for_env` does, without saving); the learner and
+    :func:`~tldr_gym.training.learners.train_for_env` does, without saving); the learner and
     the training wall time. Raises :class:`TrialDiverged` when its prior predicts non-finite
     torques on the training inputs."""
     import torch
@@ -310,8 +310,8 @@ def _closed_loop(
     number of diverged episodes and of RuntimeWarnings (adaptations that fell back)."""
     from tldr_gym.evaluation.episode import collect_runtime_warnings
     from tldr_gym.evaluation.loop import rollout
-    from tldr_gym.evaluation.methods import episode_metrics
-    from tldr_gym.evaluation.policy import ControllerPolicy
+    from tldr_gym.evaluation.metrics import episode_metrics
+    from tldr_gym.policies.policy import ControllerPolicy
 
     n_steps = _episode_length(env, max_steps)
     rmse, diverged = [], 0
@@ -415,7 +415,7 @@ def validate_config(cfg: TuneConfig) -> TuneConfig:
     """Every name and number checked before any work (a ``ValueError`` naming the valid ones)."""
     from tldr_gym.envs import env_spec
     from tldr_gym.evaluation.harness import check_output_dir
-    from tldr_gym.meta.common import is_int
+    from tldr_gym.meta.validation import is_int
 
     env_spec(cfg.env_id)
     check_method(cfg.method)
@@ -439,7 +439,7 @@ def setup_of(cfg: TuneConfig, space: Mapping[str, Param]) -> dict[str, Any]:
     """What makes two searches the same study (plain JSON data)."""
     from tldr_gym.defaults import default_shots
     from tldr_gym.envs import env_spec
-    from tldr_gym.evaluation.training import training_spec
+    from tldr_gym.training.learners import training_spec
 
     return {
         "env_id": cfg.env_id,
@@ -663,7 +663,7 @@ def run_trial(study: Any, cfg: TuneConfig, space: Mapping[str, Param], tasks: Se
 def _preset_result(cfg: TuneConfig, setup: Mapping[str, Any], tasks: Sequence[Any], env: Any) -> dict[str, Any]:
     """The method's current preset trained and validated on the same episodes, cached in
     ``DIR/preset.json`` for this setup."""
-    from tldr_gym.evaluation.training import training_spec
+    from tldr_gym.training.learners import training_spec
 
     path = Path(cfg.out) / "preset.json"
     spec = training_spec(cfg.env_id, cfg.method, quick=cfg.quick, tuned=False)
@@ -695,7 +695,7 @@ def tune(cfg: TuneConfig, space: Mapping[str, Param] | None = None) -> dict[str,
     from tqdm.auto import tqdm
 
     import tldr_gym  # noqa: F401  (registers the ids)
-    from tldr_gym.evaluation.data import collect_training_data, load_training_data
+    from tldr_gym.training.transitions import collect_training_data, load_training_data
 
     cfg = validate_config(cfg)
     space = dict(space) if space is not None else search_space(cfg.method, cfg.env_id, cfg.quick)

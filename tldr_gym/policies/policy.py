@@ -66,7 +66,7 @@ class ControllerPolicy(BasePolicy):
             raise ValueError(
                 "score_from scores the model on the simulator's true transitions, which a controller in "
                 "realistic sensing does not see; leave it None (the harness scores realistic sensing with "
-                "tldr_gym.evaluation.measured.MeasuredPolicy)"
+                "tldr_gym.policies.measured.MeasuredPolicy)"
             )
         self.controller = controller
         self.score_from = score_from

@@ -40,7 +40,7 @@ transition_estimator = estimator_for
 
 def _controllers(policy: Any) -> list[Any]:
     """The tracking controllers (per-episode or batched) that drive ``policy``: its own, or one
-    per episode of a :class:`~tldr_gym.evaluation.batched.PerEpisodePolicies`; [] if any
+    per episode of a :class:`~tldr_gym.policies.batched.PerEpisodePolicies`; [] if any
     policy has none."""
     controller = getattr(policy, "controller", None)
     if controller is not None and hasattr(controller, "measure"):
@@ -110,7 +110,7 @@ class _Score:
 
 
 class MeasuredPolicy:
-    """A per-episode :class:`~tldr_gym.evaluation.policy.Policy` in realistic sensing.
+    """A per-episode :class:`~tldr_gym.policies.policy.Policy` in realistic sensing.
 
     ``policy``: the method's policy, built without its own score (``score_model=False``);
     ``score_from``: the first step scored (None: no torque error, e.g. no model)."""
@@ -165,7 +165,7 @@ class MeasuredPolicy:
 
 
 class MeasuredBatchedPolicy:
-    """:class:`MeasuredPolicy` for a :class:`~tldr_gym.evaluation.batched.BatchedPolicy`: one
+    """:class:`MeasuredPolicy` for a :class:`~tldr_gym.policies.batched.BatchedPolicy`: one
     estimator over the batch (lockstep: every episode's transitions come at the same steps)."""
 
     def __init__(

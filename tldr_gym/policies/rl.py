@@ -30,7 +30,7 @@ none) and counted as a fallback.
 
 :class:`RLInterfaceState` holds this for ``n`` episodes at once; :class:`RLObservation` (the
 Gymnasium wrapper the policies train in) and the benchmark's policies
-(:class:`HistoryRLPolicy`, and :class:`~tldr_gym.evaluation.batched_learned.BatchedHistoryRLPolicy`
+(:class:`HistoryRLPolicy`, and :class:`~tldr_gym.policies.batched_learned.BatchedHistoryRLPolicy`
 for a batch) all run it, so an action at evaluation is computed exactly as in training.
 """
 
@@ -45,7 +45,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from tldr_gym.evaluation.policy import BasePolicy
+from tldr_gym.policies.policy import BasePolicy
 
 #: transitions of history in the policy's observation (default)
 HISTORY = 8
@@ -138,7 +138,7 @@ class RLInterfaceState:
 
     def __init__(self, interface: RLInterface, env: Any, n: int = 1):
         from tldr_gym.controllers.baselines import classical_controller
-        from tldr_gym.evaluation.batched import BatchedTrackingController
+        from tldr_gym.policies.batched import BatchedTrackingController
 
         base = _single(env)
         self.interface = interface

@@ -16,7 +16,7 @@ method             needs          policy
                                   reference, the tracking errors and its last 8 transitions (states,
                                   accelerations, torques); shipped for ``ppo``
 ``sac-residual``   checkpoint     the same observation; the nominal computed torque plus a correction
-``ppo-residual``                  bounded by 5 % of the torque limit (:mod:`tldr_gym.evaluation.rl_obs`);
+``ppo-residual``                  bounded by 5 % of the torque limit (:mod:`tldr_gym.policies.rl`);
                                   shipped for ``ppo-residual``
 ``random``         nothing        uniform random torques (a floor, not in the suite)
 ================== ============== =====================================================================
@@ -30,22 +30,25 @@ call; the CLI's choices, the argument checks and the harness read this registry.
 from __future__ import annotations
 
 import hashlib
-import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tldr_gym.defaults import DEFAULTS
 from tldr_gym.envs import TrackingEnvSpec, env_spec_of
-from tldr_gym.evaluation.policy import BasePolicy, ControllerPolicy, Policy, RandomPolicy
+from tldr_gym.policies.policy import BasePolicy, ControllerPolicy, Policy, RandomPolicy
+
+if TYPE_CHECKING:
+    from tldr_gym.policies.batched import BatchedPolicy
 
 __all__ = [
     "BasePolicy",
     "MethodContext",
     "MethodSpec",
+    "batched_policy",
     "check_methods",
     "get_method",
     "make_policy",
@@ -357,15 +360,15 @@ def learned_method(name: str) -> MethodSpec:
 
 def _rl(method: str) -> MethodSpec:
     def build(ctx: MethodContext) -> Policy:
-        from tldr_gym.evaluation.rl import load_policy
-        from tldr_gym.evaluation.rl_obs import HistoryRLPolicy
+        from tldr_gym.policies.rl import HistoryRLPolicy
+        from tldr_gym.policies.rl_checkpoints import load_policy
 
         assert ctx.checkpoint is not None
         model, interface = load_policy(ctx.checkpoint, ctx.env, method)
         return HistoryRLPolicy(model, interface, ctx.env)
 
     def check(path: Path, spec: TrackingEnvSpec) -> None:
-        from tldr_gym.evaluation.rl import check_rl_checkpoint
+        from tldr_gym.policies.rl_checkpoints import check_rl_checkpoint
 
         check_rl_checkpoint(path, method, spec.id)
 
@@ -454,34 +457,61 @@ def make_policy(
     return spec.build(ctx)
 
 
-#: the start-up transient: every episode starts 0.05 rad off the reference (s)
-TRANSIENT_SECONDS = 2.0
+def batched_policy(
+    method: str,
+    vector_env: Any,
+    shots: int | None = None,
+    bandwidth: float = DEFAULTS.bandwidth,
+    forgetting: float = DEFAULTS.forgetting,
+    checkpoint: str | Path | None = None,
+    seed: int | Sequence[int] = 0,
+    score_model: bool = False,
+    noise_var: float | None = None,
+) -> BatchedPolicy:
+    """The batched policy of ``method`` for a :class:`~tldr_gym.envs.vector.TrackingVectorEnv`.
 
-
-def episode_metrics(
-    errors: np.ndarray, torques: np.ndarray, shots: int, n_steps: int, dt: float = 0.01
-) -> dict[str, float]:
-    """Per-episode tracking metrics (rad; steps missing after a divergence count as an error of pi).
-
-    ``rmse`` over the episode; ``rmse_after_adaptation`` after the first ``shots`` steps;
-    ``transient_rmse`` over the first :data:`TRANSIENT_SECONDS`; ``steady_rmse`` over the second
-    half of the episode (where the model's own error shows, not the shared start-up transient);
-    ``max_error``, the largest absolute error of any tracked joint after the transient; ``effort``,
-    the RMS applied torque (N m).
+    Built as :func:`~tldr_gym.policies.methods.make_policy` builds the per-episode one (same
+    arguments, same checks), then batched: oracle, nominal, pd, regressor, every task-linear
+    learner (TLDR) and the gradient learners (MAML, ANIL, CoDA) as one
+    :class:`BatchedControllerPolicy`; SAC and PPO as one
+    :class:`~tldr_gym.policies.batched_learned.BatchedHistoryRLPolicy`; any other method (random, a
+    user's own) as :class:`PerEpisodePolicies`. ``seed``: one seed for every episode's policy, or
+    one per sub-env (what the episodes' policies get run one at a time).
     """
-    e = np.asarray(errors, dtype=np.float64).reshape(len(errors), -1)
-    if len(e) < n_steps:
-        pad = np.full((n_steps - len(e), e.shape[1] if e.size else 1), math.pi)
-        e = np.concatenate([e, pad]) if e.size else pad
-    sq = np.sum(e**2, axis=1) / e.shape[1]  # mean over tracked joints
-    after = sq[shots:] if shots < len(sq) else sq[-1:]
-    transient = max(1, min(len(sq) - 1, round(TRANSIENT_SECONDS / dt)))
-    t = np.asarray(torques, dtype=np.float64)
-    return {
-        "rmse": float(np.sqrt(np.mean(sq))),
-        "rmse_after_adaptation": float(np.sqrt(np.mean(after))),
-        "transient_rmse": float(np.sqrt(np.mean(sq[:transient]))),
-        "steady_rmse": float(np.sqrt(np.mean(sq[len(sq) // 2 :]))),
-        "max_error": float(np.max(np.abs(e[transient:]))),
-        "effort": float(np.sqrt(np.mean(t**2))) if t.size else 0.0,
-    }
+    from tldr_gym.policies.batched import BatchedControllerPolicy, BatchedTrackingController, PerEpisodePolicies
+    from tldr_gym.policies.batched_learned import batched_learned_policy
+
+    base = getattr(vector_env, "unwrapped", vector_env)
+    envs = getattr(base, "envs", None)
+    if not envs:
+        raise ValueError(f"vector_env must be a TrackingVectorEnv, got {type(vector_env).__name__}")
+    n = len(envs)
+    seeds = [int(seed)] * n if isinstance(seed, (int, np.integer)) else [int(s) for s in seed]
+    if len(seeds) != n:
+        raise ValueError(f"seed must be one seed or one per sub-env ({n}), got {len(seeds)}")
+
+    def build(i: int) -> Policy:
+        return make_policy(
+            method,
+            envs[0],
+            shots,
+            bandwidth=bandwidth,
+            forgetting=forgetting,
+            checkpoint=checkpoint,
+            seed=seeds[i],
+            score_model=score_model,
+            noise_var=noise_var,
+        )
+
+    first = build(0)
+    learned = batched_learned_policy(first, n)
+    if learned is not None:
+        return learned
+    if isinstance(first, ControllerPolicy):
+        try:
+            controller = BatchedTrackingController.from_controller(first.controller, n)
+        except ValueError:
+            pass
+        else:
+            return BatchedControllerPolicy(controller, first.score_from)
+    return PerEpisodePolicies([first] + [build(i) for i in range(1, n)])

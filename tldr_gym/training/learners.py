@@ -1,6 +1,6 @@
 """Meta-training for an env: the one recipe behind ``tldr-gym train --env`` and the benchmark.
 
-A training spec is the env's data spec (:func:`tldr_gym.evaluation.data.data_spec`) plus the
+A training spec is the env's data spec (:func:`tldr_gym.training.transitions.data_spec`) plus the
 learner's preset for that env (:func:`tldr_gym.meta.registry.learner_preset`): rank and config.
 ``tldr-gym train --env ID --method M`` and ``tldr-gym benchmark`` build the same spec, so they
 train the same model; the spec is saved in the checkpoint (``metadata["training"]``) and a
@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from tldr_gym.defaults import DEFAULTS
-from tldr_gym.evaluation.data import collect_training_data, data_spec, load_training_data
+from tldr_gym.training.transitions import collect_training_data, data_spec, load_training_data
 
-#: Per-method departures from the env's data spec (:func:`~tldr_gym.evaluation.data.data_spec`'s
+#: Per-method departures from the env's data spec (:func:`~tldr_gym.training.transitions.data_spec`'s
 #: arguments): the rigid-body-structured TLDR also learns from designed states over the whole
 #: operating box, which its exact extrapolation in ``q'`` and ``q''`` can use, on 40 tasks (its
 #: training time is linear in the rows; 40 tasks of 400 rows train in under 2 minutes on one core)
@@ -38,15 +38,15 @@ def training_spec(
     ``friction``: data of the env with that Coulomb friction range (the friction scenario's models).
 
     ``tuned``: the rank and config ``tldr-gym tune`` chose for the pair
-    (:func:`tldr_gym.evaluation.tuned.tuned_config`) instead of the registry's preset, when one is
+    (:func:`tldr_gym.training.tuned.tuned_config`) instead of the registry's preset, when one is
     shipped and it scored better than the preset on the same validation episodes; the spec then
     says so (``spec["tuned"]``: the search's trials, scores and command). Quick runs, and
     ``tuned=False`` (the searches themselves), always take the preset."""
     import dataclasses
 
     from tldr_gym.envs import env_spec
-    from tldr_gym.evaluation.tuned import tuned_config
     from tldr_gym.meta.registry import config_class, learner_preset
+    from tldr_gym.training.tuned import tuned_config
 
     env = env_spec(env_id)
     rank, config = learner_preset(method, env_id)

@@ -2,7 +2,7 @@
 
 For each env (Pendulum-v0, TwoLinkArm-v0, Acrobot-v0) it collects seeded closed-loop rollouts of
 the training split (plus their off-manifold copies), meta-trains TLDR, MAML and CoDA with the
-env's presets (:mod:`tldr_gym.evaluation.training`: exactly what ``tldr-gym train --env`` trains),
+env's presets (:mod:`tldr_gym.training.learners`: exactly what ``tldr-gym train --env`` trains),
 each skipped when a checkpoint of the same spec exists; the RL baselines are the policies shipped
 in the package (``--retrain-rl``, or one not shipped: trained for ``rl_steps``, skipped likewise),
 one training seed's, not pooled over ``--seeds``; then it evaluates every
@@ -21,9 +21,9 @@ from pathlib import Path
 from typing import Any
 
 from tldr_gym.defaults import DEFAULTS, default_shots
-from tldr_gym.evaluation.data import collect_training_data, data_spec
-from tldr_gym.evaluation.training import train_for_env, trained_spec, training_spec
 from tldr_gym.outputs import write_text
+from tldr_gym.training.learners import train_for_env, trained_spec, training_spec
+from tldr_gym.training.transitions import collect_training_data, data_spec
 
 SUITE_ENVS = ("tldr_gym/Pendulum-v0", "tldr_gym/TwoLinkArm-v0", "tldr_gym/Acrobot-v0")
 SUITE_METHODS = ("oracle", "nominal", "pd", "regressor", "tldr", "tldr-rb", "maml", "coda", "ppo", "ppo-residual")
@@ -40,7 +40,7 @@ QUICK_NOTE = (
 class SuiteConfig:
     """The default benchmark (saved as ``out/suite.json``). The learners' budgets are their
     per-env presets (:func:`tldr_gym.meta.registry.learner_preset`), the data spec the env's
-    (:func:`tldr_gym.evaluation.data.data_spec`)."""
+    (:func:`tldr_gym.training.transitions.data_spec`)."""
 
     out: str = "runs/benchmark"
     """output directory (reruns reuse it)"""
@@ -161,7 +161,8 @@ def claim_suite(cfg: SuiteConfig) -> None:
 
 def train_sac(env_id: str, steps: int, seed: int, directory: str, method: str = "sac") -> dict[str, Any]:
     """Train the RL baseline ``method`` (``sac``, ``sac-residual``, ...) into ``directory``."""
-    from tldr_gym.evaluation.rl import RLConfig, split_method, train_rl
+    from tldr_gym.policies.rl_checkpoints import split_method
+    from tldr_gym.training.rl import RLConfig, train_rl
 
     algo, residual = split_method(method)
     # overwrite: the suite trains only where its own check (_sac_done) found no policy of this spec
@@ -171,7 +172,7 @@ def train_sac(env_id: str, steps: int, seed: int, directory: str, method: str = 
 
 
 def _sac_done(directory: Path, env_id: str, steps: int, seed: int, method: str = "sac") -> bool:
-    from tldr_gym.evaluation.rl import RL_FORMAT
+    from tldr_gym.policies.rl_checkpoints import RL_FORMAT
 
     try:
         cfg = json.loads((directory / "config.json").read_text())
@@ -195,7 +196,7 @@ def use_shipped_rl(cfg: SuiteConfig, out: Path) -> set[tuple[str, str]]:
     import shutil
 
     from tldr_gym import pretrained
-    from tldr_gym.evaluation.methods import get_method
+    from tldr_gym.policies.methods import get_method
 
     if cfg.retrain_rl:
         return set()
@@ -430,7 +431,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
 
     from tldr_gym.envs import env_spec
     from tldr_gym.evaluation.harness import check_output_dir
-    from tldr_gym.evaluation.methods import check_methods, get_method
+    from tldr_gym.policies.methods import check_methods, get_method
 
     cfg = cfg.budgets()
     for e in cfg.envs:

@@ -25,11 +25,11 @@ from typing import Any
 import numpy as np
 
 from tldr_gym.evaluation.loop import rollout
-from tldr_gym.evaluation.policy import ControllerPolicy, PerturbedPolicy
-from tldr_gym.meta.data import ROWS
 from tldr_gym.meta.interface import TaskData
+from tldr_gym.meta.tasks import ROWS
 from tldr_gym.physics import acrobot
 from tldr_gym.physics.parameters import check_split
+from tldr_gym.policies.policy import ControllerPolicy, PerturbedPolicy
 
 
 @dataclass(frozen=True)

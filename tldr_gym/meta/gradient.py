@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from tldr_gym.meta.base import Predictor
-from tldr_gym.meta.common import as_batch
 from tldr_gym.meta.nets import NumpyMLP, _np_act, check_activation, n_layers
+from tldr_gym.meta.validation import as_batch
 
 #: adaptation stops once the support loss exceeds this many times the prior's (diverging)
 DIVERGENCE_FACTOR = 1e3

@@ -1,7 +1,7 @@
-"""Many episodes in lockstep: batched controllers, online models, policies and the batched rollout loop.
+"""Many episodes in lockstep: batched controllers, online models and policies.
 
 The batched counterparts of :class:`~tldr_gym.controllers.tracking.TrackingController`, the online
-models of :mod:`tldr_gym.controllers.adaptation`, :class:`~tldr_gym.evaluation.policy.Policy` and
+models of :mod:`tldr_gym.controllers.adaptation`, :class:`~tldr_gym.policies.policy.Policy` and
 :func:`~tldr_gym.evaluation.loop.rollout`, for a
 :class:`~tldr_gym.envs.vector.TrackingVectorEnv` of ``N`` sub-envs. Each does the per-episode
 maths operation by operation over the batch (NumPy, no Python loop over episodes), so episode
@@ -14,22 +14,20 @@ the tracking errors to 1e-9 rad):
   :class:`BatchedLinearRLS` (the true regressor, TLDR): least squares after K shots as batched
   solves, then RLS with forgetting, trace bound and covariance resetting under per-episode masks;
 - :class:`BatchedControllerPolicy`, and :class:`PerEpisodePolicies`, the fallback for the
-  methods with no batched form (random, a user's own): one per-episode policy per sub-env, in a loop;
-- :func:`batched_policy` and :func:`rollout_batch`.
+  methods with no batched form (random, a user's own): one per-episode policy per sub-env, in a loop.
+
+:func:`tldr_gym.policies.methods.batched_policy` builds the batched policy of a method;
+:func:`tldr_gym.evaluation.loop.rollout_batch` runs it.
 
 MAML, ANIL and CoDA (their adaptation vectorised over the episodes) and SAC and PPO (the batch
-in one ``predict``) are batched in :mod:`tldr_gym.evaluation.batched_learned`.
+in one ``predict``) are batched in :mod:`tldr_gym.policies.batched_learned`.
 
->>> envs = gym.make_vec("tldr_gym/TwoLinkArm-v0", 20, autoreset_mode=AutoresetMode.DISABLED)
->>> episodes = rollout_batch(envs, batched_policy("oracle", envs), seeds=range(20))
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -44,14 +42,11 @@ from tldr_gym.controllers.adaptation import (
 from tldr_gym.controllers.estimation import TransitionEstimator, check_measured
 from tldr_gym.controllers.law_kernels import accumulate_score, commands, kernel_gains, limited, model_inputs
 from tldr_gym.controllers.tracking import TrackingController
-from tldr_gym.defaults import DEFAULTS
-from tldr_gym.evaluation.loop import RECORDABLE, Episode, Event
-from tldr_gym.evaluation.policy import ControllerPolicy, Policy
 from tldr_gym.meta.interface import Predictor
+from tldr_gym.policies.policy import Policy
 
 __all__ = [
     "BatchedControllerPolicy",
-    "BatchedEpisode",
     "BatchedFixedModel",
     "BatchedLinearRLS",
     "BatchedModel",
@@ -60,8 +55,6 @@ __all__ = [
     "BatchedTrueModel",
     "PerEpisodePolicies",
     "batched_model",
-    "batched_policy",
-    "rollout_batch",
 ]
 
 
@@ -546,7 +539,7 @@ class BatchedTrackingController:
 # -- policies ----------------------------------------------------------------------------------
 @runtime_checkable
 class BatchedPolicy(Protocol):
-    """What :func:`rollout_batch` asks of a policy: :class:`~tldr_gym.evaluation.policy.Policy` for
+    """What :func:`rollout_batch` asks of a policy: :class:`~tldr_gym.policies.policy.Policy` for
     a batch, with the vector env's batched ``info`` (sub-envs along axis 0)."""
 
     n: int
@@ -565,7 +558,7 @@ class BatchedPolicy(Protocol):
 
 
 class BatchedControllerPolicy:
-    """:class:`~tldr_gym.evaluation.policy.ControllerPolicy` for a batch: a
+    """:class:`~tldr_gym.policies.policy.ControllerPolicy` for a batch: a
     :class:`BatchedTrackingController`, and with ``score_from`` set the closed-loop torque error of
     each episode's model (``diagnostics()[i]["torque_error"]``)."""
 
@@ -624,7 +617,7 @@ def _check_scorable(controller: Any, score_from: int | None) -> None:
         raise ValueError(
             "score_from scores the model on the simulator's true transitions, which a controller in "
             "realistic sensing does not see; leave it None (the harness scores realistic sensing with "
-            "tldr_gym.evaluation.measured.MeasuredPolicy)"
+            "tldr_gym.policies.measured.MeasuredPolicy)"
         )
 
 
@@ -641,7 +634,7 @@ def _row(infos: Mapping[str, Any], i: int) -> dict[str, Any]:
 
 
 class PerEpisodePolicies:
-    """The per-episode fallback: one :class:`~tldr_gym.evaluation.policy.Policy` per sub-env,
+    """The per-episode fallback: one :class:`~tldr_gym.policies.policy.Policy` per sub-env,
     driven in a Python loop: the random policy (a seeded generator per episode) and any method with
     no batched form (a user's own)."""
 
@@ -665,202 +658,3 @@ class PerEpisodePolicies:
 
     def diagnostics(self) -> list[dict[str, Any]]:
         return [p.diagnostics() for p in self.policies]
-
-
-def batched_policy(
-    method: str,
-    vector_env: Any,
-    shots: int | None = None,
-    bandwidth: float = DEFAULTS.bandwidth,
-    forgetting: float = DEFAULTS.forgetting,
-    checkpoint: str | Path | None = None,
-    seed: int | Sequence[int] = 0,
-    score_model: bool = False,
-    noise_var: float | None = None,
-) -> BatchedPolicy:
-    """The batched policy of ``method`` for a :class:`~tldr_gym.envs.vector.TrackingVectorEnv`.
-
-    Built as :func:`~tldr_gym.evaluation.methods.make_policy` builds the per-episode one (same
-    arguments, same checks), then batched: oracle, nominal, pd, regressor, every task-linear
-    learner (TLDR) and the gradient learners (MAML, ANIL, CoDA) as one
-    :class:`BatchedControllerPolicy`; SAC and PPO as one
-    :class:`~tldr_gym.evaluation.batched_learned.BatchedHistoryRLPolicy`; any other method (random, a
-    user's own) as :class:`PerEpisodePolicies`. ``seed``: one seed for every episode's policy, or
-    one per sub-env (what the episodes' policies get run one at a time).
-    """
-    from tldr_gym.evaluation.batched_learned import batched_learned_policy
-    from tldr_gym.evaluation.methods import make_policy
-
-    base = getattr(vector_env, "unwrapped", vector_env)
-    envs = getattr(base, "envs", None)
-    if not envs:
-        raise ValueError(f"vector_env must be a TrackingVectorEnv, got {type(vector_env).__name__}")
-    n = len(envs)
-    seeds = [int(seed)] * n if isinstance(seed, (int, np.integer)) else [int(s) for s in seed]
-    if len(seeds) != n:
-        raise ValueError(f"seed must be one seed or one per sub-env ({n}), got {len(seeds)}")
-
-    def build(i: int) -> Policy:
-        return make_policy(
-            method,
-            envs[0],
-            shots,
-            bandwidth=bandwidth,
-            forgetting=forgetting,
-            checkpoint=checkpoint,
-            seed=seeds[i],
-            score_model=score_model,
-            noise_var=noise_var,
-        )
-
-    first = build(0)
-    learned = batched_learned_policy(first, n)
-    if learned is not None:
-        return learned
-    if isinstance(first, ControllerPolicy):
-        try:
-            controller = BatchedTrackingController.from_controller(first.controller, n)
-        except ValueError:
-            pass
-        else:
-            return BatchedControllerPolicy(controller, first.score_from)
-    return PerEpisodePolicies([first] + [build(i) for i in range(1, n)])
-
-
-# -- the batched rollout loop ------------------------------------------------------------------
-@dataclass
-class BatchedEpisode(Episode):
-    """An :class:`~tldr_gym.evaluation.loop.Episode` of a batch, with the policy's diagnostics
-    taken when the episode ended."""
-
-    diagnostics: dict[str, Any] = field(default_factory=dict)
-
-
-class _SubEnv:
-    """Sub-env ``i`` of a vector env as an :class:`~tldr_gym.evaluation.loop.Event` sees an env:
-    ``unwrapped``, ``params`` and ``set_params`` (through the vector env, which keeps its batch in step)."""
-
-    def __init__(self, vector_env: Any, i: int):
-        self._env, self._i = vector_env, i
-
-    @property
-    def unwrapped(self) -> _SubEnv:
-        return self
-
-    @property
-    def params(self) -> Any:
-        return self._env.call("params", indices=[self._i])[0]
-
-    def set_params(self, params: Any) -> Any:
-        return self._env.set_params(params, indices=[self._i])[0]
-
-
-def rollout_batch(
-    vector_env: Any,
-    policy: BatchedPolicy,
-    seeds: Sequence[int],
-    max_steps: int | None = None,
-    events: Sequence[Event] = (),
-    record: Sequence[str] = ("tracking_error", "applied_torque"),
-    options: dict[str, Any] | None = None,
-) -> list[BatchedEpisode]:
-    """Run one episode per sub-env of ``vector_env`` in lockstep under ``policy``.
-
-    Episode ``i`` (seed ``seeds[i]``) records what :func:`~tldr_gym.evaluation.loop.rollout`
-    records for it alone: every step up to the one that ended it (diverged or truncated, that step
-    included) or ``max_steps`` (default: the vector env's ``max_episode_steps``, else 1000).
-
-    Parameters
-    ----------
-    vector_env
-        A :class:`~tldr_gym.envs.vector.TrackingVectorEnv` (``autoreset_mode`` DISABLED: an ended
-        sub-env is reset to keep the batch stepping, and its rows are dropped from then on).
-    policy
-        A :class:`BatchedPolicy` for ``vector_env.num_envs`` episodes.
-    seeds
-        One seed per sub-env.
-    events
-        Applied before their step to every sub-env still running, each seen as an env with
-        ``unwrapped``, ``params`` and ``set_params`` (the payload scenario's event works as is).
-    record
-        ``info`` entries to keep per step (see :data:`~tldr_gym.evaluation.loop.RECORDABLE`).
-    options
-        Passed to the reset.
-    """
-    from gymnasium.vector import AutoresetMode
-
-    bad = [r for r in record if r not in RECORDABLE]
-    if bad:
-        raise ValueError(f"cannot record {bad}; valid entries are {', '.join(RECORDABLE)}")
-    base = getattr(vector_env, "unwrapped", vector_env)
-    num = int(base.num_envs)
-    seeds = [int(s) for s in seeds]
-    if len(seeds) != num:
-        raise ValueError(f"seeds must hold one seed per sub-env ({num}), got {len(seeds)}")
-    if getattr(policy, "n", num) != num:
-        raise ValueError(f"the policy is for {policy.n} episodes, the vector env has {num} sub-envs")
-    if AutoresetMode(base.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)) is not AutoresetMode.DISABLED:
-        raise ValueError("rollout_batch needs a vector env with autoreset_mode=AutoresetMode.DISABLED")
-    if max_steps is None:
-        max_steps = getattr(base, "max_episode_steps", None) or 1000
-    if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
-        raise ValueError(f"max_steps = {max_steps!r} is invalid; valid range is integers >= 1")
-    obs, info = vector_env.reset(seed=seeds, options=options)
-    params = list(info["params"])
-    policy.reset(info)
-    by_step: dict[int, list[Event]] = {}
-    for e in events:
-        by_step.setdefault(e.step, []).append(e)
-    # the records of every step, allocated at the first step's info (its shapes and dtypes)
-    recorded: dict[str, np.ndarray] = {}
-    all_rewards = np.zeros((int(max_steps), num))
-    diverged = np.zeros(num, dtype=bool)
-    steps = np.full(num, int(max_steps), dtype=np.int64)
-    running = np.ones(num, dtype=bool)
-    all_running = True
-    diagnostics: list[dict[str, Any] | None] = [None] * num
-    zeros = np.zeros((num, *base.single_action_space.shape))
-    for t in range(int(max_steps)):
-        for event in by_step.get(t, ()):
-            for i in np.flatnonzero(running):
-                event.apply(_SubEnv(base, int(i)))
-        action = policy.act(obs)
-        if not all_running:
-            action = np.where(running[:, None], action, zeros)  # ended sub-envs run on, ignored
-        obs, reward, terminated, truncated, info = vector_env.step(action)
-        policy.observe(info)
-        for name in record:
-            if name not in recorded:
-                first = np.asarray(info[name])
-                recorded[name] = np.zeros((int(max_steps), *first.shape), dtype=first.dtype)
-            recorded[name][t] = info[name]
-        all_rewards[t] = reward
-        stopped = np.asarray(terminated) | np.asarray(truncated)
-        if not stopped.any():  # nothing diverged either: a diverged step truncates its episode
-            continue
-        diverged |= running & np.asarray(info["diverged"], dtype=bool)
-        ended = running & stopped
-        if ended.any():
-            now = policy.diagnostics()
-            for i in np.flatnonzero(ended):
-                diagnostics[i] = now[i]
-                steps[i] = t + 1
-            running &= ~ended
-            all_running = False
-            if not running.any():
-                break
-        # restart what stopped (rows already ended included), so the batch can step on
-        obs, _ = vector_env.reset(options={"reset_mask": stopped})
-    final = policy.diagnostics()
-    return [
-        BatchedEpisode(
-            seed=seeds[i],
-            params=params[i],
-            records={name: values[: steps[i], i].copy() for name, values in recorded.items()},
-            rewards=all_rewards[: steps[i], i].copy(),
-            diverged=bool(diverged[i]),
-            steps=int(steps[i]),
-            diagnostics=diagnostics[i] or final[i],
-        )
-        for i in range(num)
-    ]

@@ -1,6 +1,6 @@
 """The gradient learners' online models and the stable-baselines3 policies for a batch of episodes.
 
-The batched counterparts, for :func:`~tldr_gym.evaluation.batched.rollout_batch`, of what MAML,
+The batched counterparts, for :func:`~tldr_gym.evaluation.loop.rollout_batch`, of what MAML,
 ANIL, CoDA, SAC and PPO run per episode:
 
 - :class:`BatchedGradientModel`: :class:`~tldr_gym.controllers.adaptation.GradientModel` for
@@ -10,11 +10,11 @@ ANIL, CoDA, SAC and PPO run per episode:
   the contexts' Adam steps over the batch), with the guard's fallbacks per episode; a candidate
   replaces an episode's model only if it fits that support set at least as well; the N
   episodes' networks predict in one NumPy pass over stacked weights.
-- :class:`BatchedHistoryRLPolicy`: :class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` (the
+- :class:`BatchedHistoryRLPolicy`: :class:`~tldr_gym.policies.rl.HistoryRLPolicy` (the
   SAC/PPO baselines with their history observation, residual or not) for ``n`` episodes: the
   histories and nominal torques batched, the network one episode's row at a time.
 - :func:`batched_learned_policy`: the batched form of a per-episode policy of these methods
-  (what :func:`~tldr_gym.evaluation.batched.batched_policy` asks for).
+  (what :func:`~tldr_gym.policies.methods.batched_policy` asks for).
 
 Episode ``i`` of a batch gives what it gives run alone: bit for bit in the adaptation on the
 arm's and the acrobot's support sets, and to round-off where the batched products round
@@ -30,14 +30,14 @@ from typing import Any
 import numpy as np
 
 from tldr_gym.controllers.adaptation import GradientModel
-from tldr_gym.evaluation.batched import (
+from tldr_gym.meta.gradient import NetworkBatch, NetworkPredictor
+from tldr_gym.policies.batched import (
     BatchedControllerPolicy,
     BatchedModel,
     BatchedPolicy,
     BatchedTrackingController,
 )
-from tldr_gym.evaluation.policy import ControllerPolicy
-from tldr_gym.meta.gradient_common import NetworkBatch, NetworkPredictor
+from tldr_gym.policies.policy import ControllerPolicy
 
 __all__ = ["BatchedGradientModel", "BatchedHistoryRLPolicy", "batched_learned_policy"]
 
@@ -54,9 +54,9 @@ class BatchedGradientModel(BatchedModel):
     Parameters
     ----------
     learner
-        A learner with ``prior()`` (a :class:`~tldr_gym.meta.gradient_common.NetworkPredictor`)
+        A learner with ``prior()`` (a :class:`~tldr_gym.meta.gradient.NetworkPredictor`)
         and ``adapt_batch(xs (B, K, d), ys (B, K, m))`` (a
-        :class:`~tldr_gym.meta.gradient_common.BatchedAdaptation`): MAML, ANIL, CoDA.
+        :class:`~tldr_gym.meta.gradient.BatchedAdaptation`): MAML, ANIL, CoDA.
     n
         Episodes in the batch.
     shots, readapt_every, window
@@ -171,10 +171,10 @@ class BatchedGradientModel(BatchedModel):
 
 def batched_learned_policy(policy: Any, n: int) -> BatchedPolicy | None:
     """The batched form, for ``n`` episodes, of a per-episode policy of a gradient learner (a
-    :class:`~tldr_gym.evaluation.policy.ControllerPolicy` whose model is a
+    :class:`~tldr_gym.policies.policy.ControllerPolicy` whose model is a
     :class:`~tldr_gym.controllers.adaptation.GradientModel` of MAML, ANIL or CoDA) or of an
-    :class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` (the RL baselines); None for any other policy."""
-    from tldr_gym.evaluation.rl_obs import HistoryRLPolicy
+    :class:`~tldr_gym.policies.rl.HistoryRLPolicy` (the RL baselines); None for any other policy."""
+    from tldr_gym.policies.rl import HistoryRLPolicy
 
     if type(policy) is HistoryRLPolicy:
         return BatchedHistoryRLPolicy(policy.model, policy.interface, policy.env, n)
@@ -186,14 +186,14 @@ def batched_learned_policy(policy: Any, n: int) -> BatchedPolicy | None:
 
 
 class BatchedHistoryRLPolicy:
-    """:class:`~tldr_gym.evaluation.rl_obs.HistoryRLPolicy` for ``n`` episodes: the histories
+    """:class:`~tldr_gym.policies.rl.HistoryRLPolicy` for ``n`` episodes: the histories
     and the nominal torques of the batch as one
-    :class:`~tldr_gym.evaluation.rl_obs.RLInterfaceState`; the network's
+    :class:`~tldr_gym.policies.rl.RLInterfaceState`; the network's
     ``model.predict(features, deterministic=True)`` one episode's row at a time, so that each
     episode acts bit for bit as it does alone."""
 
     def __init__(self, model: Any, interface: Any, env: Any, n: int):
-        from tldr_gym.evaluation.rl_obs import RLInterfaceState
+        from tldr_gym.policies.rl import RLInterfaceState
 
         self.model = model
         self.interface = interface

@@ -17,14 +17,7 @@ from typing import Any, cast
 import numpy as np
 
 from tldr_gym.meta.base import TaskLinearLearner
-from tldr_gym.meta.common import config_to_dict
-from tldr_gym.meta.data import (
-    check_system_name,
-    draw_shots,
-    experiment_system,
-    grid_tasks,
-    relative_mse,
-)
+from tldr_gym.meta.identify import IDENTIFY_FILES
 from tldr_gym.meta.registry import (
     check_applies,
     learner_names,
@@ -32,6 +25,14 @@ from tldr_gym.meta.registry import (
     learners_for,
     make_learner,
 )
+from tldr_gym.meta.tasks import (
+    check_system_name,
+    draw_shots,
+    experiment_system,
+    grid_tasks,
+    relative_mse,
+)
+from tldr_gym.meta.validation import config_to_dict
 from tldr_gym.outputs import save_figure, write_json
 
 #: TLDR overrides of the identification runs (Figure 3) on top of its system presets; the few-shot runs
@@ -163,7 +164,6 @@ def _plt():
 #: what fewshot writes into its folder (``overwrite`` deletes these first)
 FEWSHOT_FILES = ("fewshot.json", "fewshot.csv", "fewshot.png", "figure1.png", "checkpoints")
 #: what identify writes into its folder (``overwrite`` deletes these first)
-IDENTIFY_FILES = ("identification.json", "identification.csv", "identification.png")
 
 
 def run_fewshot(

@@ -1,0 +1,39 @@
+"""Training for an env: the data, the meta-learned models, the RL baselines, the searches.
+
+- :mod:`~tldr_gym.training.transitions`: meta-training data collected from an env's episodes
+  (one task per episode: the transitions of a controller tracking a reference).
+- :mod:`~tldr_gym.training.learners`: :func:`train_for_env`, the model the benchmark uses for an
+  env (its data, preset or tuned config; ``tldr-gym train --env``).
+- :mod:`~tldr_gym.training.rl`: the stable-baselines3 baselines (``tldr-gym train-rl``).
+- :mod:`~tldr_gym.training.tuning` and :mod:`~tldr_gym.training.tuned`: the hyper-parameter
+  searches (``tldr-gym tune``) and the configs they chose, shipped as data.
+- :mod:`~tldr_gym.training.identification`: physical parameters read back from a model trained
+  on an env (``tldr-gym identify --env``).
+
+Training scores candidates by running episodes, so it sits above :mod:`tldr_gym.evaluation`.
+Importing this package is cheap; the names below load their submodule on first use.
+"""
+
+_LAZY = {
+    "env_tasks": "transitions",
+    "collect_training_data": "transitions",
+    "load_training_data": "transitions",
+    "training_spec": "learners",
+    "train_for_env": "learners",
+    "RLConfig": "rl",
+    "train_rl": "rl",
+    "TuneConfig": "tuning",
+    "tune": "tuning",
+    "tuned_config": "tuned",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f"tldr_gym.training.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'tldr_gym.training' has no attribute {name!r}")
+
+
+__all__ = list(_LAZY)
