@@ -5,15 +5,11 @@ every method on every env, split, reference, sensing mode and scenario, and repo
 :mod:`tldr_gym.training` and :mod:`tldr_gym.evaluation`, which sit below it.
 """
 
+from tldr_gym._lazy import lazy_names
+
 _LAZY = {"SuiteConfig": "suite", "run_suite": "suite"}
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f"tldr_gym.benchmark.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'tldr_gym.benchmark' has no attribute {name!r}")
-
+__getattr__ = lazy_names(__name__, _LAZY)
 
 __all__ = list(_LAZY)

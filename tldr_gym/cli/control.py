@@ -7,7 +7,7 @@ import argparse
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     from tldr_gym.benchmark.suite import SuiteConfig
-    from tldr_gym.cli.options import add_field, optional_int
+    from tldr_gym.cli.options import add_episode_fields, add_field, optional_int
     from tldr_gym.envs import env_ids
     from tldr_gym.evaluation.harness import BACKENDS, EvaluateConfig
     from tldr_gym.physics.parameters import SPLITS
@@ -37,12 +37,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="directory holding <method>/ checkpoints (learned and RL methods), or "
         "'pretrained': the models shipped with tldr-gym",
     )
-    add_field(p, E, "scenario")
-    add_field(p, E, "start_on_reference", action="store_true")
-    add_field(p, E, "reference")
-    add_field(p, E, "sensing")
-    add_field(p, E, "bandwidth")
-    add_field(p, E, "forgetting")
+    add_episode_fields(p, E)
     add_field(p, E, "seed", type=int, help="seed of episode 0 (default: fixed per split)")
     add_field(p, E, "n_jobs", "--jobs")
     add_field(p, E, "backend", help=f"{', '.join(BACKENDS)} (default joblib)")

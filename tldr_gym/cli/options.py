@@ -66,6 +66,16 @@ def add_field(
     return parser.add_argument(*flags, **kwargs)
 
 
+#: the fields that set up an episode, shared by ``evaluate`` and ``rollout`` (in this order)
+EPISODE_FIELDS = ("scenario", "start_on_reference", "reference", "sensing", "bandwidth", "forgetting")
+
+
+def add_episode_fields(parser: argparse.ArgumentParser, cls: type) -> None:
+    """The options of :data:`EPISODE_FIELDS`, with the defaults and help of ``cls``."""
+    for name in EPISODE_FIELDS:
+        add_field(parser, cls, name, **({"action": "store_true"} if name == "start_on_reference" else {}))
+
+
 def optional_int(text: str) -> int | None:
     """An integer option whose config field may be None: ``none`` gives None (switched off)."""
     if text.strip().lower() == "none":

@@ -8,7 +8,7 @@ from typing import Any
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    from tldr_gym.cli.options import add_field
+    from tldr_gym.cli.options import add_episode_fields, add_field
     from tldr_gym.envs import env_ids
     from tldr_gym.evaluation.harness import EvaluateConfig
     from tldr_gym.policies.methods import method_names
@@ -32,12 +32,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     )
     add_field(p, E, "shots", type=int, help="adaptation shots K (default K = r, r the env's true rank)")
     add_field(p, E, "split", help="parameter split: train, test or ood (default test)")
-    add_field(p, E, "scenario")
-    add_field(p, E, "start_on_reference", action="store_true")
-    add_field(p, E, "reference")
-    add_field(p, E, "sensing")
-    add_field(p, E, "bandwidth")
-    add_field(p, E, "forgetting")
+    add_episode_fields(p, E)
     p.add_argument("--seed", type=int, default=0, help="seed of the episode (default 0)")
     p.add_argument("--steps", type=int, default=None, help="steps to run (default: the full episode)")
     p.add_argument("--video", type=Path, default=None, help="output .mp4 or .gif")

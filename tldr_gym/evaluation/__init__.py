@@ -14,7 +14,7 @@ is also a submodule's (``tldr_gym.evaluation.rollout`` is the function, whatever
 before; ``tests/test_package_names.py`` checks every package).
 """
 
-from typing import Any
+from tldr_gym._lazy import lazy_names
 
 _LAZY = {
     "EpisodeJob": "episode",
@@ -31,14 +31,6 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f"tldr_gym.evaluation.{_LAZY[name]}"), name)
-    from tldr_gym._moved import moved_name  # names that moved out in 0.2, deprecated
-
-    return moved_name(__name__, name)
-
+__getattr__ = lazy_names(__name__, _LAZY)
 
 __all__ = list(_LAZY)

@@ -14,6 +14,8 @@ running them: :mod:`tldr_gym.evaluation`.
 Importing this package is cheap; the names below load their submodule on first use.
 """
 
+from tldr_gym._lazy import lazy_names
+
 _LAZY = {
     "MethodSpec": "methods",
     "MethodContext": "methods",
@@ -36,12 +38,6 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f"tldr_gym.policies.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'tldr_gym.policies' has no attribute {name!r}")
-
+__getattr__ = lazy_names(__name__, _LAZY)
 
 __all__ = list(_LAZY)

@@ -14,6 +14,8 @@ Training scores candidates by running episodes, so it sits above :mod:`tldr_gym.
 Importing this package is cheap; the names below load their submodule on first use.
 """
 
+from tldr_gym._lazy import lazy_names
+
 _LAZY = {
     "env_tasks": "transitions",
     "collect_training_data": "transitions",
@@ -28,12 +30,6 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(f"tldr_gym.training.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'tldr_gym.training' has no attribute {name!r}")
-
+__getattr__ = lazy_names(__name__, _LAZY)
 
 __all__ = list(_LAZY)
