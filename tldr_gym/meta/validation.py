@@ -1,4 +1,5 @@
-"""Shared plumbing: input validation, task padding and config dataclasses from plain data."""
+"""Checking and converting the learners' inputs: data and task validation, task padding, and config
+dataclasses from plain data (and back)."""
 
 from __future__ import annotations
 
