@@ -86,3 +86,9 @@ def __getattr__(name: str) -> Any:  # names that moved out in 0.2, deprecated
     from tldr_gym._moved import moved_name
 
     return moved_name("tldr_gym.compiled", name)
+
+
+if __name__ == "__main__":  # `python -m tldr_gym.compiled`, before 0.2: now tldr_gym.evaluation.warmup
+    from tldr_gym._moved import moved_name
+
+    sys.exit(moved_name("tldr_gym.compiled", "main")())
