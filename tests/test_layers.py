@@ -26,7 +26,9 @@ def lint(package_parent: Path) -> subprocess.CompletedProcess:
 
 @pytest.fixture
 def package_copy(tmp_path: Path) -> Path:
-    shutil.copytree(ROOT / "tldr_gym", tmp_path / "tldr_gym", ignore=shutil.ignore_patterns("*.safetensors", "__pycache__"))
+    shutil.copytree(
+        ROOT / "tldr_gym", tmp_path / "tldr_gym", ignore=shutil.ignore_patterns("*.safetensors", "__pycache__")
+    )
     return tmp_path
 
 

@@ -73,7 +73,8 @@ EPISODE_FIELDS = ("scenario", "start_on_reference", "reference", "sensing", "ban
 def add_episode_fields(parser: argparse.ArgumentParser, cls: type) -> None:
     """The options of :data:`EPISODE_FIELDS`, with the defaults and help of ``cls``."""
     for name in EPISODE_FIELDS:
-        add_field(parser, cls, name, **({"action": "store_true"} if name == "start_on_reference" else {}))
+        flag: dict[str, Any] = {"action": "store_true"} if name == "start_on_reference" else {}
+        add_field(parser, cls, name, **flag)
 
 
 def optional_int(text: str) -> int | None:

@@ -26,7 +26,6 @@ in one ``predict``) are batched in :mod:`tldr_gym.policies.batched_learned`.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
@@ -43,7 +42,7 @@ from tldr_gym.controllers.estimation import TransitionEstimator, check_measured
 from tldr_gym.controllers.law_kernels import accumulate_score, commands, kernel_gains, limited, model_inputs
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.meta.interface import Predictor
-from tldr_gym.policies.policy import Policy
+from tldr_gym.policies.policy import Policy, check_scorable, torque_error
 
 __all__ = [
     "BatchedControllerPolicy",
@@ -563,7 +562,7 @@ class BatchedControllerPolicy:
     each episode's model (``diagnostics()[i]["torque_error"]``)."""
 
     def __init__(self, controller: BatchedTrackingController, score_from: int | None = None):
-        _check_scorable(controller, score_from)
+        check_scorable(controller, score_from)
         self.controller = controller
         self.n = controller.n
         self.score_from = score_from
@@ -605,20 +604,9 @@ class BatchedControllerPolicy:
         for i in range(self.n):
             d: dict[str, Any] = {"fallbacks": int(self.controller.fallbacks[i]), "adapted": bool(adapted[i])}
             if self.score_from is not None and model is not None:
-                with np.errstate(all="ignore"):
-                    ratio = self._sq_error[i] / self._sq_torque[i] if self._sq_torque[i] > 0 else math.nan
-                d["torque_error"] = float(np.sqrt(ratio)) if np.isfinite(ratio) else None
+                d["torque_error"] = torque_error(self._sq_error[i], self._sq_torque[i])
             out.append(d)
         return out
-
-
-def _check_scorable(controller: Any, score_from: int | None) -> None:
-    if score_from is not None and getattr(controller, "sensing", "ideal") != "ideal":
-        raise ValueError(
-            "score_from scores the model on the simulator's true transitions, which a controller in "
-            "realistic sensing does not see; leave it None (the harness scores realistic sensing with "
-            "tldr_gym.policies.measured.MeasuredPolicy)"
-        )
 
 
 def _row(infos: Mapping[str, Any], i: int) -> dict[str, Any]:

@@ -52,6 +52,26 @@ class BasePolicy:
         return {"fallbacks": 0, "adapted": False}
 
 
+def check_scorable(controller: Any, score_from: int | None) -> None:
+    """Refuse ``score_from`` for a controller in realistic sensing (one episode's or a batch's)."""
+    if score_from is not None and getattr(controller, "sensing", "ideal") != "ideal":
+        raise ValueError(
+            "score_from scores the model on the simulator's true transitions, which a controller in "
+            "realistic sensing does not see; leave it None (the harness scores realistic sensing with "
+            "tldr_gym.policies.measured.MeasuredPolicy)"
+        )
+
+
+def torque_error(sq_error: float, sq_torque: float) -> float | None:
+    """The closed-loop torque error, ``sqrt(sum (pred - tau)^2 / sum tau^2)`` from the two sums
+    (one episode's); None where it is undefined (no torque scored, or not finite)."""
+    if not sq_torque > 0:
+        return None
+    with np.errstate(all="ignore"):
+        ratio = np.float64(sq_error) / np.float64(sq_torque)
+    return float(np.sqrt(ratio)) if np.isfinite(ratio) else None
+
+
 class ControllerPolicy(BasePolicy):
     """A :class:`TrackingController` (computed torque, PFL or PD with an online model) as a policy.
 
@@ -62,12 +82,7 @@ class ControllerPolicy(BasePolicy):
     """
 
     def __init__(self, controller: TrackingController, score_from: int | None = None):
-        if score_from is not None and getattr(controller, "sensing", "ideal") != "ideal":
-            raise ValueError(
-                "score_from scores the model on the simulator's true transitions, which a controller in "
-                "realistic sensing does not see; leave it None (the harness scores realistic sensing with "
-                "tldr_gym.policies.measured.MeasuredPolicy)"
-            )
+        check_scorable(controller, score_from)
         self.controller = controller
         self.score_from = score_from
         self._reset_score()
@@ -109,8 +124,7 @@ class ControllerPolicy(BasePolicy):
             "adapted": bool(model is not None and model.adapted),
         }
         if self.score_from is not None and model is not None:
-            ratio = self._sq_error / self._sq_torque if self._sq_torque > 0 else float("nan")
-            out["torque_error"] = float(np.sqrt(ratio)) if np.isfinite(ratio) else None
+            out["torque_error"] = torque_error(self._sq_error, self._sq_torque)
         return out
 
 
