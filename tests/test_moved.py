@@ -67,3 +67,13 @@ def test_new_paths_do_not_warn():
         from tldr_gym.meta import load  # noqa: F401
         from tldr_gym.policies import make_policy  # noqa: F401
     assert tldr_gym.__version__
+
+
+def test_the_docs_list_every_old_path():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "extending.md").read_text()
+    section = text[text.index("## Import paths before 0.2") :]
+    for old in MOVED_MODULES:
+        package, _, leaf = old.rpartition(".")
+        assert f"`{old}`" in section or f"`.{leaf}`" in section, old

@@ -26,7 +26,7 @@ if "DISPLAY" not in os.environ:
 from tldr_gym import _moved
 from tldr_gym.envs import register_envs
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 register_envs()
 _moved.install()  # the import paths of the layout before 0.2, deprecated
