@@ -137,8 +137,8 @@ def sensor_model(sensing: Any, **levels: Any) -> SensorModel | None:
 
 
 def quantise(q: np.ndarray, resolution: float) -> np.ndarray:
-    """``q`` rounded to the nearest multiple of ``resolution`` (an encoder's reading)."""
-    return np.round(q / resolution) * resolution
+    """``q`` rounded to the nearest multiple of ``resolution`` (an encoder's reading; halves to even)."""
+    return np.rint(q / resolution) * resolution  # np.round at 0 decimals calls rint, with more dispatch
 
 
 def measured_info(info: Mapping[str, Any]) -> dict[str, Any]:
