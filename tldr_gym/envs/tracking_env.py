@@ -31,19 +31,31 @@ from tldr_gym.envs.scenarios import (
     friction_is_stable,
     friction_limit,
     friction_range,
-    friction_torque,
     side_stream,
 )
-from tldr_gym.envs.sensing import SensorModel, quantise, sensor_model
+from tldr_gym.envs.sensing import SensorModel, sensor_model
 from tldr_gym.envs.simulation import Link, apply_links, chain_xml, mass_matrix
+from tldr_gym.envs.step_core import EFFORT_WEIGHT as EFFORT_WEIGHT  # re-exported: importable here as before
+from tldr_gym.envs.step_core import VELOCITY_WEIGHT as VELOCITY_WEIGHT
+from tldr_gym.envs.step_core import (
+    actuate,
+    actuated_index,
+    check_step,
+    episode_constants,
+    joint_torques,
+    measure,
+    measured_observation,
+    real_actions,
+    speed_bound,
+    step_info,
+    tracking_reward,
+)
 from tldr_gym.physics.parameters import PhysicalParams, check_split
 from tldr_gym.physics.system import DynamicalSystem
 
 P = TypeVar("P", bound=PhysicalParams)
 
 TIMESTEP = 0.01
-VELOCITY_WEIGHT = 0.1
-EFFORT_WEIGHT = 1e-3
 #: steps of the reference tabulated at once (the tables :meth:`TrackingEnv.reference_table` gives)
 REFERENCE_BLOCK = 1024
 
@@ -58,8 +70,6 @@ INSTABILITY_WARNINGS = (
 )
 # step() sums these counters by literal index (cheaper than four global look-ups)
 assert tuple(int(w) for w in INSTABILITY_WARNINGS) == (0, 3, 4, 5), "mjtWarning renumbered"
-_REAL_KINDS = "fiu"  # NumPy dtype kinds of real numbers: float, signed and unsigned int
-_FLOAT64 = np.dtype(np.float64)
 
 
 def _real_number(name: str, value: Any, valid: str, positive: bool = False, at_most: float = math.inf) -> float:
@@ -190,9 +200,11 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         self._limit_list = limits.tolist()
         self._inv_dt = 1.0 / self.dt
         self._actuated = list(self.system.actuated)
-        self._fully_actuated = self._actuated == list(range(self.n_dof))
+        self._actuated_index = actuated_index(self._actuated)
         # the tracked joints are contiguous: a slice indexes faster than a list
         self._tracked = slice(self.tracked_joints[0], self.tracked_joints[-1] + 1)
+        self._tracked_list = list(self.tracked_joints)
+        self._speed_bound = speed_bound(self.max_velocity)
         k = len(self.tracked_joints)
         self.action_space = gym.spaces.Box(-limits.astype(np.float32), limits.astype(np.float32), dtype=np.float32)
         n = self.n_dof
@@ -368,16 +380,14 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         # which keeps a step within a few times the cost of mj_step itself.
         if self.params is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action)
-        dtype = a.dtype  # float64 and float32 (the action space's) go straight to tolist()
-        if dtype is not _FLOAT64 and (dtype.kind != "f" or dtype.itemsize > 8):
-            a = self._real_action(a)
+        a = real_actions(action)  # float64 and float32 (the action space's) go straight to tolist()
         if a.shape != self._limits.shape:
             raise ValueError(f"action must have shape {self._limits.shape}, got shape {a.shape}")
         requested = a.tolist()
         if not all(map(math.isfinite, requested)):
             raise ValueError(f"action must be finite, got {requested}")
-        tau = [min(max(u, -lim), lim) for u, lim in zip(requested, self._limit_list)]
+        limits = self._limit_list
+        tau = [min(max(u, -lim), lim) for u, lim in zip(requested, limits)]
         q0, v0 = self._qpos.tolist(), self._qvel.tolist()
         sin0, cos0 = self._sin, self._cos
         if self.scenario:
@@ -392,46 +402,38 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         w = self._warnings.tolist()
         warned -= w[0] + w[3] + w[4] + w[5]
         q1, v1 = self._qpos.tolist(), self._qvel.tolist()
-        inv_dt = self._inv_dt
-        qacc = [(b - a) * inv_dt for a, b in zip(v0, v1)]
-        diverged = warned != 0 or not (max(map(abs, v1)) <= self.max_velocity and all(map(math.isfinite, q1)))
+        qacc = [0.0] * len(v1)
+        diverged = check_step(q1, v1, v0, warned != 0, self._speed_bound, self._inv_dt, qacc)
         if diverged:  # keep the last finite state, so no NaN ever reaches an observation
             self._qpos[:], self._qvel[:] = q0, v0
             mujoco.mj_forward(self.model, self.data)
             q1, v1 = q0, v0
         ref = self._reference_at(self._step_count)
         ref_rows = ref.tolist()
-        ref_q, ref_qd = ref_rows[0], ref_rows[1]
-        tracked = self._tracked
-        err = [(q - r + math.pi) % (2 * math.pi) - math.pi for q, r in zip(q1[tracked], ref_q)]
-        sq_err = sq_verr = sq_effort = 0.0  # sums in loops: Python's sum() of a generator costs more
-        for e in err:
-            sq_err += e * e
-        for qd, r in zip(v1[tracked], ref_qd):
-            d = qd - r
-            sq_verr += d * d
-        for u, lim in zip(tau, self._limit_list):
-            sq_effort += (u / lim) ** 2
-        cost = sq_err + VELOCITY_WEIGHT * sq_verr + EFFORT_WEIGHT * sq_effort
+        err = [0.0] * len(self._tracked_list)
+        effort = [(u / lim) ** 2 for u, lim in zip(tau, limits)]
+        reward = tracking_reward(q1, v1, ref_rows[0], ref_rows[1], self._tracked_list, effort, err)
         if extra is None or self.sensor is None:
             obs = self._observation(ref, q1, v1, ref_rows)
         else:
             obs = self._measured_observation(ref, q1, v1, extra)
-        info = self._info(ref, diverged)
-        info["qacc"] = np.array(qacc)
-        info["applied_torque"] = applied_torque = np.array(applied)
-        if self._fully_actuated:
-            info["joint_torque"] = applied_torque.copy()
-        else:
-            joint_torque = [0.0] * self.n_dof
-            for j, u in zip(self._actuated, applied):
-                joint_torque[j] = u
-            info["joint_torque"] = np.array(joint_torque)
-        info["model_input"] = np.array(sin0 + cos0 + v0 + qacc)
-        info["tracking_error"] = np.array(err)
+        assert self.true_weights is not None  # set with the params, at every reset
+        applied_torque = np.array(applied)
+        info = step_info(
+            self.params,
+            self.true_weights.copy(),
+            ref.copy(),
+            self._step_count * self.dt,
+            diverged,
+            np.array(qacc),
+            applied_torque,
+            joint_torques(applied_torque, self._actuated_index, self.n_dof),
+            np.array(sin0 + cos0 + v0 + qacc),
+            np.array(err),
+        )
         if extra is not None:
             info.update(extra)
-        return obs, -cost, False, diverged, info
+        return obs, reward, False, diverged, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -448,14 +450,6 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
             self._renderer = None
 
     # -- helpers ----------------------------------------------------------------------------
-    @staticmethod
-    def _real_action(a: np.ndarray) -> np.ndarray:
-        """``a`` as float64 if it holds real numbers (NumPy would drop an imaginary part, or
-        read a string or a boolean as a number, with at most a warning)."""
-        if a.dtype.kind in _REAL_KINDS or (a.dtype.kind == "O" and all(map(_is_real, a.flat))):
-            return a.astype(np.float64)
-        raise ValueError(f"action must hold real finite numbers, got {a.tolist()!r} of dtype {a.dtype}")
-
     def _place_target(self) -> None:
         """Put the reference marker (site ``target``) at :meth:`_reference_tip` and refresh the
         kinematics, so the scene shows the chain at its current state and the marker there.
@@ -522,13 +516,7 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
 
     def _info(self, ref: np.ndarray, diverged: bool) -> dict[str, Any]:
         assert self.true_weights is not None  # set with the params, at every reset
-        return {
-            "params": self.params,
-            "true_weights": self.true_weights.copy(),
-            "reference": ref.copy(),
-            "time": self._step_count * self.dt,
-            "diverged": diverged,
-        }
+        return step_info(self.params, self.true_weights.copy(), ref.copy(), self._step_count * self.dt, diverged)
 
     # -- sensing, friction and disturbance ---------------------------------------------------
     def _init_scenarios(self) -> None:
@@ -542,6 +530,8 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         self.disturbance_bounds = (self.disturbance_level or 0.0) * joint_limits
         """the bound of each joint's disturbance torque (N m)"""
         sensor = self.sensor
+        self._scenarios_on = (sensor is not None, self.friction_range is not None, self.disturbance_level is not None)
+        self._delayed = sensor is not None and sensor.actuation_delay == 1
         self._noise_scale = (
             None
             if sensor is None
@@ -600,51 +590,35 @@ class TrackingEnv(gym.Env[np.ndarray, np.ndarray], Generic[P]):
         return self._scn_table
 
     def _episode_constants(self) -> dict[str, Any]:
-        constants: dict[str, Any] = {}
-        if self.sensor is not None:
-            constants["actuator_gain"] = self.actuator_gain.copy()
-        if self.friction_range is not None:
-            constants["friction"] = self.friction_coef.copy()
-        return constants
+        sensed, friction_on = self.sensor is not None, self.friction_range is not None
+        return episode_constants(self.actuator_gain, self.friction_coef, sensed, friction_on)
 
     def _actuate(self, tau: list[float], v0: list[float]) -> tuple[list[float], dict[str, Any]]:
         """The actuator torques that act in this step (from the commanded, clipped ``tau``), with
         friction and disturbance written to ``qfrc_applied``; and what ``info`` adds."""
-        n, m = self.n_dof, len(tau)
         row = self._scenario_table(self._step_count // REFERENCE_BLOCK)[self._step_count % REFERENCE_BLOCK]
-        extra = self._episode_constants()
-        applied = tau
-        if self.sensor is not None:
-            commanded = np.array(tau)
-            fed = commanded
-            if self.sensor.actuation_delay:
-                fed, self._pending = self._pending, commanded
-            torque = np.minimum(
-                np.maximum(fed * self.actuator_gain + row[2 * n : 2 * n + m], -self._limits), self._limits
-            )
-            applied = torque.tolist()
-            extra["commanded_torque"] = commanded.copy()
-        friction = friction_torque(np.array(v0), self.friction_coef, FRICTION_VELOCITY)
-        disturbance = row[2 * n + m :]
-        self._qfrc[:] = friction + disturbance
-        if self.friction_range is not None:
-            extra["friction_torque"] = friction
-        if self.disturbance is not None:
-            extra["disturbance_torque"] = disturbance.copy()
-        return applied, extra
+        commanded = fed = np.array(tau)
+        sensed, friction_on, disturbance_on = self._scenarios_on
+        if sensed and self._delayed:
+            fed, self._pending = self._pending, commanded
+        applied, self._qfrc[:], step_extra = actuate(
+            commanded, fed, np.array(v0), row, self.actuator_gain, self.friction_coef, self._limits,
+            sensed, friction_on, disturbance_on,
+        )  # fmt: skip
+        extra = episode_constants(self.actuator_gain, self.friction_coef, sensed, friction_on)
+        extra.update(step_extra)
+        return (applied.tolist() if sensed else tau), extra
 
     def _measured_observation(
         self, ref: np.ndarray, q: list[float], qd: list[float], info: dict[str, Any]
     ) -> np.ndarray:
         """The observation of realistic sensing at the current step; the measurements into ``info``."""
         assert self.sensor is not None
-        n = self.n_dof
         row = self._scenario_table(self._step_count // REFERENCE_BLOCK)[self._step_count % REFERENCE_BLOCK]
-        measured_q = quantise(np.array(q) + row[:n], self.sensor.angle_resolution)
-        measured_qd = np.array(qd) + row[n : 2 * n]
+        measured_q, measured_qd = measure(np.array(q), np.array(qd), row, self.sensor.angle_resolution)
         self._sin, self._cos = [math.sin(a) for a in q], [math.cos(a) for a in q]  # the truth, for model_input
         info["measured_q"], info["measured_qd"] = measured_q, measured_qd
-        return np.concatenate((np.cos(measured_q), np.sin(measured_q), measured_qd, ref.ravel()))
+        return measured_observation(measured_q, measured_qd, ref.ravel())
 
     def _reference_tip(self) -> np.ndarray:
         """Where the chain's tip would be with the tracked joints at their reference."""

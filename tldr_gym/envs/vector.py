@@ -10,13 +10,16 @@ simulation's warning counters, which the divergence test reads. ``mujoco.rollout
 too, but on one scratch ``MjData`` per thread, so it cannot tell which model warned. The clipping
 and ``info`` are a few NumPy calls on the batch; the divergence tests, errors, rewards, model inputs
 and observations one pass of a Numba kernel (:mod:`tldr_gym.envs.vector_kernels`); the references
-are tabulated per sub-env in blocks of :data:`~tldr_gym.envs.tracking_env.REFERENCE_BLOCK` steps, as
-the single env does.
+and scenario tables are the sub-envs' own, tabulated in blocks of
+:data:`~tldr_gym.envs.tracking_env.REFERENCE_BLOCK` steps.
 
-The arithmetic repeats :meth:`TrackingEnv.step`'s operation by operation, so the two agree to the
-last bit: the kernel calls the same ``math.sin``, ``math.cos`` and ``%``, and NumPy's
-``float_power(x, 2.0)`` gives what Python's ``x ** 2`` gives (``tests/test_vector_env.py`` checks
-that too, on samples and on trajectories of every registered env).
+Everything a step computes that :meth:`TrackingEnv.step` computes too (the divergence test, the
+reward, the realistic actuator and sensors, friction, disturbance, the ``info`` entries) is one
+function of :mod:`tldr_gym.envs.step_core` that both call, so the two agree to the last bit. Written
+twice are only the squared normalised torques (Python's ``u ** 2`` there, NumPy's
+``float_power(u, 2.0)`` here: both C's ``pow``) and the layout of the ideal observation and model
+input, which the kernel writes in place; ``tests/test_vector_env.py`` checks the whole on
+trajectories of every registered env.
 """
 
 from __future__ import annotations
@@ -35,16 +38,19 @@ from mujoco.batch import Batch
 
 from tldr_gym.envs.pendulum import PendulumEnv
 from tldr_gym.envs.reference import ReferenceSpec
-from tldr_gym.envs.scenarios import FRICTION_VELOCITY, friction_torque
-from tldr_gym.envs.sensing import quantise
-from tldr_gym.envs.tracking_env import (
-    _FLOAT64,
-    EFFORT_WEIGHT,
-    INSTABILITY_WARNINGS,
-    REFERENCE_BLOCK,
-    VELOCITY_WEIGHT,
-    TrackingEnv,
+from tldr_gym.envs.step_core import (
+    RESET_KEYS,
+    actuate,
+    actuated_index,
+    episode_constants,
+    joint_torques,
+    measure,
+    measured_observation,
+    real_actions,
+    speed_bound,
+    step_info,
 )
+from tldr_gym.envs.tracking_env import INSTABILITY_WARNINGS, REFERENCE_BLOCK, TrackingEnv
 from tldr_gym.envs.two_link import AcrobotEnv, TwoLinkArmEnv
 from tldr_gym.envs.vector_kernels import task_step
 from tldr_gym.physics.parameters import PhysicalParams
@@ -211,15 +217,13 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         self._limits = np.asarray(first.torque_limits, dtype=np.float64)
         self._neg_limits = -self._limits
         self._action_shape = (self.num_envs, len(first.torque_limits))
-        self._actuated = list(first.system.actuated)
-        self._fully_actuated = self._actuated == list(range(n))
+        self._actuated_index = actuated_index(first.system.actuated)
         tracked = list(first.tracked_joints)
         self._tracked = np.array(tracked, dtype=np.int64)
         # the every-row mask of a step's info keys: one read-only array shared by all of them
         self._all = np.ones(self.num_envs, dtype=bool)
         self._all.flags.writeable = False
-        # |q| < inf and |q'| < the float after max_velocity: the divergence test in one comparison
-        self._bounds = np.array([np.inf] * n + [np.nextafter(first.max_velocity, np.inf)] * n)
+        self._speed_bound = speed_bound(first.max_velocity)  # the divergence test's
         self._rows = np.arange(self.num_envs)
         self._obs = np.zeros((self.num_envs, 3 * n + 3 * k))  # cos q, sin q, q', reference
         assert self._obs.shape[1:] == self.single_observation_space.shape
@@ -434,10 +438,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             self._steps += 1
             self._ref_pos += 1
         # -- the task: references, then (one kernel pass) the divergence test, errors, rewards,
-        # model inputs and observations. TrackingEnv.step's test: |q'| <= max_velocity (_bounds
-        # holds the next float above it), q finite, no instability warning. Python's
-        # max(map(abs, v1)) there would skip a NaN after the first joint; a NaN velocity makes its
-        # angle NaN too (the position update adds dt * q'), so both flag the same steps.
+        # model inputs and observations
         steps = self._steps
         self._headroom -= 1
         if self._headroom < 0:
@@ -451,21 +452,16 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         err, rewards = np.empty((num, k)), np.empty(num)
         model_input, obs = np.empty((num, 4 * n)), np.empty_like(old)
         all_ok = task_step(
-            x, x0, warned, warnings, select, self._bounds, flat_ref, self._tracked, old, effort, self._inv_dt,
-            VELOCITY_WEIGHT, EFFORT_WEIGHT, plain, diverged, qacc, err, rewards, model_input, obs,
+            x, x0, warned, warnings, select, self._speed_bound, flat_ref, self._tracked, old, effort,
+            self._inv_dt, plain, diverged, qacc, err, rewards, model_input, obs,
         )  # fmt: skip
         if plain:
             scenario_common = self._scenario_episode_info() if self._scenario else {}
         else:  # the observation holds measurements: the regression input is the truth
             model_input = np.concatenate((self._true_sc, v0, qacc), axis=1)
-            scenario_common = self._measure(self._qpos, self._qvel, obs)
-            obs[:, 3 * n :] = flat_ref
+            obs, scenario_common = self._measure(self._qpos, self._qvel, flat_ref)
         self._obs = obs
-        if self._fully_actuated:
-            joint_torque = applied.copy()
-        else:
-            joint_torque = np.zeros((num, n))
-            joint_torque[:, self._actuated] = applied
+        joint_torque = joint_torques(applied, self._actuated_index, n)
         terminations = np.zeros(num, dtype=bool)  # the task never terminates
         any_ended = not all_ok
         if self.max_episode_steps is not None:
@@ -487,52 +483,25 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         else:
             self._ended = truncations.copy()
             self._any_ended = any_ended
-            every = self._all
             params, weights = self._truth()
-            info = {
-                "params": params,
-                "_params": every,
-                "true_weights": weights,
-                "_true_weights": every,
-                "reference": ref,
-                "_reference": every,
-                "time": times,
-                "_time": every,
-                "diverged": diverged,
-                "_diverged": every,
-                "qacc": qacc,
-                "_qacc": every,
-                "applied_torque": applied,
-                "_applied_torque": every,
-                "joint_torque": joint_torque,
-                "_joint_torque": every,
-                "model_input": model_input,
-                "_model_input": every,
-                "tracking_error": err,
-                "_tracking_error": every,
-            }
+            motion = (qacc, applied, joint_torque, model_input, err)
+            info = self._info(step_info(params, weights, ref, times, diverged, *motion), None)
             if self._scenario:
                 info |= self._info({**scenario_common, **scenario_step}, None)
             return obs.copy(), rewards, terminations, truncations, info
 
         # some sub-envs reset in this call: their rows of info are their reset's (SyncVectorEnv's batching)
-        common = {"true_weights": self._weights.copy(), "reference": ref, "time": times, "diverged": diverged}
-        common |= scenario_common
-        step_only = {
-            "qacc": qacc,
-            "applied_torque": applied,
-            "joint_torque": joint_torque,
-            "model_input": model_input,
-            "tracking_error": err,
-            **scenario_step,
-        }
+        motion = (qacc, applied, joint_torque, model_input, err)
+        step_only = step_info(self._params.copy(), self._weights.copy(), ref, times, diverged, *motion)
+        common = {key: step_only.pop(key) for key in RESET_KEYS} | scenario_common
+        step_only |= scenario_step
         final: dict[str, Any] = {}
         if mode is AutoresetMode.SAME_STEP:
             final["final_obs"] = np.full(num, None, dtype=object)
             for i in np.flatnonzero(reset):
                 final["final_obs"][i] = obs[i].copy()
             final["_final_obs"] = reset.copy()
-            final["final_info"] = self._info({"params": self._params.copy(), **common, **step_only}, reset)
+            final["final_info"] = self._info({**common, **step_only}, reset)
             final["_final_info"] = reset.copy()
         for i in np.flatnonzero(reset):
             self._reset_env(int(i), None, None)
@@ -543,7 +512,8 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         common["diverged"][reset] = False
         for key, value in self._scenario_episode_info().items():
             common[key][reset] = value[reset]
-        info = self._info({"params": self._params.copy(), **common}, None)
+        common["params"] = self._params.copy()
+        info = self._info(common, None)
         if not reset.all():
             info |= self._info(step_only, ~reset)
         info |= final
@@ -574,13 +544,10 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
 
     def _scenario_episode_info(self) -> dict[str, np.ndarray]:
         """The per-episode scenario entries of info (fresh arrays), and the reset measurements."""
-        values: dict[str, np.ndarray] = {}
+        values = episode_constants(self._gains, self._coefs, self._sensor is not None, self._friction_on)
         if self._sensor is not None:
-            values["actuator_gain"] = self._gains.copy()
             values["measured_q"] = self._measured_q.copy()
             values["measured_qd"] = self._measured_qd.copy()
-        if self._friction_on:
-            values["friction"] = self._coefs.copy()
         return values
 
     def _actuate(
@@ -589,60 +556,41 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         """:meth:`TrackingEnv._actuate` over the batch: the actuator torques that act, friction and
         disturbance into ``qfrc_applied``, and the step's entries of info. ``stepped``: the rows
         that step (None: all)."""
-        n, m = self._n, len(self._limits)
         row = self._scn_flat[self._ref_pos]  # each sub-env's noise and disturbance at its current step
-        extra: dict[str, np.ndarray] = {}
-        applied = tau
-        sensor = self._sensor
-        if sensor is not None:
-            fed = tau
-            if sensor.actuation_delay:
-                fed = self._pending.copy()
-                if stepped is None:
-                    self._pending[:] = tau
-                else:
-                    self._pending[stepped] = tau[stepped]
-            applied = np.minimum(
-                np.maximum(fed * self._gains + row[:, 2 * n : 2 * n + m], self._neg_limits), self._limits
-            )
-            extra["commanded_torque"] = tau.copy()
-        friction = friction_torque(v0, self._coefs, FRICTION_VELOCITY)
-        disturbance = row[:, 2 * n + m :]
-        self._qfrc[:] = friction + disturbance
-        if self._friction_on:
-            extra["friction_torque"] = friction
-        if self._disturbance_on:
-            extra["disturbance_torque"] = disturbance.copy()
+        fed = tau
+        if self._sensor is not None and self._sensor.actuation_delay:
+            fed = self._pending.copy()
+            if stepped is None:
+                self._pending[:] = tau
+            else:
+                self._pending[stepped] = tau[stepped]
+        sensed = self._sensor is not None
+        args = (self._gains, self._coefs, self._limits, sensed, self._friction_on, self._disturbance_on)
+        applied, self._qfrc[:], extra = actuate(tau, fed, v0, row, *args)
         return applied, extra
 
-    def _measure(self, qpos: np.ndarray, qvel: np.ndarray, obs: np.ndarray) -> dict[str, np.ndarray]:
-        """Realistic sensing: the measured state into ``obs``; the true sin and cos kept for the
-        next step's regression input; the per-episode and measured entries of info."""
+    def _measure(self, qpos: np.ndarray, qvel: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Realistic sensing: the observation of the measured state and the reference ``ref``, and
+        the per-episode and measured entries of info; the true sin and cos kept for the next step's
+        regression input."""
         assert self._sensor is not None
-        n = self._n
         row = self._scn_flat[self._ref_pos]
-        measured_q = quantise(qpos + row[:, :n], self._sensor.angle_resolution)
-        measured_qd = qvel + row[:, n : 2 * n]
-        np.cos(measured_q, out=obs[:, :n])
-        np.sin(measured_q, out=obs[:, n : 2 * n])
-        obs[:, 2 * n : 3 * n] = measured_qd
+        measured_q, measured_qd = measure(qpos, qvel, row, self._sensor.angle_resolution)
+        obs = measured_observation(measured_q, measured_qd, ref)
         self._true_sc = np.concatenate((np.sin(qpos), np.cos(qpos)), axis=1)
         values = self._scenario_episode_info()
         values["measured_q"], values["measured_qd"] = measured_q, measured_qd
-        return values
+        return obs, values
 
     def _check_actions(self, actions: Any, skipped: np.ndarray | None) -> np.ndarray:
         """``actions`` as float64 ``(num_envs, n_actions)``; a ValueError unless real, of that shape and
         finite in every row but the ``skipped`` ones (which become 0)."""
-        a = np.asarray(actions)
-        dtype = a.dtype
-        if dtype is not _FLOAT64 and (dtype.kind != "f" or dtype.itemsize > 8):
-            a = TrackingEnv._real_action(a)
+        a = real_actions(actions)
         if a.shape != self._action_shape:
             raise ValueError(
                 f"actions must have shape (num_envs, n_actions) = {self._action_shape}, got shape {a.shape}"
             )
-        if a.dtype is not _FLOAT64:
+        if a.dtype != np.float64:
             a = a.astype(np.float64)
         if skipped is not None:
             a = np.where(skipped[:, None], 0.0, a)
