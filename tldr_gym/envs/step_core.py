@@ -18,6 +18,9 @@ so the two cannot drift:
 Parameter application, the episode's draws (parameters, reference, start, friction coefficients,
 disturbance, sensing noise) and the reference and noise tables are the sub-envs' own: the vector
 env's sub-envs are single envs that reset themselves, so those are shared by construction.
+
+A change here changes :data:`tldr_gym.envs.vector_kernels.STEP_CORE_HASH` (the kernel's cache key;
+the import warns with the new value to set).
 """
 
 from __future__ import annotations

@@ -8,7 +8,10 @@ vector env stays bit-identical to single envs."""
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import math
+import warnings
 from typing import Any
 
 from numba import njit
@@ -18,11 +21,25 @@ from tldr_gym.envs import step_core
 
 notice_compilation()  # a line on stderr when these kernels compile (Numba's cache is cold)
 
-_check_step = njit(cache=True, error_model="numpy")(step_core.check_step)
-_tracking_reward = njit(cache=True, error_model="numpy")(step_core.tracking_reward)
+#: the hash of :mod:`~tldr_gym.envs.step_core`'s source (its functions and reward weights) that the
+#: kernel's cached code was compiled from. Numba keys its cache on this file only: when step_core
+#: changes, this hash must change too (which recompiles); until then the kernel compiles afresh in
+#: every process instead of reading a stale cache.
+STEP_CORE_HASH = "6ba5327addbad7f1"
+_step_core_hash = hashlib.sha256(inspect.getsource(step_core).encode()).hexdigest()[:16]
+_CACHE = _step_core_hash == STEP_CORE_HASH
+if not _CACHE:
+    warnings.warn(
+        f"tldr_gym.envs.step_core changed: set STEP_CORE_HASH = {_step_core_hash!r} in {__file__} (until "
+        "then the vector env's kernel compiles in every process)",
+        stacklevel=1,
+    )
+
+_check_step = njit(inline="always", error_model="numpy")(step_core.check_step)
+_tracking_reward = njit(inline="always", error_model="numpy")(step_core.tracking_reward)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=_CACHE, error_model="numpy")
 def task_step(
     x: Any,
     x0: Any,
