@@ -87,19 +87,21 @@ def speed_bound(max_velocity: float) -> float:
 
 
 def real_actions(actions: Any) -> np.ndarray:
-    """``actions`` as an array; float64 unless a float dtype of at most 8 bytes (float32, the action
-    space's, is kept). A ValueError unless it holds real numbers (NumPy would drop an imaginary
-    part, or read a string or a boolean as a number, with at most a warning)."""
+    """``actions`` as an array of real numbers: as given in a float dtype of at most 8 bytes (float32,
+    the action space's, or float64), else converted to float64. A ValueError unless it holds real
+    numbers (NumPy would drop an imaginary part, or read a string or a boolean as a number, with at
+    most a warning)."""
     a = np.asarray(actions)
     dtype = a.dtype
     if dtype is _FLOAT64 or (dtype.kind == "f" and dtype.itemsize <= 8):
         return a
-    if dtype.kind in _REAL_KINDS or (dtype.kind == "O" and all(map(_is_real, a.flat))):
+    if dtype.kind in _REAL_KINDS or (dtype.kind == "O" and all(map(is_real, a.flat))):
         return a.astype(np.float64)
     raise ValueError(f"action must hold real finite numbers, got {a.tolist()!r} of dtype {a.dtype}")
 
 
-def _is_real(value: Any) -> bool:
+def is_real(value: Any) -> bool:
+    """Whether ``value`` is a real number (a bool is not)."""
     return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
 
 
@@ -218,6 +220,7 @@ __all__ = [
     "actuated_index",
     "check_step",
     "episode_constants",
+    "is_real",
     "joint_torques",
     "measure",
     "measured_observation",

@@ -42,6 +42,7 @@ from tldr_gym.envs.step_core import (
     actuated_index,
     check_step,
     episode_constants,
+    is_real,
     joint_torques,
     measure,
     measured_observation,
@@ -74,15 +75,11 @@ assert tuple(int(w) for w in INSTABILITY_WARNINGS) == (0, 3, 4, 5), "mjtWarning 
 
 def _real_number(name: str, value: Any, valid: str, positive: bool = False, at_most: float = math.inf) -> float:
     """``value`` as a float if it is a finite real number >= 0 (> 0 if ``positive``), <= ``at_most``."""
-    if _is_real(value):
+    if is_real(value):
         number = float(value)
         if math.isfinite(number) and (number > 0 if positive else number >= 0) and number <= at_most:
             return number
     raise ValueError(f"{name} = {value!r} is invalid; it must be a real number, valid range is {valid}")
-
-
-def _is_real(value: Any) -> bool:
-    return not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
 
 
 class _Episode(NamedTuple):

@@ -382,17 +382,9 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
         finally:  # a sub-env that refused its options leaves the batch as consistent as the others
             self._batch.set_models([env.model for env in self.envs])
             self._recount()
-        info = self._info(
-            {
-                "params": self._params.copy(),
-                "true_weights": self._weights.copy(),
-                "reference": self._ref_tables[:, 0],
-                "time": np.zeros(n),
-                "diverged": np.zeros(n, dtype=bool),
-                **self._scenario_episode_info(),
-            },
-            mask,
-        )
+        start = (np.zeros(n), np.zeros(n, dtype=bool))  # time 0, not diverged
+        values = step_info(self._params.copy(), self._weights.copy(), self._ref_tables[:, 0], *start)
+        info = self._info(values | self._scenario_episode_info(), mask)
         return self._obs.copy(), info
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -528,10 +520,8 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def _init_scenarios(self, first: TrackingEnv) -> None:
         """The batch's copies of the sub-envs' scenario state (:meth:`TrackingEnv._actuate`'s)."""
         num, n, m = self.num_envs, self._n, len(self._limits)
-        self._scenario = first.scenario
-        self._sensor = first.sensor
-        self._friction_on = first.friction_range is not None
-        self._disturbance_on = first.disturbance_level is not None
+        self._scenario, self._sensor = first.scenario, first.sensor
+        _, self._friction_on, self._disturbance_on = first._scenarios_on
         # the sub-envs' noise and disturbance tables, as the reference tables (rows at _ref_pos)
         self._scn_tables = np.zeros((num, REFERENCE_BLOCK if self._scenario else 0, 3 * n + m))
         self._scn_flat = self._scn_tables.reshape(-1, 3 * n + m)

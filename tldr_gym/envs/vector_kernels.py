@@ -25,10 +25,14 @@ notice_compilation()  # a line on stderr when these kernels compile (Numba's cac
 #: kernel's cached code was compiled from. Numba keys its cache on this file only: when step_core
 #: changes, this hash must change too (which recompiles); until then the kernel compiles afresh in
 #: every process instead of reading a stale cache.
-STEP_CORE_HASH = "6ba5327addbad7f1"
-_step_core_hash = hashlib.sha256(inspect.getsource(step_core).encode()).hexdigest()[:16]
+STEP_CORE_HASH = "4c1b71fec925346a"
+_step_core_hash: str | None
+try:
+    _step_core_hash = hashlib.sha256(inspect.getsource(step_core).encode()).hexdigest()[:16]
+except OSError:  # no source to hash (nor for Numba's cache to key on)
+    _step_core_hash = None
 _CACHE = _step_core_hash == STEP_CORE_HASH
-if not _CACHE:
+if _step_core_hash is not None and not _CACHE:
     warnings.warn(
         f"tldr_gym.envs.step_core changed: set STEP_CORE_HASH = {_step_core_hash!r} in {__file__} (until "
         "then the vector env's kernel compiles in every process)",
