@@ -199,9 +199,37 @@ def step_info(
     joint_torque: np.ndarray | None = None,
     model_input: np.ndarray | None = None,
     tracking_error: np.ndarray | None = None,
+    every: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The task's ``info`` entries, in their order: a reset's five (``params`` to ``diverged``),
-    a step's ten. The caller passes the arrays ``info`` may keep (copies, or read-only shares)."""
+    a step's ten. The caller passes the arrays ``info`` may keep (copies, or read-only shares).
+
+    With ``every`` (a step of the vector env: the mask of every sub-env), each key comes beside
+    its mask ``_key``, as Gymnasium batches info (a literal: a loop over the keys cost the vector
+    env's step 3 us)."""
+    if every is not None:
+        return {
+            "params": params,
+            "_params": every,
+            "true_weights": true_weights,
+            "_true_weights": every,
+            "reference": reference,
+            "_reference": every,
+            "time": time,
+            "_time": every,
+            "diverged": diverged,
+            "_diverged": every,
+            "qacc": qacc,
+            "_qacc": every,
+            "applied_torque": applied_torque,
+            "_applied_torque": every,
+            "joint_torque": joint_torque,
+            "_joint_torque": every,
+            "model_input": model_input,
+            "_model_input": every,
+            "tracking_error": tracking_error,
+            "_tracking_error": every,
+        }
     info = {"params": params, "true_weights": true_weights, "reference": reference, "time": time, "diverged": diverged}
     if qacc is not None:
         info["qacc"] = qacc

@@ -477,7 +477,7 @@ class TrackingVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
             self._any_ended = any_ended
             params, weights = self._truth()
             motion = (qacc, applied, joint_torque, model_input, err)
-            info = self._info(step_info(params, weights, ref, times, diverged, *motion), None)
+            info = step_info(params, weights, ref, times, diverged, *motion, every=self._all)
             if self._scenario:
                 info |= self._info({**scenario_common, **scenario_step}, None)
             return obs.copy(), rewards, terminations, truncations, info

@@ -25,7 +25,7 @@ notice_compilation()  # a line on stderr when these kernels compile (Numba's cac
 #: kernel's cached code was compiled from. Numba keys its cache on this file only: when step_core
 #: changes, this hash must change too (which recompiles); until then the kernel compiles afresh in
 #: every process instead of reading a stale cache.
-STEP_CORE_HASH = "4c1b71fec925346a"
+STEP_CORE_HASH = "5a15c0ad45351bc0"
 _step_core_hash: str | None
 try:
     _step_core_hash = hashlib.sha256(inspect.getsource(step_core).encode()).hexdigest()[:16]
