@@ -40,3 +40,16 @@ def test_the_kernel_modules_are_the_ones_holding_kernels():
 
     for name in KERNEL_MODULES:
         assert _dispatchers(importlib.import_module(name)), name
+
+
+def test_the_vector_kernels_cache_key_follows_step_core():
+    # Numba keys the vector env's cached kernel on vector_kernels.py alone; the step core it
+    # inlines is keyed by STEP_CORE_HASH, which an edit of step_core.py must update (the import
+    # warns with the new value): a stale hash would make every process compile the kernel afresh
+    import hashlib
+    import inspect
+
+    from tldr_gym.envs import step_core, vector_kernels
+
+    current = hashlib.sha256(inspect.getsource(step_core).encode()).hexdigest()[:16]
+    assert vector_kernels.STEP_CORE_HASH == current, f"set STEP_CORE_HASH = {current!r} in vector_kernels.py"
