@@ -61,8 +61,15 @@ def test_quick_suite_trains_evaluates_and_reuses(tmp_path, capsys):
         ("sinusoids", "ideal", "none"),
         ("fast_sinusoids", "ideal", "none"),
     }
+    # the evaluation against its physics: every episode-step it ran, at mj_step's measured cost
+    cost = doc["evaluation"]
+    n_steps = sum(json.loads(f.read_text())["steps"] for f in tmp_path.glob("Pendulum-v0/**/episodes/*.json"))
+    assert cost["episode_steps"] == n_steps > 0 and cost["mj_step_us"]["tldr_gym/Pendulum-v0"] > 0
+    assert doc["physics_ratio"] == cost["evaluation_wall_time"] / cost["physics_seconds"] > 1
     run_suite(SuiteConfig(**{**cfg.__dict__}))  # a rerun reuses the data, checkpoint and episodes
     assert "0 training job(s)" in capsys.readouterr().out
+    again = json.loads((tmp_path / "summary.json").read_text())
+    assert again["evaluation"]["episode_steps"] == 0 and again["physics_ratio"] is None  # nothing simulated
 
 
 def test_off_manifold_labels_are_mujoco_inverse_dynamics_with_a_nonzero_passive_row():

@@ -14,6 +14,7 @@ checkpoints and episodes.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -426,6 +427,42 @@ def pooled(
     return {**doc, "results": results, "summary": summary, "below_the_oracle": below, "table": table}
 
 
+def mj_step_us(env_id: str, steps: int = 2000, rounds: int = 5) -> float:
+    """Microseconds of one raw ``mujoco.mj_step`` of ``env_id``'s model (a seeded episode's), the
+    fastest of ``rounds`` runs of ``steps`` (the floor of any step of that env)."""
+    import gymnasium as gym
+    import mujoco
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    base: Any = env.unwrapped
+    model, start = base.model, base.data
+    best = math.inf
+    for _ in range(rounds):
+        data = mujoco.MjData(model)
+        data.qpos[:], data.qvel[:] = start.qpos, start.qvel
+        t = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(model, data)
+        best = min(best, time.perf_counter() - t)
+    env.close()
+    return best / steps * 1e6
+
+
+def physics_cost(evaluation_wall_time: float, steps_ran: dict[str, int]) -> dict[str, Any]:
+    """The evaluation's wall time against its physics: the episode-steps it simulated per env times
+    that env's :func:`mj_step_us`, and their ratio (``physics_ratio``; None when nothing ran)."""
+    us = {env_id: mj_step_us(env_id) for env_id, n in steps_ran.items() if n}
+    physics = sum(steps_ran[e] * us[e] for e in us) * 1e-6
+    return {
+        "evaluation_wall_time": evaluation_wall_time,
+        "episode_steps": int(sum(steps_ran.values())),
+        "mj_step_us": us,
+        "physics_seconds": physics,
+        "physics_ratio": evaluation_wall_time / physics if physics > 0 else None,
+    }
+
+
 def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     from joblib import Parallel, delayed
 
@@ -498,6 +535,8 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
     t_train = time.perf_counter() - t0
 
     # 2. evaluation
+    t_eval = time.perf_counter()
+    steps_ran: dict[str, int] = {}  # per env, the episode-steps this run simulated (not the reused)
     tables, checks, docs, sweeps = [], [], {}, {}
     rows: list[dict[str, Any]] = []
     cases = suite_cases(cfg)
@@ -514,6 +553,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         doc = evaluate_case(
             cfg, case, methods, case_dir, checkpoint_dir(out, case.env_id, cfg.seed, cfg.seed, friction), shots, sweep
         )
+        steps_ran[case.env_id] = steps_ran.get(case.env_id, 0) + doc["steps_ran"]
         # the shipped RL policies are one training seed's: not pooled over seeds
         trained = [m for m in methods if get_method(m).needs == "checkpoint" and (case.env_id, m) not in shipped_rl]
         if len(seeds) > 1 and trained:
@@ -522,6 +562,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
             for s in seeds[1:]:
                 where = checkpoint_dir(out, case.env_id, s, cfg.seed, friction)
                 more = evaluate_case(cfg, case, trained, case_dir / f"seed{s}", where, shots)
+                steps_ran[case.env_id] += more["steps_ran"]
                 results += [dict(r, training_seed=s) for r in more["results"]]
             doc = pooled(doc, results, methods, len(seeds), case)
         docs[case.label] = doc["summary"]
@@ -536,6 +577,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
             checks.append(f"**{case.label}**\n\n" + "\n".join(f"    {ln}" for ln in target_lines))
         print("\n" + doc["table"] + ("\n\n" + "\n".join(target_lines) if target_lines else ""), flush=True)
     wall = time.perf_counter() - t0
+    physics = physics_cost(time.perf_counter() - t_eval, steps_ran)
     text = (
         ("> " + QUICK_NOTE + "\n\n" if cfg.quick else "")
         + "\n\n".join(tables)
@@ -543,7 +585,14 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         + "\n\n".join(checks)
         + ("\n\n## Learner configs\n\n" + "\n".join(f"- {line}" for line in configs) if configs else "")
         + f"\n\nThis run: training {t_train:.0f} s, total {wall:.0f} s (what it reused from earlier runs, checkpoints "
-        "and episodes, is not counted).\n"
+        "and episodes, is not counted)."
+        + (
+            f" Evaluation {physics['evaluation_wall_time']:.0f} s for {physics['episode_steps']} episode-steps: "
+            f"{physics['physics_ratio']:.1f}x their cost in mj_step alone ({physics['physics_seconds']:.1f} s)."
+            if physics["physics_ratio"] is not None
+            else ""
+        )
+        + "\n"
     )
     write_text(out / "summary.md", text)
     from tldr_gym.evaluation import report
@@ -562,6 +611,8 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
                 "shots_sweeps": sweeps,
                 "training": timings,
                 "wall_time": wall,
+                "physics_ratio": physics["physics_ratio"],
+                "evaluation": physics,
                 "quick": cfg.quick,
             },
             indent=1,

@@ -580,6 +580,7 @@ def _run_and_report(
     by_key = {json.dumps(j.key(), sort_keys=True): j for j in todo}
     t0 = time.perf_counter()
     steps = episode_steps(cfg.env_id)
+    steps_ran = 0
     # the bar counts episode-steps (an episode that ends early counts its whole budget)
     with tqdm(
         total=len(jobs) * steps,
@@ -596,6 +597,7 @@ def _run_and_report(
                 r["digest"] = record_digest(r)
                 _write_json(ep_dir / job.filename(), r)
                 results.append(r)
+                steps_ran += int(r["steps"])
             bar.update(len(batch) * steps)
     warned: dict[str, tuple[int, str | None]] = {}
     for r in results:
@@ -625,6 +627,7 @@ def _run_and_report(
         "results": [{k: v for k, v in r.items() if k not in ("trace", "job", "digest")} for r in main],
         "summary": summary,
         "ran": len(todo),
+        "steps_ran": steps_ran,
         "skipped": len(jobs) - len(todo),
         "wall_time": time.perf_counter() - t0,
     }
