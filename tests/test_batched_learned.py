@@ -18,6 +18,7 @@ from tldr_gym.policies.batched import BatchedControllerPolicy, PerEpisodePolicie
 from tldr_gym.policies.batched_learned import BatchedGradientModel, BatchedHistoryRLPolicy
 from tldr_gym.policies.methods import batched_policy, make_policy
 from tldr_gym.policies.rl import HistoryRLPolicy
+from tldr_gym.policies.rl_actor import NumpyActor
 from tldr_gym.policies.rl_checkpoints import load_policy
 from tldr_gym.training.rl import RLConfig, train_rl
 
@@ -37,9 +38,9 @@ STEPS = 300  # the first adaptation (K = r) and two readaptations (every 100 tra
 TOL = {ARM: (1e-6, 1e-5, 1e-5), ACROBOT: (1e-6, 1e-5, 1e-5), PENDULUM: (1e-6, 1e-5, 1e-5)}
 #: the torque of one control step given identical inputs, relative to the torque limits: a float32
 #: network's outputs to 1e-5 (6e-8 relative round-off per operation; measured 4e-9 to 3.0e-8 of
-#: the limits over every learner and env, the worst MAML on the arm); the SB3 baselines predict
-#: one row at a time, bit for bit but for the residual's batched float64 nominal torque (measured
-#: worst 5.9e-17 of the limits)
+#: the limits over every learner and env, the worst MAML on the arm); the RL baselines' float64
+#: actor gives each row of a batch bit for bit (policies.rl_actor: one fixed order per row), so
+#: only the residual's batched float64 nominal torque differs (measured worst 5.9e-17 of the limits)
 STEP_TOL = {"gradient": 1e-5, "rl": 1e-12}
 
 
@@ -276,8 +277,30 @@ def sac_checkpoints(tmp_path_factory):
 @pytest.mark.parametrize("method", ["ppo", "ppo-residual"])
 @pytest.mark.parametrize("env_id", [ARM, ACROBOT, PENDULUM])
 def test_rl_batch_equals_episodes_one_at_a_time(env_id, method):
-    policy, _ = lockstep(env_id, method, pretrained.path(env_id, method), rel=STEP_TOL["rl"])
+    policy, worst = lockstep(env_id, method, pretrained.path(env_id, method), rel=STEP_TOL["rl"])
     assert isinstance(policy, BatchedHistoryRLPolicy)
+    if method == "ppo":  # no nominal torque: the actor's rows are bit for bit the episodes' own
+        assert worst == 0.0
+
+
+@pytest.mark.numeric
+@pytest.mark.parametrize("method", ["ppo", "ppo-residual", "sac"])
+def test_numpy_actor_is_sb3s_deterministic_action_in_float64(method, sac_checkpoints):
+    ck = sac_checkpoints[ARM] if method == "sac" else pretrained.path(ARM, method)
+    env = gym.make(ARM)
+    model, _ = load_policy(ck, env, method)
+    actor = NumpyActor(model)
+    x = np.random.default_rng(0).normal(size=(23, actor.obs_dim)).astype(np.float32)
+    got = actor.predict(x)
+    # torch's float32 pass against float64: 6e-8 relative round-off per operation over three
+    # layers of at most 128 terms (measured at most 2.4e-7 on actions in [-1, 1])
+    expected = np.concatenate([model.predict(x[i : i + 1], deterministic=True)[0] for i in range(len(x))])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-5)
+    # one fixed summation order per row: any batch gives every row bit for bit
+    assert np.array_equal(got, np.concatenate([actor.predict(x[i : i + 1]) for i in range(len(x))]))
+    assert np.array_equal(got[5:12], actor.predict(x[5:12]))
+    with pytest.raises(ValueError, match=rf"features must have shape \(n, {actor.obs_dim}\)"):
+        actor.predict(x[:, :-1])
 
 
 def test_sac_non_finite_action_is_zero_torque_for_that_episode_alone(sac_checkpoints):

@@ -17,6 +17,7 @@ from tldr_gym.controllers.baselines import classical_controller
 from tldr_gym.evaluation.loop import rollout
 from tldr_gym.policies.methods import make_policy
 from tldr_gym.policies.rl import RESIDUAL_FRACTION, HistoryRLPolicy, RLInterface, RLObservation
+from tldr_gym.policies.rl_actor import NumpyActor
 from tldr_gym.policies.rl_checkpoints import RL_METHODS, check_rl_checkpoint, load_policy, split_method
 from tldr_gym.training.rl import RLConfig, import_sb3_zip, make_env, train_rl
 
@@ -175,15 +176,17 @@ def test_save_load_reproduces_the_actions_bit_for_bit(tiny):
 
     model.policy.load_state_dict(load_file(str(ck / "policy.safetensors")))
     obs, _ = train_env.reset(seed=11)
+    actor = NumpyActor(policy)  # what the benchmark's policies act with: the actor in float64
     torques = []
     for _ in range(60):
         a, _ = model.predict(obs[None], deterministic=True)
         b, _ = policy.predict(obs[None], deterministic=True)
         np.testing.assert_array_equal(a, b)  # bitwise: the same network, weights and torch ops on the same input
-        obs, _, _, _, info = train_env.step(a[0])
+        obs, _, _, _, info = train_env.step(actor.predict(obs[None])[0])
         torques.append(info["torque"])
     ep = rollout(env, HistoryRLPolicy(policy, interface, env), seed=11, max_steps=60, record=("applied_torque",))
-    np.testing.assert_array_equal(ep["applied_torque"], np.array(torques))  # bitwise: the same interface code
+    # bitwise: the same interface code and the same actor arithmetic on the same inputs
+    np.testing.assert_array_equal(ep["applied_torque"], np.array(torques))
 
 
 def test_the_batch_acts_as_its_episodes_one_at_a_time(tiny):

@@ -24,6 +24,7 @@ KERNEL_MODULES = (
     "tldr_gym.controllers.rls",
     "tldr_gym.meta.nets",
     "tldr_gym.envs.vector_kernels",
+    "tldr_gym.policies.rl_actor",
 )
 NOTICE = "tldr-gym: compiling the control kernels once (about 30 s; cached afterwards)"
 

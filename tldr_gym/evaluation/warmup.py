@@ -14,9 +14,9 @@ from tldr_gym.compiled import cold_kernels
 
 def warm_up(progress: bool = True) -> float:
     """Compile every kernel with the argument types the benchmark uses: per env, a short episode
-    under the regressor (computed torque / PFL + RLS) and under the shipped TLDR model (its NumPy
-    network pass), then a batched evaluation of both (the vector env, the batched laws and RLS,
-    the model scores). Returns the seconds it took."""
+    under the regressor (computed torque / PFL + RLS), the shipped TLDR model (its NumPy network
+    pass) and the shipped residual PPO policy (its float64 actor), then a batched evaluation of the
+    same (the vector env, the batched laws and RLS, the model scores). Returns the seconds it took."""
     import tempfile
 
     import gymnasium as gym
@@ -32,7 +32,8 @@ def warm_up(progress: bool = True) -> float:
         for env_id in env_ids():
             if progress:
                 print(f"  {env_id}", flush=True)
-            methods = ["regressor"] + (["tldr"] if (env_id, "tldr") in pretrained.available() else [])
+            shipped = pretrained.available()
+            methods = ["regressor"] + [m for m in ("tldr", "ppo-residual") if (env_id, m) in shipped]
             env = gym.make(env_id)
             for method in methods:
                 policy = make_policy(method, env, checkpoints=pretrained.ROOT / env_id.split("/")[-1])

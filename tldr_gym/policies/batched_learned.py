@@ -188,14 +188,16 @@ def batched_learned_policy(policy: Any, n: int) -> BatchedPolicy | None:
 class BatchedHistoryRLPolicy:
     """:class:`~tldr_gym.policies.rl.HistoryRLPolicy` for ``n`` episodes: the histories
     and the nominal torques of the batch as one
-    :class:`~tldr_gym.policies.rl.RLInterfaceState`; the network's
-    ``model.predict(features, deterministic=True)`` one episode's row at a time, so that each
-    episode acts bit for bit as it does alone."""
+    :class:`~tldr_gym.policies.rl.RLInterfaceState`; the actions of every row in one
+    :class:`~tldr_gym.policies.rl_actor.NumpyActor` call, each bit for bit what its episode gets
+    alone."""
 
     def __init__(self, model: Any, interface: Any, env: Any, n: int):
         from tldr_gym.policies.rl import RLInterfaceState
+        from tldr_gym.policies.rl_actor import NumpyActor
 
         self.model = model
+        self.actor = NumpyActor(model)
         self.interface = interface
         self.n = _check_count("n", n)
         self.state = RLInterfaceState(interface, env, self.n)
@@ -212,7 +214,7 @@ class BatchedHistoryRLPolicy:
                 f"observations must have shape {(self.n, self.state.env_obs_dim)} (one row per sub-env), "
                 f"got {obs.shape}"
             )
-        self._last = self.state.act(self.model, obs, self._last)
+        self._last = self.state.act(self.actor, obs, self._last)
         return self._last.copy()
 
     def observe(self, infos: Mapping[str, Any]) -> None:

@@ -46,6 +46,7 @@ import gymnasium as gym
 import numpy as np
 
 from tldr_gym.policies.policy import BasePolicy
+from tldr_gym.policies.rl_actor import NumpyActor
 
 #: transitions of history in the policy's observation (default)
 HISTORY = 8
@@ -212,20 +213,16 @@ class RLInterfaceState:
             tau = tau + self.nominal.act(self._check(obs))
         return np.minimum(np.maximum(tau, -self.limits), self.limits)
 
-    def act(self, model: Any, obs: np.ndarray, last: np.ndarray | None) -> np.ndarray:
-        """One control step of a stable-baselines3 ``model`` for observations ``obs`` (n, obs_dim):
-        the history advanced by the torques ``last`` sent at the previous step (None: the episode
-        starts), ``model.predict(features, deterministic=True)`` one episode's row at a time, the
-        torques (n, m). Row by row, each episode acts bit for bit as it does alone: a batched
-        float32 product rounds differently, and the policy's closed loop (its own torques are in
-        its observation) amplified that to 5.7e-3 rad on the acrobot over 300 steps."""
+    def act(self, actor: NumpyActor, obs: np.ndarray, last: np.ndarray | None) -> np.ndarray:
+        """One control step for observations ``obs`` (n, obs_dim): the history advanced by the
+        torques ``last`` sent at the previous step (None: the episode starts), the ``actor``'s
+        deterministic actions for every row at once, the torques (n, m). Each row's action is bit
+        for bit what the episode gets alone (:class:`~tldr_gym.policies.rl_actor.NumpyActor`)."""
         if last is None:
             self.start(obs)
         else:
             self.advance(obs, last)
-        features = self.features(obs)
-        action = np.concatenate([model.predict(features[i : i + 1], deterministic=True)[0] for i in range(self.n)])
-        return self.torque(action, obs)
+        return self.torque(actor.predict(self.features(obs)), obs)
 
 
 class RLObservation(gym.Wrapper):
@@ -260,10 +257,13 @@ class RLObservation(gym.Wrapper):
 
 class HistoryRLPolicy(BasePolicy):
     """A benchmark policy from a stable-baselines3 policy over :class:`RLInterface` (one
-    episode): ``model.predict(features, deterministic=True)`` on a batch of one."""
+    episode): its deterministic action, computed in float64 by
+    :class:`~tldr_gym.policies.rl_actor.NumpyActor` (stable-baselines3's own
+    ``predict(deterministic=True)`` to float32 round-off)."""
 
     def __init__(self, model: Any, interface: RLInterface, env: Any):
         self.model = model
+        self.actor = NumpyActor(model)
         self.interface = interface
         self.env = env
         self.state = RLInterfaceState(interface, env, 1)
@@ -274,7 +274,7 @@ class HistoryRLPolicy(BasePolicy):
         self.state.fallbacks = np.zeros(1, dtype=np.int64)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        self._last = self.state.act(self.model, np.asarray(obs, dtype=np.float64)[None], self._last)
+        self._last = self.state.act(self.actor, np.asarray(obs, dtype=np.float64)[None], self._last)
         return self._last[0].copy()
 
     def diagnostics(self) -> dict[str, Any]:
