@@ -150,11 +150,12 @@ class RLInterfaceState:
         self.env_obs_dim = int(base.observation_space.shape[0])
         self.tracked = list(base.tracked_joints)
         self.scale = interface.action_fraction * self.limits
-        self.nominal = (
-            BatchedTrackingController.from_controller(classical_controller("nominal", base), self.n)
-            if interface.residual
-            else None
-        )
+        # the residual's nominal computed torque: one episode's controller (its compiled laws) for one
+        # row, the batched one for a batch; the two agree to round-off (measured 6e-17 of the limits)
+        self.nominal: Any = None
+        if interface.residual:
+            nominal = classical_controller("nominal", base)
+            self.nominal = nominal if self.n == 1 else BatchedTrackingController.from_controller(nominal, self.n)
         self._inv = 1.0 / (self.dt * interface.acc_scale)
         self._entry = interface.entry_dim(self.n_dof, len(self.limits))
         self.buffer = np.zeros((self.n, interface.history, self._entry))
@@ -210,7 +211,8 @@ class RLInterfaceState:
             a = np.where(bad[:, None], 0.0, a)
         tau = self.scale * np.clip(a, -1.0, 1.0)
         if self.nominal is not None:
-            tau = tau + self.nominal.act(self._check(obs))
+            obs = self._check(obs)
+            tau = tau + (self.nominal.act_observation(obs[0])[None] if self.n == 1 else self.nominal.act(obs))
         return np.minimum(np.maximum(tau, -self.limits), self.limits)
 
     def act(self, actor: NumpyActor, obs: np.ndarray, last: np.ndarray | None) -> np.ndarray:

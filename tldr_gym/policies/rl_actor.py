@@ -110,6 +110,9 @@ def _rows_forward(x_t: Any, packed: Any, layout: Any, relu: bool, width: int, ou
     for every row whatever ``n`` (four independent chains keep one row fast), and the innermost
     loop runs over the rows, so it vectorises without reordering any row's sum."""
     n = x_t.shape[1]
+    if n == 1:
+        _row_forward(x_t[:, 0], packed, layout, relu, width, out[0])
+        return
     h = np.empty((width, n))
     g = np.empty((width, n))
     for i in range(x_t.shape[0]):
@@ -137,5 +140,42 @@ def _rows_forward(x_t: Any, packed: Any, layout: Any, relu: bool, width: int, ou
                     g[j, r] = z if z > 0.0 or z != z else 0.0  # torch's relu: NaN stays NaN
                 else:
                     g[j, r] = math.tanh(z)
+        if layer < last:
+            h, g = g, h
+
+
+@njit(cache=True, error_model="numpy")
+def _row_forward(x: Any, packed: Any, layout: Any, relu: bool, width: int, out: Any) -> None:
+    """:func:`_rows_forward` for one row, in scalars: the same four partial sums in the same order
+    (so the same bits), as four independent chains the processor overlaps."""
+    h = np.empty(width)
+    g = np.empty(width)
+    h[: x.shape[0]] = x
+    last = layout.shape[0] - 1
+    for layer in range(last + 1):
+        n_out, n_in, offset = layout[layer, 0], layout[layer, 1], layout[layer, 2]
+        bias = offset + n_out * n_in
+        full = n_in - n_in % 4
+        for j in range(n_out):
+            row = offset + j * n_in
+            s0 = s1 = s2 = s3 = 0.0
+            for i in range(0, full, 4):
+                s0 += h[i] * packed[row + i]
+                s1 += h[i + 1] * packed[row + i + 1]
+                s2 += h[i + 2] * packed[row + i + 2]
+                s3 += h[i + 3] * packed[row + i + 3]
+            if full < n_in:
+                s0 += h[full] * packed[row + full]
+            if full + 1 < n_in:
+                s1 += h[full + 1] * packed[row + full + 1]
+            if full + 2 < n_in:
+                s2 += h[full + 2] * packed[row + full + 2]
+            z = ((s0 + s1) + (s2 + s3)) + packed[bias + j]
+            if layer == last:
+                out[j] = z
+            elif relu:
+                g[j] = z if z > 0.0 or z != z else 0.0
+            else:
+                g[j] = math.tanh(z)
         if layer < last:
             h, g = g, h
