@@ -176,3 +176,32 @@ def test_bad_shot_factors_are_rejected_before_any_work(tmp_path):
     with pytest.raises(ValueError, match=r"shots factor 0 is invalid; valid range is \(0, inf\)"):
         run_suite(SuiteConfig(out=str(tmp_path / "s"), shots_per_rank=0))
     assert not (tmp_path / "s").exists()
+
+
+def test_the_suite_refuses_a_backend_without_its_scheduler(tmp_path):
+    with pytest.raises(ValueError, match="backend = 'spark' is invalid; valid backends are joblib, dask, serial"):
+        SuiteConfig(out=str(tmp_path), backend="spark").budgets()
+    with pytest.raises(ValueError, match="backend dask needs a scheduler address"):
+        SuiteConfig(out=str(tmp_path), backend="dask").budgets()
+    with pytest.raises(ValueError, match="only it takes one"):
+        SuiteConfig(out=str(tmp_path), scheduler="tcp://127.0.0.1:8786").budgets()
+
+
+@pytest.mark.slow
+def test_the_quick_suite_on_a_dask_cluster_equals_the_serial_run(tmp_path):
+    from distributed import LocalCluster
+
+    small = dict(quick=True, envs=("tldr_gym/Pendulum-v0",), methods=("oracle", "tldr"), splits=("test",))
+    small.update(references=("sinusoids",), sensing=("ideal",), scenarios=())
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        on_dask = run_suite(
+            SuiteConfig(out=str(tmp_path / "dask"), backend="dask", scheduler=cluster.scheduler_address, **small)
+        )
+    serial = run_suite(SuiteConfig(out=str(tmp_path / "serial"), backend="serial", **small))
+    # the same data, training and episodes, run in a Dask worker or here: the same code on the same inputs
+    key = lambda rows: sorted((r["method"], r["median_steady_rmse"]) for r in rows)
+    assert key(on_dask["rows"]) == key(serial["rows"])
+    assert all(value > 0 for _, value in key(serial["rows"]))
+    assert (tmp_path / "dask" / "checkpoints").is_dir()

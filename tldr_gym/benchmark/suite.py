@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,12 @@ class SuiteConfig:
     """error-dynamics bandwidth (rad/s)"""
     n_jobs: int = 2
     """worker processes"""
+    backend: str = "joblib"
+    """where the data collection, training and evaluation jobs run: joblib (n_jobs local worker
+    processes), dask (the workers of the Dask scheduler at ``scheduler``) or serial"""
+    scheduler: str | None = None
+    """the Dask scheduler's address with backend dask, e.g. tcp://127.0.0.1:8786 (trusted clusters
+    only: Dask's transport unpickles what it receives)"""
     quick: bool = False
     """tiny budgets: a smoke test of the pipeline, not a benchmark"""
     seed: int = DEFAULTS.seed
@@ -97,6 +103,15 @@ class SuiteConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
                 raise ValueError(f"{name} = {value!r} is invalid; valid range is integers >= {low}")
+        from tldr_gym.evaluation.harness import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend = {self.backend!r} is invalid; valid backends are {', '.join(BACKENDS)}")
+        if (self.backend == "dask") != (self.scheduler is not None):
+            raise ValueError(
+                f"scheduler = {self.scheduler!r} with backend = {self.backend!r}: backend dask needs a scheduler "
+                "address (tcp://host:port), and only it takes one"
+            )
         if self.batch_size is not None and not (
             isinstance(self.batch_size, int) and not isinstance(self.batch_size, bool) and self.batch_size >= 1
         ):
@@ -402,6 +417,8 @@ def evaluate_case(
             checkpoints=str(checkpoints),
             bandwidth=cfg.bandwidth,
             n_jobs=cfg.n_jobs,
+            backend=cfg.backend,
+            scheduler=cfg.scheduler,
             batch_size=cfg.batch_size,
         ),
         checkpoints_may_change=True,  # the suite retrains a model in place when its spec changes
@@ -425,6 +442,35 @@ def pooled(
     if below:
         table += "\n\n" + "\n".join(f"> **check**: {line}" for line in below)
     return {**doc, "results": results, "summary": summary, "below_the_oracle": below, "table": table}
+
+
+def run_jobs(cfg: SuiteConfig, jobs: list[Any]) -> Iterator[Any]:
+    """The results of ``jobs`` (joblib ``delayed`` calls: function, arguments) as they complete, on
+    ``cfg.backend``: joblib's ``n_jobs`` worker processes, the Dask cluster at ``cfg.scheduler``
+    (its workers import the package; a user's own learners are shipped with each job), or here."""
+    if cfg.backend == "serial" or (cfg.backend == "joblib" and cfg.n_jobs == 1):
+        for fn, args, kwargs in jobs:
+            yield fn(*args, **kwargs)
+    elif cfg.backend == "joblib":
+        from joblib import Parallel
+
+        yield from Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(jobs)
+    else:
+        from distributed import as_completed
+
+        from tldr_gym.evaluation.harness import EvaluateConfig, dask_client
+        from tldr_gym.policies.methods import plugins
+
+        extra = plugins()
+        with dask_client(EvaluateConfig(SUITE_ENVS[0], ["oracle"], cfg.out, scheduler=cfg.scheduler)) as client:
+            futures = [client.submit(_with_plugins, extra, f, *args, pure=False, **kw) for f, args, kw in jobs]
+            for fut in as_completed(futures):
+                yield fut.result()
+
+
+def _with_plugins(extra: Any, fn: Any, *args: Any, **kwargs: Any) -> Any:
+    extra.install()  # a user's own learners and methods, in the Dask worker
+    return fn(*args, **kwargs)
 
 
 def mj_step_us(env_id: str, steps: int = 2000, rounds: int = 5) -> float:
@@ -464,7 +510,7 @@ def physics_cost(evaluation_wall_time: float, steps_ran: dict[str, int]) -> dict
 
 
 def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
-    from joblib import Parallel, delayed
+    from joblib import delayed
 
     from tldr_gym.envs import env_spec
     from tldr_gym.evaluation.harness import check_output_dir
@@ -494,13 +540,14 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         variants.append((SCENARIO_ENV, DEFAULT_FRICTION))
     if learned:
         print("benchmark: collecting meta-training data", flush=True)
-        for r in Parallel(n_jobs=cfg.n_jobs)(
+        data_jobs = [
             delayed(collect_training_data)(
                 data_spec(e, cfg.quick, s, friction=f), data_path(out, e, s, cfg.seed, f is not None)
             )
             for s in seeds
             for e, f in variants
-        ):
+        ]
+        for r in run_jobs(cfg, data_jobs):
             print(f"  data for {r['env_id']} in {r['wall_time']:.0f} s", flush=True)
     shipped_rl = use_shipped_rl(cfg, out)
     if shipped_rl:
@@ -528,7 +575,7 @@ def run_suite(cfg: SuiteConfig) -> dict[str, Any]:
         from tqdm.auto import tqdm
 
         with tqdm(total=len(jobs), desc="meta-train / RL") as bar:
-            for r in Parallel(n_jobs=cfg.n_jobs, return_as="generator_unordered")(jobs):
+            for r in run_jobs(cfg, jobs):
                 timings.append(r)
                 bar.update(1)
                 bar.write(f"  trained {r['method']} on {r['env_id']} in {r['wall_time']:.0f} s")

@@ -106,6 +106,16 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_field(p, S, "retrain_rl", action="store_true")
     add_field(p, S, "quick", action="store_true")
     add_field(p, S, "n_jobs", "--jobs")
+    add_field(
+        p, S, "backend", help="joblib, dask, serial: where the data, training and evaluation jobs run (default joblib)"
+    )
+    add_field(
+        p,
+        S,
+        "scheduler",
+        help="the Dask scheduler's address with --backend dask, e.g. tcp://127.0.0.1:8786 "
+        "(trusted clusters only: Dask's transport unpickles what it receives)",
+    )
     add_field(p, S, "shots_per_rank")
     add_field(p, S, "batch_size", type=int)
     add_field(p, S, "references", nargs="+", metavar="FAMILY")
