@@ -40,13 +40,15 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
 from tldr_gym.policies.policy import BasePolicy
-from tldr_gym.policies.rl_actor import NumpyActor
+
+if TYPE_CHECKING:  # Numba: imported where a policy acts, not by the CLI's --help
+    from tldr_gym.policies.rl_actor import NumpyActor
 
 #: transitions of history in the policy's observation (default)
 HISTORY = 8
@@ -264,6 +266,8 @@ class HistoryRLPolicy(BasePolicy):
     ``predict(deterministic=True)`` to float32 round-off)."""
 
     def __init__(self, model: Any, interface: RLInterface, env: Any):
+        from tldr_gym.policies.rl_actor import NumpyActor  # Numba: where a policy acts, not in --help
+
         self.model = model
         self.actor = NumpyActor(model)
         self.interface = interface
