@@ -458,11 +458,12 @@ def run_jobs(cfg: SuiteConfig, jobs: list[Any]) -> Iterator[Any]:
     else:
         from distributed import as_completed
 
-        from tldr_gym.evaluation.harness import EvaluateConfig, dask_client
+        from tldr_gym.evaluation.harness import dask_client
         from tldr_gym.policies.methods import plugins
 
         extra = plugins()
-        with dask_client(EvaluateConfig(SUITE_ENVS[0], ["oracle"], cfg.out, scheduler=cfg.scheduler)) as client:
+        assert cfg.scheduler is not None  # budgets() requires one with backend dask
+        with dask_client(cfg.scheduler) as client:
             futures = [client.submit(_with_plugins, extra, f, *args, pure=False, **kw) for f, args, kw in jobs]
             for fut in as_completed(futures):
                 yield fut.result()

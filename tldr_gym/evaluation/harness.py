@@ -39,6 +39,8 @@ from tldr_gym.policies.methods import (
 )
 
 BACKENDS = ("joblib", "dask", "serial")
+#: seconds to wait for a Dask scheduler to answer, then for its first worker, before an error
+SCHEDULER_TIMEOUT, WORKER_WAIT = 5.0, 60.0
 #: episode i of a split uses seed SPLIT_SEEDS[split] + i (train tasks use other seeds)
 SPLIT_SEEDS = {"train": 0, "test": 100_000, "ood": 200_000}
 
@@ -87,9 +89,9 @@ class EvaluateConfig:
     """"joblib", "dask" or "serial\""""
     scheduler: str | None = None
     """Dask scheduler address (backend="dask")"""
-    scheduler_timeout: float = 5.0
+    scheduler_timeout: float = SCHEDULER_TIMEOUT
     """seconds to wait for the Dask scheduler to answer before an error"""
-    worker_wait: float = 60.0
+    worker_wait: float = WORKER_WAIT
     """seconds to wait for the Dask cluster to have a worker before an error"""
     progress: bool = True
     """show a progress bar"""
@@ -480,32 +482,30 @@ def _run_parallel(jobs: Sequence[Any], cfg: EvaluateConfig, run: Any = run_job) 
     else:
         from distributed import as_completed
 
-        with dask_client(cfg) as client:
+        with dask_client(cfg.scheduler, cfg.scheduler_timeout, cfg.worker_wait) as client:  # type: ignore[arg-type]
             futures = client.map(run, list(jobs), plugins=plugins(), pure=False)
             for fut in as_completed(futures):
                 yield fut.result()
 
 
 @contextlib.contextmanager
-def dask_client(cfg: EvaluateConfig) -> Iterator[Any]:
-    """A Dask client of ``cfg.scheduler`` with at least one worker: a scheduler that does not
-    answer within ``cfg.scheduler_timeout`` s, or has no worker after ``cfg.worker_wait`` s, is a
-    ``ValueError`` naming it (not a hang)."""
+def dask_client(scheduler: str, timeout: float = SCHEDULER_TIMEOUT, worker_wait: float = WORKER_WAIT) -> Iterator[Any]:
+    """A Dask client of ``scheduler`` with at least one worker: a scheduler that does not answer
+    within ``timeout`` s, or has no worker after ``worker_wait`` s, is a ``ValueError`` naming it
+    (not a hang)."""
     from distributed import Client
 
-    check_scheduler(cfg.scheduler, cfg.scheduler_timeout)  # type: ignore[arg-type]
+    check_scheduler(scheduler, timeout)
     try:
-        client = Client(cfg.scheduler, timeout=cfg.scheduler_timeout)
+        client = Client(scheduler, timeout=timeout)
     except (OSError, TimeoutError) as exc:
-        raise ValueError(
-            f"no Dask scheduler answers at {cfg.scheduler} within {cfg.scheduler_timeout:g} s ({exc})"
-        ) from None
+        raise ValueError(f"no Dask scheduler answers at {scheduler} within {timeout:g} s ({exc})") from None
     with client:
         try:
-            client.wait_for_workers(1, timeout=cfg.worker_wait)
+            client.wait_for_workers(1, timeout=worker_wait)
         except TimeoutError:
             raise ValueError(
-                f"the Dask scheduler at {cfg.scheduler} has no worker after {cfg.worker_wait:g} s; "
+                f"the Dask scheduler at {scheduler} has no worker after {worker_wait:g} s; "
                 "start workers (dask worker ADDRESS) or use --backend joblib"
             ) from None
         yield client

@@ -29,10 +29,10 @@ def warm_up(progress: bool = True) -> float:
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="tldr-gym-warm-up-") as tmp:
+        shipped = pretrained.available()
         for env_id in env_ids():
             if progress:
                 print(f"  {env_id}", flush=True)
-            shipped = pretrained.available()
             methods = ["regressor"] + [m for m in ("tldr", "ppo-residual") if (env_id, m) in shipped]
             env = gym.make(env_id)
             for method in methods:

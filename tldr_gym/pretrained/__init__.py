@@ -54,12 +54,13 @@ def load(env: str, method: str) -> Any:
     files and the learners' loader, below the policies)."""
     from tldr_gym.meta import load as load_checkpoint
 
-    if (path(env, method) / "policy.safetensors").is_file():  # the RL checkpoints' weights file
+    directory = path(env, method)
+    if (directory / "policy.safetensors").is_file():  # the RL checkpoints' weights file
         raise ValueError(
             f"{method!r} is an RL policy, not a learner: build it with "
             f"tldr_gym.policies.make_policy({method!r}, gym.make({env_id(env)!r}), checkpoints='pretrained')"
         )
-    return load_checkpoint(path(env, method), method=method, env_id=env_id(env))
+    return load_checkpoint(directory, method=method, env_id=env_id(env))
 
 
 def available() -> list[tuple[str, str]]:
