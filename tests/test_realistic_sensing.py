@@ -84,7 +84,7 @@ def test_the_acceleration_noise_is_the_documented_noise_gain_times_the_velocity_
 
 
 def test_bad_estimator_settings_are_refused():
-    with pytest.raises(ValueError, match="window = 5 is invalid; valid values are even integers >= 4"):
+    with pytest.raises(ValueError, match="window = 5 is invalid; valid values are even integers >= 2"):
         TransitionEstimator(2, [0, 1], 0.01, window=5)
     with pytest.raises(ValueError, match=r"order = 9 is invalid; valid range is integers in \[1, 8\]"):
         TransitionEstimator(2, [0, 1], 0.01, window=10, order=9)

@@ -33,6 +33,10 @@ class ControlDefaults:
     sensing (N^2 m^2): the order of the label errors the default sensor model makes (5% gain errors
     and 0.5% actuator noise on torques of a few N m, estimated accelerations with 0.17 rad/s^2 of
     noise through inertias of order 1 kg m^2); ideal sensing keeps each model's own"""
+    filter_bandwidth: float | None = 10.0
+    """in realistic sensing the least-squares models learn from both sides of ``y = V(x) w`` low-pass
+    filtered at this bandwidth (rad/s; :mod:`tldr_gym.controllers.filtering`) instead of from
+    differentiated velocities; None: from Savitzky-Golay estimates"""
 
 
 DEFAULTS = ControlDefaults()

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from tldr_gym.controllers.filtering import RegressionFilter
 from tldr_gym.controllers.models import FeatureMap, LinearPredictor
 from tldr_gym.controllers.rls import RLSState
 from tldr_gym.meta.interface import Predictor
@@ -205,6 +206,11 @@ class LinearRLSModel(OnlineModel):
         transition instead of two). It must equal ``features`` and ``bias``; it is called on
         finite inputs only. Without it, the model calls ``features`` and ``bias`` on one point
         (d,) as well as on batches.
+    row_filter
+        Learn from filtered rows (:class:`~tldr_gym.controllers.filtering.RegressionFilter`):
+        both sides of ``y - b(x) = V(x) w`` pass through the same low-pass filter before the fit
+        and RLS (realistic sensing: the transitions' accelerations are raw differences of noisy
+        velocities, which the filter averages out). None: the rows as they come.
     """
 
     def __init__(
@@ -218,6 +224,7 @@ class LinearRLSModel(OnlineModel):
         reset_factor: float | None = 100.0,
         bias: Callable[[np.ndarray], np.ndarray] | None = None,
         columns: FeatureMap | None = None,
+        row_filter: RegressionFilter | None = None,
     ):
         w0 = np.array(prior_weights, dtype=np.float64).reshape(-1)
         r = w0.shape[0]
@@ -245,6 +252,7 @@ class LinearRLSModel(OnlineModel):
         self._max_trace = float(np.trace(self._p_prior))
         self.bias = bias
         self.columns = columns
+        self.row_filter = row_filter
         self._model = LinearPredictor(features, w0, bias)
         self.reset()
 
@@ -293,9 +301,11 @@ class LinearRLSModel(OnlineModel):
         self._model.weights = self.prior_weights.copy()
         self._state = self.rls_state(1)
         self._handed_over = 0  # the state's n_updates when the predictor last took its weights
-        self._xs: list[np.ndarray] = []
+        self._xs: list[np.ndarray] = []  # the rows collected for the first fit: inputs, or filtered V(x)
         self._ys: list[np.ndarray] = []
         self._adapted = False
+        if self.row_filter is not None:
+            self.row_filter.reset(1)
 
     # -- one point: the control loop's calls -------------------------------------------------
     def _features_and_bias(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -322,7 +332,7 @@ class LinearRLSModel(OnlineModel):
         y = np.asarray(y, dtype=np.float64)
         # the control loop's step: one kernel call, as a batch's, which checks that the transition
         # is data (columns take any input; a feature map may refuse one that is not finite)
-        one_point = self._adapted and x.ndim == 1 and y.ndim == 1
+        one_point = self._adapted and x.ndim == 1 and y.ndim == 1 and self.row_filter is None
         if not (one_point and self.columns is not None) and not all(
             map(math.isfinite, x.ravel().tolist() + y.ravel().tolist())
         ):
@@ -345,8 +355,8 @@ class LinearRLSModel(OnlineModel):
         y = np.asarray(y, dtype=np.float64)
         if not all(map(math.isfinite, x.ravel().tolist() + y.ravel().tolist())):
             return
-        if not self._adapted and self.bias is None:  # collecting: the fit evaluates the features of all shots at once
-            self._learn(x, y, None, None)
+        if not self._adapted and self.bias is None and self.row_filter is None:
+            self._learn(x, y, None, None)  # collecting: the fit evaluates the features of all shots at once
             return
         v, b = self._features_and_bias(x)
         self._learn(x, y if b is None else y - b, v, None)
@@ -354,6 +364,12 @@ class LinearRLSModel(OnlineModel):
     def _learn(self, x: np.ndarray, y: np.ndarray, v: np.ndarray | None, linear: np.ndarray | None) -> None:
         """One finite transition: ``y`` without the bias, ``v = V(x)`` and ``linear = V(x) w``
         when already computed (None: not yet)."""
+        if self.row_filter is not None:
+            if v is None:
+                v = _features_of(self.features, x)
+            phi, z = self.row_filter.step(None, v[None], y[None])
+            self._learn_row(phi[0], z[0])
+            return
         if not self._adapted:
             self._xs.append(x)
             self._ys.append(y)
@@ -364,8 +380,21 @@ class LinearRLSModel(OnlineModel):
             v = _features_of(self.features, x)
         self._rls(v, y - (v @ self._model.weights if linear is None else linear))
 
+    def _learn_row(self, v: np.ndarray, y: np.ndarray) -> None:
+        """One filtered row: ``F[V(x)]`` (m, r) and ``F[y - b(x)]`` (m,)."""
+        if not self._adapted:
+            self._xs.append(v)
+            self._ys.append(y)
+            if len(self._xs) >= self.shots:
+                self._fit_rows(np.stack(self._xs), np.stack(self._ys))
+            return
+        self._rls(v, y - v @ self._model.weights)
+
     def _fit(self, xs: np.ndarray, ys: np.ndarray) -> None:
-        v = self.features(xs)  # (K, m, r)
+        self._fit_rows(self.features(xs), ys)
+
+    def _fit_rows(self, v: np.ndarray, ys: np.ndarray) -> None:
+        """The regularised least-squares fit on rows ``V`` (K, m, r) and bias-free torques (K, m)."""
         a = v.reshape(-1, v.shape[-1])
         b = ys.reshape(-1)
         precision = self._precision_prior + a.T @ a

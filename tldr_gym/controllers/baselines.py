@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel, with_friction
-from tldr_gym.controllers.estimation import env_sensing, estimator_for
+from tldr_gym.controllers.estimation import env_sensing, estimator_for, regression_filter_for
 from tldr_gym.controllers.models import LinearPredictor
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
@@ -45,7 +45,7 @@ def make_controller(
     kwargs.setdefault("sample_time", getattr(base, "dt", None))
     kwargs.setdefault("sensing", env_sensing(env))
     if kwargs["sensing"] == "realistic":
-        kwargs.setdefault("estimator", estimator_for(env))
+        kwargs.setdefault("estimator", estimator_for(env, model))
     return TrackingController(
         base.system, model, base.tracked_joints, base.torque_limits, bandwidth=bandwidth, **kwargs
     )
@@ -92,5 +92,6 @@ def classical_controller(
             shots if shots is not None else default_shots(system.rank),
             forgetting=forgetting,
             noise_var=max(1e-4, noise_var or 0.0),
+            row_filter=regression_filter_for(env),
         )
     return make_controller(env, model, bandwidth)

@@ -86,9 +86,12 @@ class TransitionEstimator:
     dt
         Sample period (s).
     window
-        Samples per fit, even, >= 4; transitions come ``window // 2`` steps late.
+        Samples per fit, even, >= 2; transitions come ``window // 2`` steps late. ``window=2``
+        (with ``order=1``) is the raw forward difference ``q''_k = (q'_{k+1} - q'_k) / dt`` of the
+        measured velocities, one step late: what a filtered regression
+        (:mod:`~tldr_gym.controllers.filtering`) learns from.
     order
-        Degree of the fitted polynomial, in ``[1, window - 2]``.
+        Degree of the fitted polynomial, in ``[1, max(1, window - 2)]``.
     actuation_delay
         Steps between a command and the torque it produces (0 or 1), known to the controller.
     """
@@ -102,10 +105,11 @@ class TransitionEstimator:
         order: int = DEFAULT_ORDER,
         actuation_delay: int = 0,
     ):
-        if isinstance(window, bool) or not isinstance(window, int) or window < 4 or window % 2:
-            raise ValueError(f"window = {window!r} is invalid; valid values are even integers >= 4")
-        if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= window - 2:
-            raise ValueError(f"order = {order!r} is invalid; valid range is integers in [1, {window - 2}]")
+        if isinstance(window, bool) or not isinstance(window, int) or window < 2 or window % 2:
+            raise ValueError(f"window = {window!r} is invalid; valid values are even integers >= 2")
+        top = max(1, window - 2)
+        if isinstance(order, bool) or not isinstance(order, int) or not 1 <= order <= top:
+            raise ValueError(f"order = {order!r} is invalid; valid range is integers in [1, {top}]")
         if actuation_delay not in (0, 1) or isinstance(actuation_delay, bool):
             raise ValueError(f"actuation_delay = {actuation_delay!r} is invalid; valid choices are 0, 1 (steps)")
         if not (isinstance(dt, (int, float)) and dt > 0):
@@ -198,12 +202,32 @@ class TransitionEstimator:
         return x, y
 
 
-def estimator_for(env: Any) -> TransitionEstimator:
+DIFFERENCE = {"window": 2, "order": 1}
+"""the estimator's settings for a model that filters its regression: raw forward differences"""
+
+
+def estimator_for(env: Any, model: Any = None) -> TransitionEstimator:
     """The estimator for ``env`` (a tldr-gym env in realistic sensing, or its vector env): its
-    joints, step and the actuation delay its sensor model declares (known to the controller)."""
+    joints, step and the actuation delay its sensor model declares (known to the controller).
+    For a ``model`` that filters its regression rows (a ``row_filter``), the raw forward
+    differences (:data:`DIFFERENCE`); otherwise the centred Savitzky-Golay estimate."""
     one = _single_env(env)
     delay = int(getattr(getattr(one, "sensor", None), "actuation_delay", 0) or 0)
-    return TransitionEstimator(one.n_dof, list(one.system.actuated), one.dt, actuation_delay=delay)
+    shape = DIFFERENCE if getattr(model, "row_filter", None) is not None else {}
+    return TransitionEstimator(one.n_dof, list(one.system.actuated), one.dt, actuation_delay=delay, **shape)
+
+
+def regression_filter_for(env: Any, bandwidth: float | None = None) -> Any:
+    """The :class:`~tldr_gym.controllers.filtering.RegressionFilter` a least-squares model of
+    ``env`` learns through in realistic sensing (``bandwidth`` default
+    ``DEFAULTS.filter_bandwidth``; None there: no filter); None in ideal sensing."""
+    from tldr_gym.controllers.filtering import RegressionFilter
+    from tldr_gym.defaults import DEFAULTS
+
+    bandwidth = DEFAULTS.filter_bandwidth if bandwidth is None else bandwidth
+    if env_sensing(env) != "realistic" or bandwidth is None:
+        return None
+    return RegressionFilter(bandwidth, _single_env(env).dt)
 
 
 def env_sensing(env: Any) -> str:

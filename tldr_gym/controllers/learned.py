@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING, Any
 
 from tldr_gym.controllers.adaptation import GradientModel, LinearRLSModel, OnlineModel
 from tldr_gym.controllers.baselines import make_controller
-from tldr_gym.controllers.estimation import env_sensing
+from tldr_gym.controllers.estimation import env_sensing, regression_filter_for
+from tldr_gym.controllers.filtering import RegressionFilter
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
 
@@ -20,13 +21,18 @@ if TYPE_CHECKING:  # a learner's module imports torch; the controllers themselve
 
 
 def tldr_model(
-    learner: TaskLinearLearner, shots: int, forgetting: float = DEFAULTS.forgetting, noise_var: float | None = None
+    learner: TaskLinearLearner,
+    shots: int,
+    forgetting: float = DEFAULTS.forgetting,
+    noise_var: float | None = None,
+    row_filter: RegressionFilter | None = None,
 ) -> LinearRLSModel:
     """TLDR's online model: its NumPy features ``learner.features``, the prior (mean training
     weights, their covariance and the learner's noise variance, or ``noise_var`` if larger: the
     sensors' noise), least squares after ``shots`` transitions, then RLS with forgetting. Per
     transition the model evaluates the features and the bias together (``learner.columns``: one
-    forward pass of TLDR's network)."""
+    forward pass of TLDR's network). ``row_filter``: learn from filtered rows (realistic sensing,
+    :func:`~tldr_gym.controllers.estimation.regression_filter_for`)."""
     prior = learner.prior()
     return LinearRLSModel(
         learner.features,
@@ -37,6 +43,7 @@ def tldr_model(
         noise_var=max(float(learner.noise_var), 1e-8, noise_var or 0.0),
         bias=learner.bias_feature,
         columns=learner.columns,
+        row_filter=row_filter,
     )
 
 
@@ -52,15 +59,19 @@ def gradient_model(
 
 
 def online_model(
-    learner: MetaLearner, shots: int, forgetting: float = DEFAULTS.forgetting, noise_var: float | None = None
+    learner: MetaLearner,
+    shots: int,
+    forgetting: float = DEFAULTS.forgetting,
+    noise_var: float | None = None,
+    row_filter: RegressionFilter | None = None,
 ) -> OnlineModel:
     """A task-linear learner (:class:`~tldr_gym.meta.base.TaskLinearLearner`: TLDR) gets least
-    squares + RLS on its features (``noise_var``: a floor on its noise variance); any other its own
-    gradient steps."""
+    squares + RLS on its features (``noise_var``: a floor on its noise variance; ``row_filter``:
+    learn from filtered rows); any other its own gradient steps."""
     from tldr_gym.meta.base import TaskLinearLearner
 
     if isinstance(learner, TaskLinearLearner):
-        return tldr_model(learner, shots, forgetting, noise_var)
+        return tldr_model(learner, shots, forgetting, noise_var, row_filter)
     return gradient_model(learner, shots)
 
 
@@ -82,4 +93,4 @@ def adaptive_controller(
     k = shots if shots is not None else default_shots(env.unwrapped.system.rank)
     if noise_var is None and env_sensing(env) == "realistic":
         noise_var = DEFAULTS.realistic_noise_var
-    return make_controller(env, online_model(learner, k, forgetting, noise_var), bandwidth)
+    return make_controller(env, online_model(learner, k, forgetting, noise_var, regression_filter_for(env)), bandwidth)

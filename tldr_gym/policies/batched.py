@@ -184,6 +184,7 @@ class BatchedLinearRLS(BatchedModel):
         self._precision_prior = model._precision_prior.copy()
         self._prior_rhs = self._precision_prior @ self.prior_weights
         self._new_state = model.rls_state
+        self.row_filter = None if model.row_filter is None else model.row_filter.fresh()
         self.reset({})
 
     @property
@@ -219,6 +220,8 @@ class BatchedLinearRLS(BatchedModel):
         self._count = np.zeros(n, dtype=np.int64)
         self._adapted = np.zeros(n, dtype=bool)
         self._all_adapted = False
+        if self.row_filter is not None:
+            self.row_filter.reset(n)
 
     def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         v, b = self._features_and_bias(np.asarray(x, dtype=np.float64))
@@ -231,7 +234,8 @@ class BatchedLinearRLS(BatchedModel):
             return
         xr, yr = (x, y) if rows is None else (x[rows], y[rows])
         idx = np.arange(self.n) if rows is None else rows
-        if self.bias is None and not self._adapted[idx].any():  # collecting: the fit evaluates all shots at once
+        if self.bias is None and self.row_filter is None and not self._adapted[idx].any():
+            # collecting: the fit evaluates all shots at once
             self._learn(rows, xr, yr, None, None)
             return
         v, b = self._features_and_bias(xr)
@@ -242,7 +246,8 @@ class BatchedLinearRLS(BatchedModel):
     ) -> np.ndarray:
         """:meth:`BatchedModel.predict_and_observe` with one evaluation of the features and the
         bias for both (rows outside ``mask`` or not finite: NaN)."""
-        if self._all_adapted:  # the common step: every episode learns by RLS, in one kernel call
+        if self._all_adapted and self.row_filter is None:
+            # the common step: every episode learns by RLS, in one kernel call
             x = np.asarray(x, dtype=np.float64)
             y = np.asarray(y, dtype=np.float64)
             with np.errstate(all="ignore"):  # a row that is not data is evaluated too, and then ignored
@@ -286,6 +291,11 @@ class BatchedLinearRLS(BatchedModel):
         (None otherwise; ``v`` is needed once an episode has adapted)."""
         idx = self._all if rows is None else rows
         every = rows is None
+        if self.row_filter is not None:  # learn from the filtered rows (F[V(x)], F[y])
+            if v is None:
+                v, _ = self._features_and_bias(x)
+            x, y = self.row_filter.step(rows, v, y)
+            v, linear = x, None
         adapted = self._adapted[idx]  # before this step's fits: an episode fitted now updates from the next
         if not adapted.all():
             collect = idx[~adapted]
@@ -305,7 +315,7 @@ class BatchedLinearRLS(BatchedModel):
 
     def _record(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
         if self._xs is None or self._ys is None:
-            self._xs = np.zeros((self.n, self.shots, x.shape[1]))
+            self._xs = np.zeros((self.n, self.shots, *x.shape[1:]))  # inputs, or filtered V(x)
             self._ys = np.zeros((self.n, self.shots, y.shape[1]))
         cap = self._xs.shape[1]
         if int(self._count[idx].max()) >= cap:  # a failed fit keeps collecting, as the per-episode model does
@@ -320,8 +330,10 @@ class BatchedLinearRLS(BatchedModel):
         for c in np.unique(self._count[due]):  # one group unless a fit failed earlier
             idx = due[self._count[due] == c]
             b_n, c = len(idx), int(c)
-            xs = self._xs[idx, :c].reshape(b_n * c, -1)
-            v = self.features(xs)  # (B c, m, r)
+            if self.row_filter is None:
+                v = self.features(self._xs[idx, :c].reshape(b_n * c, -1))  # (B c, m, r)
+            else:
+                v = self._xs[idx, :c].reshape(b_n * c, *self._xs.shape[2:])
             a = v.reshape(b_n, c * v.shape[1], v.shape[2])
             b = self._ys[idx, :c].reshape(b_n, -1)
             precision = self._precision_prior + _mT(a) @ a

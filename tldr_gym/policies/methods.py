@@ -337,14 +337,13 @@ def learned_method(name: str) -> MethodSpec:
 
     def build(ctx: MethodContext) -> Policy:
         from tldr_gym.controllers.baselines import make_controller
+        from tldr_gym.controllers.estimation import regression_filter_for
         from tldr_gym.controllers.learned import online_model
 
         assert ctx.checkpoint is not None
         learner = _load_learner(ctx.checkpoint, name, ctx.spec.id)
-        return ControllerPolicy(
-            make_controller(ctx.env, online_model(learner, ctx.shots, ctx.forgetting, ctx.noise_var), ctx.bandwidth),
-            score_from=ctx.score_from,
-        )
+        model = online_model(learner, ctx.shots, ctx.forgetting, ctx.noise_var, regression_filter_for(ctx.env))
+        return ControllerPolicy(make_controller(ctx.env, model, ctx.bandwidth), score_from=ctx.score_from)
 
     return MethodSpec(
         name,
@@ -461,6 +460,7 @@ def batched_policy(
     method: str,
     vector_env: Any,
     shots: int | None = None,
+    checkpoints: str | Path | None = None,
     bandwidth: float = DEFAULTS.bandwidth,
     forgetting: float = DEFAULTS.forgetting,
     checkpoint: str | Path | None = None,
@@ -495,6 +495,7 @@ def batched_policy(
             method,
             envs[0],
             shots,
+            checkpoints,
             bandwidth=bandwidth,
             forgetting=forgetting,
             checkpoint=checkpoint,

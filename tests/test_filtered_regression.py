@@ -1,0 +1,146 @@
+"""Filtered regression: both sides of y = V(x) w low-pass filtered, learned from raw differences."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import tldr_gym  # noqa: F401
+from tldr_gym.controllers.adaptation import LinearRLSModel
+from tldr_gym.controllers.baselines import classical_controller, weight_prior
+from tldr_gym.controllers.estimation import DIFFERENCE, TransitionEstimator, estimator_for
+from tldr_gym.controllers.filtering import RegressionFilter
+from tldr_gym.envs.sensing import measured_info
+from tldr_gym.policies.measured import MODEL_KEYS
+
+#: realistic sensing with every error off (32-bit encoders): the measurements are the state
+EXACT = {
+    "sensing": "realistic",
+    "encoder_bits": 32,
+    "angle_noise": 0.0,
+    "velocity_noise": 0.0,
+    "torque_gain_error": 0.0,
+    "torque_noise": 0.0,
+}
+
+
+def oracle_run(levels, steps, seed=3):
+    """Measured infos and true transitions of an arm episode under the oracle."""
+    env = gym.make("tldr_gym/TwoLinkArm-v0", **levels)
+    ctrl = classical_controller("oracle", env)
+    obs, info = env.reset(seed=seed)
+    ctrl.reset(measured_info(info) | {k: info[k] for k in MODEL_KEYS if k in info})
+    first, infos = info, []
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(ctrl(obs))
+        ctrl.observe(measured_info(info) | {k: info[k] for k in MODEL_KEYS if k in info})
+        infos.append(info)
+    return env, first, infos
+
+
+def fitted_weights(env, first, infos, estimator, row_filter):
+    """The regressor's weights after learning the episode's estimated transitions."""
+    system = env.unwrapped.system
+    mean, cov = weight_prior(system)
+    model = LinearRLSModel(system.features, mean, cov, shots=system.rank, forgetting=1.0, row_filter=row_filter)
+    estimator.reset_from(first)
+    for info in infos:
+        out = estimator.observe_info(measured_info(info))
+        if out is not None:
+            model.observe(*out)
+    assert model.adapted
+    return model.predictor.weights, np.asarray(infos[-1]["true_weights"])
+
+
+def test_the_difference_estimator_gives_the_envs_own_transitions_when_sensing_is_exact():
+    env, first, infos = oracle_run(EXACT, 100)
+    est = estimator_for(env, classical_controller("regressor", env).model)
+    assert (est.window, est.order, est.lag) == (DIFFERENCE["window"], DIFFERENCE["order"], 1)
+    est.reset_from(first)
+    for k, info in enumerate(infos):
+        out = est.observe_info(measured_info(info))
+        assert out is not None  # one step late: from the first step on
+        truth = infos[k]  # the transition of step k, complete once the sample after it is in
+        x, y = out
+        # the forward difference of exact velocities is the explicit step's acceleration up to
+        # round-off (|q'| ~ 1 rad/s over dt = 10 ms: ~1e-13 rad/s^2); angles from a 32-bit count
+        np.testing.assert_allclose(y, truth["joint_torque"], atol=1e-12)
+        np.testing.assert_allclose(x[:4], truth["model_input"][:4], atol=1e-8)
+        np.testing.assert_allclose(x[4:], truth["model_input"][4:], atol=1e-9 * (1 + np.abs(x[4:]).max()))
+
+
+def test_filtered_regression_recovers_the_true_weights_from_exact_measurements():
+    env, first, infos = oracle_run(EXACT, 400)
+    dt = env.unwrapped.dt
+    filt = RegressionFilter(10.0, dt)
+    filtered, w_true = fitted_weights(env, first, infos, estimator_for(env, type("M", (), {"row_filter": filt})), filt)
+    raw, _ = fitted_weights(env, first, infos, TransitionEstimator(2, [0, 1], dt, **DIFFERENCE), None)
+
+    def error(w):
+        return float(np.linalg.norm(w - w_true) / np.linalg.norm(w_true))
+
+    # F[y] = F[V] w is an identity: what is left is the prior's pull on the least excited weight (a
+    # damping term), as with the exact unfiltered rows (measured 1.3e-4 filtered, 8.7e-5 unfiltered)
+    assert error(filtered) < 3e-4 and error(filtered) < 3 * error(raw)
+
+
+def test_filtered_regression_is_far_less_biased_than_savitzky_golay_under_velocity_noise():
+    levels = {**EXACT, "velocity_noise": 0.01}
+    env, first, infos = oracle_run(levels, 600)
+    dt = env.unwrapped.dt
+    smoothed, _ = fitted_weights(env, first, infos, TransitionEstimator(2, [0, 1], dt), None)
+    filt = RegressionFilter(10.0, dt)
+    filtered, w_true = fitted_weights(env, first, infos, TransitionEstimator(2, [0, 1], dt, **DIFFERENCE), filt)
+    raw, _ = fitted_weights(env, first, infos, TransitionEstimator(2, [0, 1], dt, **DIFFERENCE), None)
+
+    def error(w):
+        return float(np.linalg.norm(w - w_true) / np.linalg.norm(w_true))
+
+    # seeded noise, so the errors are measured values: 0.45 with raw differences, 0.046 Savitzky-Golay,
+    # 9e-4 filtered (50x less); the bounds leave 2x and 10x margins
+    assert error(filtered) < 0.2 * error(smoothed) < 0.2 * error(raw)
+    assert error(filtered) < 1e-2
+
+
+def test_the_filters_noise_gain_is_its_documented_value_and_far_below_savitzky_golays():
+    filt = RegressionFilter(10.0, 0.01)
+    filt.reset(1)
+    rng = np.random.default_rng(0)
+    noise = 0.01 * rng.standard_normal(20001)
+    out = []
+    for k in range(20000):
+        _, z = filt.step(None, np.zeros((1, 1, 1)), np.array([[(noise[k + 1] - noise[k]) / 0.01]]))
+        out.append(z[0, 0])
+    # a sample std over 20000 seeded draws after the filter's start: the tolerance is statistical
+    assert np.std(out[200:]) == pytest.approx(0.01 * filt.noise_gain(), rel=0.05)
+    assert filt.noise_gain() == pytest.approx(math.sqrt(0.01 * 10.0**3 / 4), rel=0.1)  # the docstring's 1.6/s
+    assert filt.noise_gain() < 0.1 * TransitionEstimator(1, [0], 0.01).noise_gain
+
+
+@pytest.mark.parametrize(
+    "bandwidth, dt, message",
+    [
+        (0.0, 0.01, r"filter bandwidth = 0.0 is invalid; valid range is \(0, pi / dt = 314.159"),
+        (-1.0, 0.01, r"filter bandwidth = -1.0 is invalid"),
+        (400.0, 0.01, r"filter bandwidth = 400.0 is invalid; valid range is \(0, pi / dt"),
+        (float("nan"), 0.01, r"filter bandwidth = nan is invalid"),
+        (10.0, 0.0, r"dt = 0.0 is invalid; valid range is \(0, inf\)"),
+    ],
+)
+def test_bad_filter_settings_are_refused_by_name(bandwidth, dt, message):
+    with pytest.raises(ValueError, match=message):
+        RegressionFilter(bandwidth, dt)
+
+
+def test_realistic_least_squares_models_filter_and_the_gradient_learners_smooth():
+    from tldr_gym.policies.methods import make_policy
+
+    env = gym.make("tldr_gym/TwoLinkArm-v0", sensing="realistic")
+    for method in ("regressor", "tldr", "tldr-rb"):
+        ctrl = make_policy(method, env, checkpoints="pretrained").controller
+        assert ctrl.model.row_filter is not None and ctrl.estimator.window == 2
+    maml = make_policy("maml", env, checkpoints="pretrained").controller
+    assert maml.estimator.window == 14
+    ideal = make_policy("regressor", gym.make("tldr_gym/TwoLinkArm-v0")).controller
+    assert ideal.model.row_filter is None and ideal.estimator is None
