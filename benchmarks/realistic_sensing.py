@@ -7,7 +7,9 @@ issue 21; ``filtered``: filtered regression at ``DEFAULTS.filter_bandwidth``; ``
 L rad/s), the median steady RMSE (rad) of ``--episodes`` seeded test episodes per method, run in
 one batch through the harness's measured policies with the shipped pretrained models. Methods
 that do not learn from transitions (oracle, nominal) and the gradient learners (which always
-learn from the Savitzky-Golay estimate) run once per configuration.
+learn from the Savitzky-Golay estimate) run once per configuration. ``--estimate-noise`` runs the
+least-squares models with ``DEFAULTS.estimate_noise`` on (their noise variance from each episode's
+first rows instead of ``DEFAULTS.realistic_noise_var``).
 
     python benchmarks/realistic_sensing.py --out docs/results/control/realistic_sensing.json
     python benchmarks/realistic_sensing.py --envs tldr_gym/Acrobot-v0 --learning savgol filtered-5 filtered-20
@@ -94,9 +96,7 @@ def run_cell(env_id: str, methods: list[str], levels: dict[str, Any], episodes: 
     shots = default_shots(spec.rank)
     out = {}
     for method in methods:
-        policy = batched_policy(
-            method, envs, seed=seeds, checkpoints="pretrained", noise_var=DEFAULTS.realistic_noise_var
-        )
+        policy = batched_policy(method, envs, seed=seeds, checkpoints="pretrained")  # the harness's noise variance
         ground_truth = get_method(method).needs == "ground_truth"
         measured = MeasuredBatchedPolicy(policy, transition_estimator(envs), ground_truth=ground_truth)
         episodes_run = rollout_batch(envs, measured, seeds, max_steps=spec.max_episode_steps)
@@ -133,6 +133,7 @@ def main() -> None:
     p.add_argument("--methods", nargs="+", default=list(METHODS))
     p.add_argument("--learning", nargs="+", default=["savgol", "filtered"])
     p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--estimate-noise", action="store_true", help="the noise variance from each episode's rows")
     p.add_argument("--out", default=None, help="a .json file; the markdown table goes beside it (.md)")
     args = p.parse_args()
     if args.episodes < 1:
@@ -140,6 +141,7 @@ def main() -> None:
     bandwidths = {name: learning_bandwidth(name) for name in args.learning}
     torch.set_num_threads(1)
     default_bandwidth = DEFAULTS.filter_bandwidth
+    object.__setattr__(DEFAULTS, "estimate_noise", bool(args.estimate_noise))
     results: list[dict[str, Any]] = []
     cells = [(e, c) for e in args.envs for c in CONFIGS]
     t0 = time.perf_counter()
@@ -162,6 +164,7 @@ def main() -> None:
                     )
     finally:
         object.__setattr__(DEFAULTS, "filter_bandwidth", default_bandwidth)
+        object.__setattr__(DEFAULTS, "estimate_noise", False)
     text = "\n\n".join(table(results, e, args.methods, args.learning) for e in args.envs)
     print(text)
     if args.out:
@@ -173,6 +176,7 @@ def main() -> None:
             "split": "test",
             "sensor_defaults": dataclasses.asdict(_DEFAULT),
             "filter_bandwidth_default": default_bandwidth,
+            "estimate_noise": bool(args.estimate_noise),
             "wall_time_s": time.perf_counter() - t0,
             "results": results,
         }

@@ -144,3 +144,56 @@ def test_realistic_least_squares_models_filter_and_the_gradient_learners_smooth(
     assert maml.estimator.window == 14
     ideal = make_policy("regressor", gym.make("tldr_gym/TwoLinkArm-v0")).controller
     assert ideal.model.row_filter is None and ideal.estimator is None
+
+
+def test_the_evidence_recovers_a_known_noise_variance():
+    from tldr_gym.controllers.adaptation import evidence_noise_var
+
+    rng = np.random.default_rng(1)
+    r, n_rows, batch = 6, 400, 3
+    prior_cov = np.diag(rng.uniform(0.5, 2.0, r))
+    a = rng.standard_normal((batch, n_rows, r))
+    w = rng.multivariate_normal(np.zeros(r), prior_cov, size=batch)
+    noise = np.array([1e-4, 1e-2, 1.0])
+    b = np.einsum("bnr,br->bn", a, w) + np.sqrt(noise)[:, None] * rng.standard_normal((batch, n_rows))
+    s = evidence_noise_var(a, b, np.zeros(r), prior_cov)
+    # seeded draws of 400 rows: the estimate's sampling error is about sqrt(2 / 394) = 7%, the grid's 6%
+    np.testing.assert_allclose(s, noise, rtol=0.25)
+
+
+def test_an_estimated_noise_variance_frees_exact_measurements_from_the_prior_and_batches_alike():
+    from tldr_gym.policies.batched import BatchedLinearRLS
+
+    env, first, infos = oracle_run(EXACT, 300)
+    system, dt = env.unwrapped.system, env.unwrapped.dt
+    mean, cov = weight_prior(system)
+    w_true = np.asarray(infos[-1]["true_weights"])
+    fits = {}
+    for estimate in (False, True):
+        filt = RegressionFilter(10.0, dt)
+        model = LinearRLSModel(
+            system.features,
+            mean,
+            cov,
+            shots=system.rank,
+            noise_var=1.0 if not estimate else 1e-8,
+            row_filter=filt,
+            estimate_noise=estimate,
+        )
+        batched = BatchedLinearRLS(model, 2)
+        est = TransitionEstimator(2, [0, 1], dt, **DIFFERENCE)
+        est.reset_from(first)
+        for k, info in enumerate(infos):
+            x, y = est.observe_info(measured_info(info))
+            model.observe(x, y)
+            if k == system.rank:  # the first fit is the evidence's
+                assert not estimate or model.episode_noise_var < 1e-4
+            batched.observe(np.stack([x, x]), np.stack([y, y]), np.ones(2, dtype=bool), {})
+        # the batch's fit and RLS are the per-episode model's arithmetic on a batch: equal to round-off
+        # (one LAPACK solve per episode either way; measured equal)
+        np.testing.assert_allclose(batched.weights, np.stack([model.predictor.weights] * 2), rtol=1e-9)
+        np.testing.assert_allclose(batched.episode_noise_var, model.episode_noise_var, rtol=1e-12)
+        fits[estimate] = float(np.linalg.norm(model.predictor.weights - w_true) / np.linalg.norm(w_true))
+    # exact rows: the fixed variance of 1 N^2 m^2 holds the weights near the prior (measured 3.3e-2 after
+    # 300 steps); the estimate falls to its floor and the data speak (measured 1.2e-8)
+    assert fits[True] < 0.05 * fits[False]

@@ -31,8 +31,13 @@ class ControlDefaults:
     realistic_noise_var: float = 1.0
     """the least-squares models' (the true regressor's, TLDR's) torque-noise variance in realistic
     sensing (N^2 m^2): the order of the label errors the default sensor model makes (5% gain errors
-    and 0.5% actuator noise on torques of a few N m, estimated accelerations with 0.17 rad/s^2 of
-    noise through inertias of order 1 kg m^2); ideal sensing keeps each model's own"""
+    and 0.5% actuator noise on torques of a few N m); ideal sensing keeps each model's own. With
+    exact measurements it holds adaptation near the prior (3e-3 rad against the oracle's 2e-5)"""
+    estimate_noise: bool = False
+    """in realistic sensing, estimate the least-squares models' noise variance from each
+    episode's first K rows instead (the evidence maximiser, floored at each model's ideal-sensing
+    variance). Not the default: measured at issue 21's first step it is 100x better with exact
+    measurements but up to 2x worse under the full default sensor model (docs/control.md)"""
     filter_bandwidth: float | None = 10.0
     """in realistic sensing the least-squares models learn from both sides of ``y = V(x) w`` low-pass
     filtered at this bandwidth (rad/s; :mod:`tldr_gym.controllers.filtering`) instead of from

@@ -53,6 +53,28 @@ _FIRST = np.zeros(1, dtype=np.int64)  # the rows of a batch of one
 _DATA = np.ones(1, dtype=bool)  # its mask: the transition is fed
 
 
+_EVIDENCE_GRID = 10.0 ** np.linspace(-12.0, 2.0, 281)  # noise variances over the residuals' mean square
+
+
+def evidence_noise_var(a: np.ndarray, b: np.ndarray, prior_weights: np.ndarray, prior_cov: np.ndarray) -> np.ndarray:
+    """The torque-noise variance that maximises the evidence of each of a batch of regressions.
+
+    ``b = a w + e`` with ``w ~ N(prior_weights, prior_cov)`` and ``e ~ N(0, s I)``: rows ``a``
+    (B, N, r), targets ``b`` (B, N); returns ``s`` (B,), the maximiser of the marginal likelihood
+    ``N(b; a w0, a P0 a^T + s I)`` (empirical Bayes) on a grid of 20 points per decade from
+    ``1e-12`` to ``100`` times the mean square of the prior's residual ``b - a w0`` (so within 6%).
+    With the eigenvalues ``g`` of ``a P0 a^T`` and the residual ``c`` in its eigenbasis the
+    log-evidence is ``-1/2 sum log(g + s) - 1/2 sum c^2 / (g + s)``."""
+    residual = b - a @ prior_weights
+    g, u = np.linalg.eigh(a @ prior_cov @ np.swapaxes(a, -1, -2))
+    c2 = (np.swapaxes(u, -1, -2) @ residual[..., None])[..., 0] ** 2
+    scale = np.mean(residual**2, axis=-1) + 1e-300
+    s = scale[:, None] * _EVIDENCE_GRID  # (B, G)
+    total = np.maximum(g, 0.0)[:, None, :] + s[:, :, None]  # (B, G, N)
+    log_evidence = -0.5 * (np.log(total) + c2[:, None, :] / total).sum(axis=-1)
+    return s[np.arange(len(s)), np.argmax(log_evidence, axis=1)]
+
+
 def _check_shots(shots: int) -> int:
     if not (isinstance(shots, (int, np.integer)) and shots >= 1):
         raise ValueError(f"shots = {shots!r} is invalid; valid range is integers >= 1")
@@ -206,6 +228,11 @@ class LinearRLSModel(OnlineModel):
         transition instead of two). It must equal ``features`` and ``bias``; it is called on
         finite inputs only. Without it, the model calls ``features`` and ``bias`` on one point
         (d,) as well as on batches.
+    estimate_noise
+        Estimate the episode's torque-noise variance from its own data at the first fit (the
+        evidence maximiser, :func:`evidence_noise_var`), ``noise_var`` then being its floor; the
+        prior covariance, the posterior and the reset test follow it. False: ``noise_var`` is
+        the variance (ideal sensing, where the transitions are exact).
     row_filter
         Learn from filtered rows (:class:`~tldr_gym.controllers.filtering.RegressionFilter`):
         both sides of ``y - b(x) = V(x) w`` pass through the same low-pass filter before the fit
@@ -225,6 +252,7 @@ class LinearRLSModel(OnlineModel):
         bias: Callable[[np.ndarray], np.ndarray] | None = None,
         columns: FeatureMap | None = None,
         row_filter: RegressionFilter | None = None,
+        estimate_noise: bool = False,
     ):
         w0 = np.array(prior_weights, dtype=np.float64).reshape(-1)
         r = w0.shape[0]
@@ -253,6 +281,7 @@ class LinearRLSModel(OnlineModel):
         self.bias = bias
         self.columns = columns
         self.row_filter = row_filter
+        self.estimate_noise = bool(estimate_noise)
         self._model = LinearPredictor(features, w0, bias)
         self.reset()
 
@@ -267,7 +296,13 @@ class LinearRLSModel(OnlineModel):
     @property
     def covariance(self) -> np.ndarray:
         """The current weight covariance (N^-2 m^-2 scaled back to ``noise_var`` units)."""
-        return self._p * self.noise_var
+        return self._p * self.episode_noise_var
+
+    @property
+    def episode_noise_var(self) -> float:
+        """The torque-noise variance the model assumes now (N^2 m^2): ``noise_var``, or with
+        ``estimate_noise`` the episode's estimate once it has fitted."""
+        return float(self._state.noise_var[0])
 
     def rls_state(self, n: int) -> RLSState:
         """A fresh :class:`~tldr_gym.controllers.rls.RLSState` of ``n`` episodes at this model's prior."""
@@ -397,8 +432,14 @@ class LinearRLSModel(OnlineModel):
         """The regularised least-squares fit on rows ``V`` (K, m, r) and bias-free torques (K, m)."""
         a = v.reshape(-1, v.shape[-1])
         b = ys.reshape(-1)
-        precision = self._precision_prior + a.T @ a
-        rhs = self._precision_prior @ self.prior_weights + a.T @ b
+        precision_prior = self._precision_prior
+        if self.estimate_noise:
+            scale = self.noise_prior_scale(a[None], b[None])[0]
+            precision_prior = precision_prior * scale
+            self._state.set_noise(0, self.noise_var / scale, self._p_prior / scale)
+        precision = precision_prior + a.T @ a
+        prior_rhs = self._precision_prior @ self.prior_weights
+        rhs = (prior_rhs * scale if self.estimate_noise else prior_rhs) + a.T @ b
         try:
             w = np.linalg.solve(precision, rhs)
             p = np.linalg.inv(precision)
@@ -408,6 +449,13 @@ class LinearRLSModel(OnlineModel):
             self._model.weights = w
             self._state.fitted(0, w, p)
             self._adapted = True
+
+    def noise_prior_scale(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Per regression of a batch (rows ``a`` (B, N, r), targets ``b`` (B, N)): the factor
+        ``noise_var / s`` of the evidence's noise variance ``s`` (floored at ``noise_var``), by
+        which the prior precision in noise units is multiplied."""
+        s = evidence_noise_var(a, b, self.prior_weights, self._p_prior * self.noise_var)
+        return self.noise_var / np.maximum(s, self.noise_var)
 
     def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:
         """One RLS step on ``V(x)`` (m, r) and the innovation ``y - b(x) - V(x) w`` (m,): the

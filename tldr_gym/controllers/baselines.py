@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineModel, TrueModel, with_friction
-from tldr_gym.controllers.estimation import env_sensing, estimator_for, regression_filter_for
+from tldr_gym.controllers.estimation import env_sensing, estimator_for, realistic_learning, realistic_noise_var
 from tldr_gym.controllers.models import LinearPredictor
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
@@ -63,10 +63,10 @@ def classical_controller(
     reset ``info`` before each episode: the oracle reads the episode's true weights there and
     follows them through every step's ``info``). ``shots`` defaults to K = r; ``noise_var``: the
     regressor's torque-noise variance (default 1e-4, the simulator's exact transitions;
-    ``DEFAULTS.realistic_noise_var`` for an env in realistic sensing, as the harness)."""
+    ``DEFAULTS.realistic_noise_var`` for an env in realistic sensing, as the harness; the floor of
+    the estimated one with ``DEFAULTS.estimate_noise``)."""
     base = unwrapped(env)
-    if noise_var is None and env_sensing(env) == "realistic":
-        noise_var = DEFAULTS.realistic_noise_var
+    noise_var = realistic_noise_var(env, noise_var)
     system = base.system
     if method not in CLASSICAL_METHODS:
         raise ValueError(f"unknown classical method {method!r}; valid methods are {', '.join(CLASSICAL_METHODS)}")
@@ -92,6 +92,6 @@ def classical_controller(
             shots if shots is not None else default_shots(system.rank),
             forgetting=forgetting,
             noise_var=max(1e-4, noise_var or 0.0),
-            row_filter=regression_filter_for(env),
+            **realistic_learning(env),
         )
     return make_controller(env, model, bandwidth)

@@ -217,6 +217,28 @@ def estimator_for(env: Any, model: Any = None) -> TransitionEstimator:
     return TransitionEstimator(one.n_dof, list(one.system.actuated), one.dt, actuation_delay=delay, **shape)
 
 
+def realistic_learning(env: Any) -> dict[str, Any]:
+    """How a least-squares model of ``env`` learns: in realistic sensing through the regression
+    filter (:func:`regression_filter_for`), with its noise variance estimated from each episode's
+    rows if ``DEFAULTS.estimate_noise``; in ideal sensing from the exact transitions. The keyword
+    arguments of :class:`~tldr_gym.controllers.adaptation.LinearRLSModel`."""
+    from tldr_gym.defaults import DEFAULTS
+
+    realistic = env_sensing(env) == "realistic"
+    return {"row_filter": regression_filter_for(env), "estimate_noise": realistic and DEFAULTS.estimate_noise}
+
+
+def realistic_noise_var(env: Any, noise_var: float | None) -> float | None:
+    """The noise variance (or, estimating it, its floor) a least-squares model of ``env`` is
+    built with: ``noise_var`` if given; in realistic sensing ``DEFAULTS.realistic_noise_var``,
+    or None (the model's own) when ``DEFAULTS.estimate_noise``; in ideal sensing None."""
+    from tldr_gym.defaults import DEFAULTS
+
+    if noise_var is not None or env_sensing(env) != "realistic" or DEFAULTS.estimate_noise:
+        return noise_var
+    return DEFAULTS.realistic_noise_var
+
+
 def regression_filter_for(env: Any, bandwidth: float | None = None) -> Any:
     """The :class:`~tldr_gym.controllers.filtering.RegressionFilter` a least-squares model of
     ``env`` learns through in realistic sensing (``bandwidth`` default

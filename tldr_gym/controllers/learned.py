@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from tldr_gym.controllers.adaptation import GradientModel, LinearRLSModel, OnlineModel
 from tldr_gym.controllers.baselines import make_controller
-from tldr_gym.controllers.estimation import env_sensing, regression_filter_for
+from tldr_gym.controllers.estimation import realistic_learning, realistic_noise_var
 from tldr_gym.controllers.filtering import RegressionFilter
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
@@ -26,13 +26,15 @@ def tldr_model(
     forgetting: float = DEFAULTS.forgetting,
     noise_var: float | None = None,
     row_filter: RegressionFilter | None = None,
+    estimate_noise: bool = False,
 ) -> LinearRLSModel:
     """TLDR's online model: its NumPy features ``learner.features``, the prior (mean training
     weights, their covariance and the learner's noise variance, or ``noise_var`` if larger: the
     sensors' noise), least squares after ``shots`` transitions, then RLS with forgetting. Per
     transition the model evaluates the features and the bias together (``learner.columns``: one
-    forward pass of TLDR's network). ``row_filter``: learn from filtered rows (realistic sensing,
-    :func:`~tldr_gym.controllers.estimation.regression_filter_for`)."""
+    forward pass of TLDR's network). ``row_filter``, ``estimate_noise``: learn from filtered rows
+    and estimate the noise variance from the episode's residuals, ``noise_var`` then its floor
+    (realistic sensing: :func:`~tldr_gym.controllers.estimation.realistic_learning`)."""
     prior = learner.prior()
     return LinearRLSModel(
         learner.features,
@@ -44,6 +46,7 @@ def tldr_model(
         bias=learner.bias_feature,
         columns=learner.columns,
         row_filter=row_filter,
+        estimate_noise=estimate_noise,
     )
 
 
@@ -64,14 +67,16 @@ def online_model(
     forgetting: float = DEFAULTS.forgetting,
     noise_var: float | None = None,
     row_filter: RegressionFilter | None = None,
+    estimate_noise: bool = False,
 ) -> OnlineModel:
     """A task-linear learner (:class:`~tldr_gym.meta.base.TaskLinearLearner`: TLDR) gets least
     squares + RLS on its features (``noise_var``: a floor on its noise variance; ``row_filter``:
-    learn from filtered rows); any other its own gradient steps."""
+    learn from filtered rows; ``estimate_noise``: the variance from the residuals); any other its
+    own gradient steps."""
     from tldr_gym.meta.base import TaskLinearLearner
 
     if isinstance(learner, TaskLinearLearner):
-        return tldr_model(learner, shots, forgetting, noise_var, row_filter)
+        return tldr_model(learner, shots, forgetting, noise_var, row_filter, estimate_noise)
     return gradient_model(learner, shots)
 
 
@@ -91,6 +96,5 @@ def adaptive_controller(
     realistic sensing the controller estimates its transitions from ``measured_info(info)``
     (:func:`~tldr_gym.controllers.baselines.make_controller`)."""
     k = shots if shots is not None else default_shots(env.unwrapped.system.rank)
-    if noise_var is None and env_sensing(env) == "realistic":
-        noise_var = DEFAULTS.realistic_noise_var
-    return make_controller(env, online_model(learner, k, forgetting, noise_var, regression_filter_for(env)), bandwidth)
+    noise_var = realistic_noise_var(env, noise_var)
+    return make_controller(env, online_model(learner, k, forgetting, noise_var, **realistic_learning(env)), bandwidth)

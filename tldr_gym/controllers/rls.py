@@ -37,7 +37,10 @@ class RLSState:
     ``w`` (n, r) and ``p`` (n, r, r) (the covariance in units of ``noise_var``) start at the prior;
     per episode, ``n_updates`` counts the fits and steps taken, ``n_resets`` the covariance resets,
     and ``nis_mean`` (valid where ``has_mean``) is the running mean of the normalised innovation
-    that a reset is judged against. ``reset_factor`` None never resets."""
+    that a reset is judged against. ``reset_factor`` None never resets. The noise variance, the
+    prior covariance in its units and the trace bound are per episode too (``noise_var`` (n,),
+    ``p_prior`` (n, r, r), ``max_trace`` (n,)): a model that estimates its noise variance from an
+    episode's residuals sets them with :meth:`set_noise`."""
 
     def __init__(
         self,
@@ -52,12 +55,12 @@ class RLSState:
     ):
         self.w = np.tile(np.asarray(prior_weights, dtype=np.float64), (n, 1))
         self.p = np.tile(np.asarray(p_prior, dtype=np.float64), (n, 1, 1))
-        self.p_prior = np.ascontiguousarray(p_prior, dtype=np.float64)
+        self.p_prior = self.p.copy()
         self.forgetting = float(forgetting)
-        self.noise_var = float(noise_var)
+        self.noise_var = np.full(n, float(noise_var))
         self.reset_factor = 0.0 if reset_factor is None else float(reset_factor)
         self.shots = int(shots)
-        self.max_trace = float(max_trace)
+        self.max_trace = np.full(n, float(max_trace))
         self.nis_mean = np.zeros(n)
         self.has_mean = np.zeros(n, dtype=bool)
         self.since_reset = np.zeros(n, dtype=np.int64)
@@ -78,6 +81,13 @@ class RLSState:
             self.n_resets,
             self.n_updates,
         )
+
+    def set_noise(self, rows: np.ndarray | int, noise_var: np.ndarray | float, p_prior: np.ndarray) -> None:
+        """The episodes ``rows`` assume the torque-noise variance ``noise_var``: their prior
+        covariance becomes ``p_prior`` (in those units; the trace bound follows it)."""
+        self.noise_var[rows] = noise_var
+        self.p_prior[rows] = p_prior
+        self.max_trace[rows] = np.trace(p_prior, axis1=-2, axis2=-1)
 
     def fitted(self, rows: np.ndarray | int, w: np.ndarray, p: np.ndarray) -> None:
         """The least-squares fit's weights ``w`` and covariance ``p`` (symmetrised here) for ``rows``."""
@@ -233,11 +243,11 @@ def _step_one(P: Any, W: Any, i: int, v: Any, e: Any, state: Any, scratch: Any) 
     inv_lam = 1.0 / forgetting
     p = P[i]
     _pv_and_vpv(p, v, pvt, vpv)
-    nis = innovation_inverse(vpv, e, forgetting, s_inv) / noise_var
+    nis = innovation_inverse(vpv, e, forgetting, s_inv) / noise_var[i]
     since_reset[i] += 1
     if reset_factor > 0.0 and math.isfinite(nis):
         if has_mean[i] and since_reset[i] > shots and nis > reset_factor * max(nis_mean[i], float(m)):
-            p = p_prior  # an abrupt change: start again from the prior covariance
+            p = p_prior[i]  # an abrupt change: start again from the prior covariance
             _pv_and_vpv(p, v, pvt, vpv)
             innovation_inverse(vpv, e, forgetting, s_inv)
             n_resets[i] += 1
@@ -267,8 +277,8 @@ def _step_one(P: Any, W: Any, i: int, v: Any, e: Any, state: Any, scratch: Any) 
             p_new[c, a] = x
             check += x - x
         trace += p_new[a, a]
-    if trace > max_trace:  # no wind-up when the excitation fades
-        f = max_trace / trace
+    if trace > max_trace[i]:  # no wind-up when the excitation fades
+        f = max_trace[i] / trace
         for a in range(r):
             for c in range(r):
                 p_new[a, c] *= f

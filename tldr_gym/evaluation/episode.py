@@ -97,7 +97,7 @@ class EpisodeJob:
             "forgetting": self.forgetting,
             "checkpoint": self.checkpoint,
             "score_model": not realistic,
-            "noise_var": DEFAULTS.realistic_noise_var if realistic else None,
+            "noise_var": None,  # the builders set realistic sensing's (controllers.estimation.realistic_noise_var)
         }
 
     def env_kwargs(self) -> dict[str, Any]:

@@ -180,6 +180,8 @@ class BatchedLinearRLS(BatchedModel):
         self._features_and_bias = model._features_and_bias
         self.shots = model.shots
         self.noise_var = model.noise_var
+        self._noise_prior_scale = model.noise_prior_scale if model.estimate_noise else None
+        self._p_prior = model._p_prior
         self.prior_weights = model.prior_weights.copy()
         self._precision_prior = model._precision_prior.copy()
         self._prior_rhs = self._precision_prior @ self.prior_weights
@@ -194,7 +196,12 @@ class BatchedLinearRLS(BatchedModel):
     @property
     def covariance(self) -> np.ndarray:
         """(n, r, r): each episode's weight covariance (``noise_var`` units scaled back)."""
-        return self._state.p * self.noise_var
+        return self._state.p * self._state.noise_var[:, None, None]
+
+    @property
+    def episode_noise_var(self) -> np.ndarray:
+        """(n,): the torque-noise variance each episode's model assumes now."""
+        return self._state.noise_var.copy()
 
     @property
     def weights(self) -> np.ndarray:
@@ -336,8 +343,14 @@ class BatchedLinearRLS(BatchedModel):
                 v = self._xs[idx, :c].reshape(b_n * c, *self._xs.shape[2:])
             a = v.reshape(b_n, c * v.shape[1], v.shape[2])
             b = self._ys[idx, :c].reshape(b_n, -1)
-            precision = self._precision_prior + _mT(a) @ a
-            rhs = self._prior_rhs + (_mT(a) @ b[:, :, None])[:, :, 0]
+            if self._noise_prior_scale is None:
+                precision = self._precision_prior + _mT(a) @ a
+                rhs = self._prior_rhs + (_mT(a) @ b[:, :, None])[:, :, 0]
+            else:  # each episode's prior in the units of its estimated noise variance
+                scale = self._noise_prior_scale(a, b)
+                self._state.set_noise(idx, self.noise_var / scale, self._p_prior / scale[:, None, None])
+                precision = self._precision_prior * scale[:, None, None] + _mT(a) @ a
+                rhs = self._prior_rhs * scale[:, None] + (_mT(a) @ b[:, :, None])[:, :, 0]
             try:
                 w = np.linalg.solve(precision, rhs[:, :, None])[:, :, 0]
                 p = np.linalg.inv(precision)

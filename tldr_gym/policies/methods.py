@@ -337,12 +337,13 @@ def learned_method(name: str) -> MethodSpec:
 
     def build(ctx: MethodContext) -> Policy:
         from tldr_gym.controllers.baselines import make_controller
-        from tldr_gym.controllers.estimation import regression_filter_for
+        from tldr_gym.controllers.estimation import realistic_learning, realistic_noise_var
         from tldr_gym.controllers.learned import online_model
 
         assert ctx.checkpoint is not None
         learner = _load_learner(ctx.checkpoint, name, ctx.spec.id)
-        model = online_model(learner, ctx.shots, ctx.forgetting, ctx.noise_var, regression_filter_for(ctx.env))
+        noise_var = realistic_noise_var(ctx.env, ctx.noise_var)
+        model = online_model(learner, ctx.shots, ctx.forgetting, noise_var, **realistic_learning(ctx.env))
         return ControllerPolicy(make_controller(ctx.env, model, ctx.bandwidth), score_from=ctx.score_from)
 
     return MethodSpec(
