@@ -197,3 +197,67 @@ def test_an_estimated_noise_variance_frees_exact_measurements_from_the_prior_and
     # exact rows: the fixed variance of 1 N^2 m^2 holds the weights near the prior (measured 3.3e-2 after
     # 300 steps); the estimate falls to its floor and the data speak (measured 1.2e-8)
     assert fits[True] < 0.05 * fits[False]
+
+
+GAIN_ONLY = {**EXACT, "torque_gain_error": 0.05}
+
+
+@pytest.mark.parametrize("estimate_noise", [False, True])
+def test_the_regressor_estimates_the_actuator_gains_and_the_oracle_knows_them(estimate_noise):
+    from tldr_gym.defaults import DEFAULTS
+    from tldr_gym.evaluation.loop import rollout
+    from tldr_gym.policies.measured import MeasuredPolicy, transition_estimator
+    from tldr_gym.policies.policy import ControllerPolicy
+
+    env = gym.make("tldr_gym/TwoLinkArm-v0", **GAIN_ONLY)
+    rmse, gains = {}, {}
+    runs = [("oracle", True), ("regressor", True), ("regressor", False)]
+    try:
+        object.__setattr__(DEFAULTS, "estimate_noise", estimate_noise)
+        for method, with_gains in runs:
+            object.__setattr__(DEFAULTS, "estimate_gains", with_gains)
+            ctrl = classical_controller(method, env)
+            policy = MeasuredPolicy(ControllerPolicy(ctrl), transition_estimator(env), ground_truth=method == "oracle")
+            ep = rollout(env, policy, seed=5)
+            rmse[method, with_gains] = float(np.sqrt(np.mean(np.square(ep["tracking_error"][500:]))))
+            gains[method, with_gains] = ctrl.model.actuator_gains
+    finally:
+        object.__setattr__(DEFAULTS, "estimate_noise", False)
+        object.__setattr__(DEFAULTS, "estimate_gains", True)
+    true_gain = env.unwrapped.actuator_gain
+    assert abs(true_gain[0] / true_gain[1] - 1) > 0.04  # this episode's actuators differ by 4.6%
+    np.testing.assert_array_equal(gains["oracle", True], true_gain)
+    assert gains["regressor", False] is None
+    # knowing the gains, the oracle tracks as with exact actuators (2e-5 rad), not at the 1e-2 the
+    # gain error gave it before
+    assert rmse["oracle", True] < 1e-4
+    # a common scale of the weights and the gains is not identifiable (the prior sets it); their
+    # ratio is. Measured on this seeded episode: with the fixed noise variance the prior holds the
+    # ratio halfway (0.977 for 0.954) and tracking is no better (1.3e-2 either way); with the
+    # estimated one the ratio is exact to 1e-5 and tracking at the oracle's 2e-5 against 4.0e-3
+    ratio = gains["regressor", True][0] / gains["regressor", True][1]
+    if estimate_noise:
+        assert ratio == pytest.approx(true_gain[0] / true_gain[1], abs=1e-4)
+        assert rmse["regressor", True] < 1e-4 < 1e-3 < rmse["regressor", False]
+    else:
+        assert abs(ratio - 1) < abs(true_gain[0] / true_gain[1] - 1)  # pulled towards the truth
+
+
+def test_a_chain_with_one_actuator_estimates_no_gain():
+    from tldr_gym.controllers.estimation import realistic_learning
+
+    for env_id in ("tldr_gym/Acrobot-v0", "tldr_gym/Pendulum-v0"):
+        assert "gain_std" not in realistic_learning(gym.make(env_id, sensing="realistic"))
+    assert realistic_learning(gym.make("tldr_gym/TwoLinkArm-v0", sensing="realistic"))["gain_std"] > 0
+    assert "gain_std" not in realistic_learning(gym.make("tldr_gym/TwoLinkArm-v0", **EXACT))
+
+
+@pytest.mark.parametrize("gain_std", [0.0, 1.0, -0.1, float("nan")])
+def test_a_bad_gain_prior_is_refused_by_name(gain_std):
+    env = gym.make("tldr_gym/TwoLinkArm-v0")
+    system = env.unwrapped.system
+    mean, cov = weight_prior(system)
+    with pytest.raises(ValueError, match=r"gain_std = .* is invalid; valid range is \(0, 1\)"):
+        LinearRLSModel(system.features, mean, cov, shots=7, actuated=[0, 1], gain_std=gain_std)
+    with pytest.raises(ValueError, match="needs the actuated joints .actuated., at least two"):
+        LinearRLSModel(system.features, mean, cov, shots=7, gain_std=0.03)

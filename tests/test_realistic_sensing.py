@@ -221,8 +221,11 @@ def test_a_realistic_controller_refuses_the_ground_truth_and_names_it(method):
     ctrl = classical_controller(method, env)
     assert ctrl.sensing == "realistic"
     obs, info = env.reset(seed=0)
-    with pytest.raises(ValueError, match=r"ground truth \('actuator_gain'.*\).*; pass tldr_gym.envs.measured_info"):
+    if method == "oracle":  # a reset's ground truth is the true model and the actuators': what the oracle reads
         ctrl.reset(info)
+    else:
+        with pytest.raises(ValueError, match=r"ground truth \('actuator_gain'.*\).*; pass tldr_gym.envs.measured_info"):
+            ctrl.reset(info)
     ctrl.reset(measured_info(info))
     obs, _, _, _, info = env.step(ctrl(obs))
     with pytest.raises(ValueError, match=r"'joint_torque', 'model_input'"):

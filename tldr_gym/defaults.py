@@ -33,6 +33,9 @@ class ControlDefaults:
     sensing (N^2 m^2): the order of the label errors the default sensor model makes (5% gain errors
     and 0.5% actuator noise on torques of a few N m); ideal sensing keeps each model's own. With
     exact measurements it holds adaptation near the prior (3e-3 rad against the oracle's 2e-5)"""
+    estimate_gains: bool = True
+    """in realistic sensing, the least-squares models (the true regressor, TLDR) estimate each
+    actuator's gain beside their weights and command ``tau / g`` (issue 21)"""
     estimate_noise: bool = False
     """in realistic sensing, estimate the least-squares models' noise variance from each
     episode's first K rows instead (the evidence maximiser, floored at each model's ideal-sensing

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -73,6 +73,12 @@ def evidence_noise_var(a: np.ndarray, b: np.ndarray, prior_weights: np.ndarray, 
     total = np.maximum(g, 0.0)[:, None, :] + s[:, :, None]  # (B, G, N)
     log_evidence = -0.5 * (np.log(total) + c2[:, None, :] / total).sum(axis=-1)
     return s[np.arange(len(s)), np.argmax(log_evidence, axis=1)]
+
+
+def gains_of(theta: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """Actuator gains ``1 + C theta`` ((..., n)) from the estimated deviations ``theta`` (..., n - 1),
+    clipped to [0.5, 2] (a gain that far off is no estimate)."""
+    return np.clip(1.0 + theta @ basis.T, 0.5, 2.0)
 
 
 def _check_shots(shots: int) -> int:
@@ -123,6 +129,12 @@ class OnlineModel(ABC):
     def adapted(self) -> bool:
         return False
 
+    @property
+    def actuator_gains(self) -> np.ndarray | None:
+        """The actuators' gains the model believes in ((n_actuated,): the torque that acts per unit
+        commanded), by which the controller divides the torques it wants; None: 1."""
+        return None
+
 
 class FixedModel(OnlineModel):
     """A model that never changes."""
@@ -162,10 +174,11 @@ class TrueModel(OnlineModel):
     ``friction``, the features :func:`with_friction` and the weights :func:`true_weights_of`
     (the true model of an env with Coulomb friction)."""
 
-    reads = ("params", "true_weights", "friction")
+    reads = ("params", "true_weights", "friction", "actuator_gain")
 
     def __init__(self, features: FeatureMap, weights: np.ndarray, friction: bool = False):
         self.friction = friction
+        self._gains: np.ndarray | None = None
         self._features = features
         self._initial = np.array(weights, dtype=np.float64)
         self._model = LinearPredictor(features, self._initial)
@@ -180,6 +193,13 @@ class TrueModel(OnlineModel):
             self._model.weights = true_weights_of(info, self.friction)
         else:
             self._model.weights = self._initial.copy()
+        # the oracle knows what the simulator knows about the robot, its actuators included
+        gains = None if info is None else info.get("actuator_gain")
+        self._gains = None if gains is None else np.array(gains, dtype=np.float64).reshape(-1)
+
+    @property
+    def actuator_gains(self) -> np.ndarray | None:
+        return self._gains
 
     def observe(self, x, y, info=None) -> None:
         if info is not None and "true_weights" in info:
@@ -233,6 +253,16 @@ class LinearRLSModel(OnlineModel):
         evidence maximiser, :func:`evidence_noise_var`), ``noise_var`` then being its floor; the
         prior covariance, the posterior and the reset test follow it. False: ``noise_var`` is
         the variance (ideal sensing, where the transitions are exact).
+    actuated, gain_std
+        Estimate the actuators' gains with the weights: the joints ``actuated`` (at least two; the
+        commanded torques' rows) and the prior std ``gain_std`` of each gain around 1. The torque
+        that acts is ``g * u`` for the commanded ``u``, so the rows become ``[V(x) | -diag(u) C]
+        [w; theta] = u`` with ``g = 1 + C theta`` (linear in both: one fit, one RLS), and
+        :attr:`actuator_gains` tells the controller to command ``tau / g``. A common scale of ``w``
+        and ``g`` fits the same data, so only the gains' ratios are estimated: ``C`` (n, n - 1) is
+        an orthonormal basis of the deviations with zero mean, and the weights absorb the common
+        scale (as with one actuator, which has no gain to estimate). None: the gains are 1 (ideal
+        sensing: ``y`` is the torque that acted).
     row_filter
         Learn from filtered rows (:class:`~tldr_gym.controllers.filtering.RegressionFilter`):
         both sides of ``y - b(x) = V(x) w`` pass through the same low-pass filter before the fit
@@ -253,6 +283,8 @@ class LinearRLSModel(OnlineModel):
         columns: FeatureMap | None = None,
         row_filter: RegressionFilter | None = None,
         estimate_noise: bool = False,
+        actuated: Sequence[int] | None = None,
+        gain_std: float | None = None,
     ):
         w0 = np.array(prior_weights, dtype=np.float64).reshape(-1)
         r = w0.shape[0]
@@ -261,6 +293,26 @@ class LinearRLSModel(OnlineModel):
         p0 = np.array(prior_covariance, dtype=np.float64)
         if p0.shape != (r, r) or not np.all(np.isfinite(p0)):
             raise ValueError(f"prior_covariance must be a finite ({r}, {r}) matrix, got shape {p0.shape}")
+        self.rank = r
+        self.prior_weights = w0
+        self.actuated: np.ndarray | None = None
+        if gain_std is not None:
+            if not (isinstance(gain_std, (int, float)) and 0 < gain_std < 1):
+                raise ValueError(f"gain_std = {gain_std!r} is invalid; valid range is (0, 1) (a fraction)")
+            if actuated is None or len(actuated) < 2:
+                raise ValueError(
+                    f"estimating actuator gains needs the actuated joints (actuated), at least two, got {actuated!r}: "
+                    "with one actuator a common scale of the weights and the gain fits the same data"
+                )
+            self.actuated = np.asarray(actuated, dtype=np.int64)
+            g = len(self.actuated) - 1
+            # an orthonormal basis of the zero-mean deviations (the columns of Q after the first)
+            q, _ = np.linalg.qr(np.column_stack([np.ones(g + 1), np.eye(g + 1)[:, :g]]))
+            self.gain_basis = q[:, 1:]
+            w0 = np.concatenate([w0, np.zeros(g)])  # the gains' deviations from 1, in that basis
+            p0 = np.block([[p0, np.zeros((r, g))], [np.zeros((g, r)), gain_std**2 * np.eye(g)]])
+            r += g
+        self.gain_std = gain_std
         if not (0 < forgetting <= 1):
             raise ValueError(f"forgetting = {forgetting!r} is invalid; valid range is (0, 1]")
         if not (np.isfinite(noise_var) and noise_var > 0):
@@ -272,7 +324,7 @@ class LinearRLSModel(OnlineModel):
         if reset_factor is not None and not (np.isfinite(reset_factor) and reset_factor > 1):
             raise ValueError(f"reset_factor = {reset_factor!r} is invalid; valid range is (1, inf) or None")
         self.reset_factor = reset_factor
-        self.prior_weights = w0
+        self._w0 = w0  # the state's prior: the weights, then any gains' deviations
         # symmetrise and floor the prior so its precision exists
         p0 = 0.5 * (p0 + p0.T) + 1e-9 * np.eye(r) * max(np.trace(p0) / r, 1e-12)
         self._p_prior = p0 / self.noise_var  # normalised: in units of noise_var
@@ -282,7 +334,7 @@ class LinearRLSModel(OnlineModel):
         self.columns = columns
         self.row_filter = row_filter
         self.estimate_noise = bool(estimate_noise)
-        self._model = LinearPredictor(features, w0, bias)
+        self._model = LinearPredictor(features, self.prior_weights, bias)
         self.reset()
 
     @property
@@ -294,8 +346,25 @@ class LinearRLSModel(OnlineModel):
         return self._adapted
 
     @property
+    def actuator_gains(self) -> np.ndarray | None:
+        if self.actuated is None:
+            return None
+        return gains_of(self._state.w[0, self.rank :], self.gain_basis)
+
+    def augment(self, v: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The rows ``[V(x) | -diag(u)]`` (..., m, r + n_actuated) of features ``v`` (..., m, r) and
+        commanded torques ``y`` (..., m) when the model estimates gains; else ``v``."""
+        if self.actuated is None:
+            return v
+        u = np.zeros((*v.shape[:-1], len(self.actuated)))
+        for j, joint in enumerate(self.actuated):
+            u[..., joint, j] = -y[..., joint]
+        return np.concatenate([v, u @ self.gain_basis], axis=-1)
+
+    @property
     def covariance(self) -> np.ndarray:
-        """The current weight covariance (N^-2 m^-2 scaled back to ``noise_var`` units)."""
+        """The current weight covariance (N^-2 m^-2 scaled back to ``noise_var`` units; with
+        gains, theirs after the weights')."""
         return self._p * self.episode_noise_var
 
     @property
@@ -307,7 +376,7 @@ class LinearRLSModel(OnlineModel):
     def rls_state(self, n: int) -> RLSState:
         """A fresh :class:`~tldr_gym.controllers.rls.RLSState` of ``n`` episodes at this model's prior."""
         return RLSState(
-            self.prior_weights,
+            self._w0,
             self._p_prior,
             n,
             self.forgetting,
@@ -350,7 +419,7 @@ class LinearRLSModel(OnlineModel):
             cols = self.columns(x)
             if self.bias is None:
                 return cols, None
-            r = self.prior_weights.shape[0]
+            r = self.rank
             return cols[..., :r], cols[..., r]
         v = _features_of(self.features, x)
         if self.bias is None:
@@ -367,7 +436,7 @@ class LinearRLSModel(OnlineModel):
         y = np.asarray(y, dtype=np.float64)
         # the control loop's step: one kernel call, as a batch's, which checks that the transition
         # is data (columns take any input; a feature map may refuse one that is not finite)
-        one_point = self._adapted and x.ndim == 1 and y.ndim == 1 and self.row_filter is None
+        one_point = self._adapted and x.ndim == 1 and y.ndim == 1 and self.row_filter is None and self.actuated is None
         if not (one_point and self.columns is not None) and not all(
             map(math.isfinite, x.ravel().tolist() + y.ravel().tolist())
         ):
@@ -382,6 +451,8 @@ class LinearRLSModel(OnlineModel):
             v, b = self._features_and_bias(x)
             linear = v @ self._model.weights
             pred = linear if b is None else linear + b
+        if self.actuated is not None:  # the rows carry the commanded torques too
+            v, linear = self.augment(v, y), None
         self._learn(x, y if b is None else y - b, v, linear)
         return pred
 
@@ -394,14 +465,14 @@ class LinearRLSModel(OnlineModel):
             self._learn(x, y, None, None)  # collecting: the fit evaluates the features of all shots at once
             return
         v, b = self._features_and_bias(x)
-        self._learn(x, y if b is None else y - b, v, None)
+        self._learn(x, y if b is None else y - b, self.augment(v, y), None)
 
     def _learn(self, x: np.ndarray, y: np.ndarray, v: np.ndarray | None, linear: np.ndarray | None) -> None:
         """One finite transition: ``y`` without the bias, ``v = V(x)`` and ``linear = V(x) w``
         when already computed (None: not yet)."""
         if self.row_filter is not None:
             if v is None:
-                v = _features_of(self.features, x)
+                v = self.augment(_features_of(self.features, x), y)
             phi, z = self.row_filter.step(None, v[None], y[None])
             self._learn_row(phi[0], z[0])
             return
@@ -412,8 +483,8 @@ class LinearRLSModel(OnlineModel):
                 self._fit(np.stack(self._xs), np.stack(self._ys))
             return
         if v is None:
-            v = _features_of(self.features, x)
-        self._rls(v, y - (v @ self._model.weights if linear is None else linear))
+            v = self.augment(_features_of(self.features, x), y)
+        self._rls(v, y - (v @ self._state.w[0] if linear is None else linear))
 
     def _learn_row(self, v: np.ndarray, y: np.ndarray) -> None:
         """One filtered row: ``F[V(x)]`` (m, r) and ``F[y - b(x)]`` (m,)."""
@@ -423,10 +494,10 @@ class LinearRLSModel(OnlineModel):
             if len(self._xs) >= self.shots:
                 self._fit_rows(np.stack(self._xs), np.stack(self._ys))
             return
-        self._rls(v, y - v @ self._model.weights)
+        self._rls(v, y - v @ self._state.w[0])
 
     def _fit(self, xs: np.ndarray, ys: np.ndarray) -> None:
-        self._fit_rows(self.features(xs), ys)
+        self._fit_rows(self.augment(self.features(xs), ys), ys)
 
     def _fit_rows(self, v: np.ndarray, ys: np.ndarray) -> None:
         """The regularised least-squares fit on rows ``V`` (K, m, r) and bias-free torques (K, m)."""
@@ -438,7 +509,7 @@ class LinearRLSModel(OnlineModel):
             precision_prior = precision_prior * scale
             self._state.set_noise(0, self.noise_var / scale, self._p_prior / scale)
         precision = precision_prior + a.T @ a
-        prior_rhs = self._precision_prior @ self.prior_weights
+        prior_rhs = self._precision_prior @ self._w0
         rhs = (prior_rhs * scale if self.estimate_noise else prior_rhs) + a.T @ b
         try:
             w = np.linalg.solve(precision, rhs)
@@ -446,7 +517,7 @@ class LinearRLSModel(OnlineModel):
         except np.linalg.LinAlgError:
             return
         if np.all(np.isfinite(w)):
-            self._model.weights = w
+            self._model.weights = w[: self.rank]
             self._state.fitted(0, w, p)
             self._adapted = True
 
@@ -454,7 +525,7 @@ class LinearRLSModel(OnlineModel):
         """Per regression of a batch (rows ``a`` (B, N, r), targets ``b`` (B, N)): the factor
         ``noise_var / s`` of the evidence's noise variance ``s`` (floored at ``noise_var``), by
         which the prior precision in noise units is multiplied."""
-        s = evidence_noise_var(a, b, self.prior_weights, self._p_prior * self.noise_var)
+        s = evidence_noise_var(a, b, self._w0, self._p_prior * self.noise_var)
         return self.noise_var / np.maximum(s, self.noise_var)
 
     def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:
@@ -469,7 +540,7 @@ class LinearRLSModel(OnlineModel):
         updates = self._state.n_updates[0]
         if updates != self._handed_over:
             self._handed_over = updates
-            self._model.assign_weights(self._state.w[0].copy())
+            self._model.assign_weights(self._state.w[0, : self.rank].copy())
 
 
 def _support_mse(model: Predictor, x: np.ndarray, y: np.ndarray) -> float:

@@ -33,6 +33,7 @@ policies (:mod:`tldr_gym.policies.measured`) both call. :func:`check_measured` r
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
@@ -219,13 +220,24 @@ def estimator_for(env: Any, model: Any = None) -> TransitionEstimator:
 
 def realistic_learning(env: Any) -> dict[str, Any]:
     """How a least-squares model of ``env`` learns: in realistic sensing through the regression
-    filter (:func:`regression_filter_for`), with its noise variance estimated from each episode's
-    rows if ``DEFAULTS.estimate_noise``; in ideal sensing from the exact transitions. The keyword
-    arguments of :class:`~tldr_gym.controllers.adaptation.LinearRLSModel`."""
+    filter (:func:`regression_filter_for`), with the actuators' gains estimated beside the weights
+    (prior std: the sensor model's declared ``torque_gain_error`` over sqrt(3), the std of its
+    uniform draw; none when it declares 0, nor on a chain with one actuator, where a common scale
+    of the weights and the gain fits the same data: the weights absorb it), and its noise
+    variance estimated from each episode's rows if ``DEFAULTS.estimate_noise``; in ideal sensing
+    from the exact transitions. The keyword arguments of :class:`~tldr_gym.controllers.adaptation.LinearRLSModel`."""
     from tldr_gym.defaults import DEFAULTS
 
     realistic = env_sensing(env) == "realistic"
-    return {"row_filter": regression_filter_for(env), "estimate_noise": realistic and DEFAULTS.estimate_noise}
+    options: dict[str, Any] = {
+        "row_filter": regression_filter_for(env),
+        "estimate_noise": realistic and DEFAULTS.estimate_noise,
+    }
+    one = _single_env(env)
+    error = float(getattr(getattr(one, "sensor", None), "torque_gain_error", 0.0) or 0.0)
+    if realistic and error > 0 and DEFAULTS.estimate_gains and len(one.system.actuated) > 1:
+        options.update(actuated=list(one.system.actuated), gain_std=error / math.sqrt(3.0))
+    return options
 
 
 def realistic_noise_var(env: Any, noise_var: float | None) -> float | None:

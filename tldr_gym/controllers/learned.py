@@ -12,7 +12,6 @@ from typing import TYPE_CHECKING, Any
 from tldr_gym.controllers.adaptation import GradientModel, LinearRLSModel, OnlineModel
 from tldr_gym.controllers.baselines import make_controller
 from tldr_gym.controllers.estimation import realistic_learning, realistic_noise_var
-from tldr_gym.controllers.filtering import RegressionFilter
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_shots
 
@@ -25,16 +24,16 @@ def tldr_model(
     shots: int,
     forgetting: float = DEFAULTS.forgetting,
     noise_var: float | None = None,
-    row_filter: RegressionFilter | None = None,
-    estimate_noise: bool = False,
+    **learning: Any,
 ) -> LinearRLSModel:
     """TLDR's online model: its NumPy features ``learner.features``, the prior (mean training
     weights, their covariance and the learner's noise variance, or ``noise_var`` if larger: the
     sensors' noise), least squares after ``shots`` transitions, then RLS with forgetting. Per
     transition the model evaluates the features and the bias together (``learner.columns``: one
-    forward pass of TLDR's network). ``row_filter``, ``estimate_noise``: learn from filtered rows
-    and estimate the noise variance from the episode's residuals, ``noise_var`` then its floor
-    (realistic sensing: :func:`~tldr_gym.controllers.estimation.realistic_learning`)."""
+    forward pass of TLDR's network). ``learning``: how it learns from measurements, the keyword
+    arguments ``row_filter``, ``estimate_noise``, ``actuated`` and ``gain_std`` of
+    :class:`~tldr_gym.controllers.adaptation.LinearRLSModel` (realistic sensing's:
+    :func:`~tldr_gym.controllers.estimation.realistic_learning`)."""
     prior = learner.prior()
     return LinearRLSModel(
         learner.features,
@@ -45,8 +44,7 @@ def tldr_model(
         noise_var=max(float(learner.noise_var), 1e-8, noise_var or 0.0),
         bias=learner.bias_feature,
         columns=learner.columns,
-        row_filter=row_filter,
-        estimate_noise=estimate_noise,
+        **learning,
     )
 
 
@@ -66,17 +64,15 @@ def online_model(
     shots: int,
     forgetting: float = DEFAULTS.forgetting,
     noise_var: float | None = None,
-    row_filter: RegressionFilter | None = None,
-    estimate_noise: bool = False,
+    **learning: Any,
 ) -> OnlineModel:
     """A task-linear learner (:class:`~tldr_gym.meta.base.TaskLinearLearner`: TLDR) gets least
-    squares + RLS on its features (``noise_var``: a floor on its noise variance; ``row_filter``:
-    learn from filtered rows; ``estimate_noise``: the variance from the residuals); any other its
-    own gradient steps."""
+    squares + RLS on its features (``noise_var``: a floor on its noise variance; ``learning``: how
+    it learns from measurements, :func:`tldr_model`); any other its own gradient steps."""
     from tldr_gym.meta.base import TaskLinearLearner
 
     if isinstance(learner, TaskLinearLearner):
-        return tldr_model(learner, shots, forgetting, noise_var, row_filter, estimate_noise)
+        return tldr_model(learner, shots, forgetting, noise_var, **learning)
     return gradient_model(learner, shots)
 
 

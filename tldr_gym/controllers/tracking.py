@@ -302,6 +302,9 @@ class TrackingController:
         torques = np.asarray(tau, dtype=np.float64).reshape(1, -1)
         if torques.shape != self._no_torques.shape:
             raise ValueError(f"the law must give {self._no_torques.shape[1]} actuated torques, got {torques.shape[1]}")
+        gains = self.model.actuator_gains  # type: ignore[union-attr]
+        if gains is not None:  # command what makes the believed actuators produce tau
+            torques = torques / gains
         return limited(torques, pd, self.limits, self._fallbacks)[0]
 
     @property

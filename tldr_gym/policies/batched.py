@@ -36,6 +36,7 @@ from tldr_gym.controllers.adaptation import (
     LinearRLSModel,
     OnlineModel,
     TrueModel,
+    gains_of,
     true_weights_of,
 )
 from tldr_gym.controllers.estimation import TransitionEstimator, check_measured
@@ -106,6 +107,11 @@ class BatchedModel:
         """(n,) bool: whether each episode's model has adapted."""
         return np.zeros(self.n, dtype=bool)
 
+    @property
+    def actuator_gains(self) -> np.ndarray | None:
+        """(n, n_actuated): the actuator gains each episode's model believes in (None: 1)."""
+        return None
+
 
 def _linear(features: Callable[[np.ndarray], np.ndarray], weights: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``V(x) w`` row by row: features (B, m, r) of ``x`` (B, d), weights (B, r) -> (B, m)."""
@@ -140,12 +146,19 @@ class BatchedTrueModel(BatchedModel):
         self.friction = friction
         self._initial = np.array(weights, dtype=np.float64).reshape(-1)
         self.weights = np.tile(self._initial, (n, 1))
+        self._gains: np.ndarray | None = None
 
     def reset(self, infos: Mapping[str, Any]) -> None:
         if "true_weights" in infos:
             self.weights = true_weights_of(infos, self.friction).reshape(self.n, -1).copy()
         else:
             self.weights = np.tile(self._initial, (self.n, 1))
+        gains = infos.get("actuator_gain")  # the oracle knows the actuators too
+        self._gains = None if gains is None else np.array(gains, dtype=np.float64).reshape(self.n, -1)
+
+    @property
+    def actuator_gains(self) -> np.ndarray | None:
+        return self._gains
 
     def predict(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
         return _linear(self.features, self.weights if _all_rows(rows, self.n) else self.weights[rows], x)
@@ -183,8 +196,12 @@ class BatchedLinearRLS(BatchedModel):
         self._noise_prior_scale = model.noise_prior_scale if model.estimate_noise else None
         self._p_prior = model._p_prior
         self.prior_weights = model.prior_weights.copy()
+        self.rank = model.rank
+        self.actuated = model.actuated
+        self._gain_basis = getattr(model, "gain_basis", None)
+        self._augment = model.augment  # [V(x) | -diag(u)] when the model estimates gains
         self._precision_prior = model._precision_prior.copy()
-        self._prior_rhs = self._precision_prior @ self.prior_weights
+        self._prior_rhs = self._precision_prior @ model._w0
         self._new_state = model.rls_state
         self.row_filter = None if model.row_filter is None else model.row_filter.fresh()
         self.reset({})
@@ -205,8 +222,15 @@ class BatchedLinearRLS(BatchedModel):
 
     @property
     def weights(self) -> np.ndarray:
-        """(n, r): each episode's current weights."""
-        return self._state.w
+        """(n, r): each episode's current weights (a view)."""
+        return self._state.w if self.actuated is None else self._state.w[:, : self.rank]
+
+    @property
+    def actuator_gains(self) -> np.ndarray | None:
+        """(n, n_actuated): each episode's estimated actuator gains (None: 1)."""
+        if self.actuated is None or self._gain_basis is None:
+            return None
+        return gains_of(self._state.w[:, self.rank :], self._gain_basis)
 
     @property
     def n_updates(self) -> np.ndarray:
@@ -246,14 +270,14 @@ class BatchedLinearRLS(BatchedModel):
             self._learn(rows, xr, yr, None, None)
             return
         v, b = self._features_and_bias(xr)
-        self._learn(rows, xr, yr if b is None else yr - b, v, None)
+        self._learn(rows, xr, yr if b is None else yr - b, self._augment(v, yr), None)
 
     def predict_and_observe(
         self, x: np.ndarray, y: np.ndarray, mask: np.ndarray, infos: Mapping[str, Any]
     ) -> np.ndarray:
         """:meth:`BatchedModel.predict_and_observe` with one evaluation of the features and the
         bias for both (rows outside ``mask`` or not finite: NaN)."""
-        if self._all_adapted and self.row_filter is None:
+        if self._all_adapted and self.row_filter is None and self.actuated is None:
             # the common step: every episode learns by RLS, in one kernel call
             x = np.asarray(x, dtype=np.float64)
             y = np.asarray(y, dtype=np.float64)
@@ -273,6 +297,8 @@ class BatchedLinearRLS(BatchedModel):
             pred = pred_rows
         else:
             pred[rows] = pred_rows
+        if self.actuated is not None:  # the rows carry the commanded torques too
+            v, linear = self._augment(v, yr), None
         self._learn(rows, xr, yr if b is None else yr - b, v, linear)
         return pred
 
@@ -300,7 +326,7 @@ class BatchedLinearRLS(BatchedModel):
         every = rows is None
         if self.row_filter is not None:  # learn from the filtered rows (F[V(x)], F[y])
             if v is None:
-                v, _ = self._features_and_bias(x)
+                v = self._augment(self._features_and_bias(x)[0], y)
             x, y = self.row_filter.step(rows, v, y)
             v, linear = x, None
         adapted = self._adapted[idx]  # before this step's fits: an episode fitted now updates from the next
@@ -316,8 +342,9 @@ class BatchedLinearRLS(BatchedModel):
             v = None if v is None else v[adapted]
             linear = None if linear is None else linear[adapted]
         assert v is not None
-        if linear is None:
-            linear = (v @ (self.weights if every else self.weights[idx])[:, :, None])[:, :, 0]
+        if linear is None:  # with the state's weights: the gains' deviations too, if any
+            w = self._state.w
+            linear = (v @ (w if every else w[idx])[:, :, None])[:, :, 0]
         self._state.step(idx, v, y - linear)  # the per-episode model's compiled RLS step
 
     def _record(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
@@ -339,6 +366,7 @@ class BatchedLinearRLS(BatchedModel):
             b_n, c = len(idx), int(c)
             if self.row_filter is None:
                 v = self.features(self._xs[idx, :c].reshape(b_n * c, -1))  # (B c, m, r)
+                v = self._augment(v, self._ys[idx, :c].reshape(b_n * c, -1))
             else:
                 v = self._xs[idx, :c].reshape(b_n * c, *self._xs.shape[2:])
             a = v.reshape(b_n, c * v.shape[1], v.shape[2])
@@ -491,6 +519,9 @@ class BatchedTrackingController:
             return limited(pd, pd, self.limits, self.fallbacks)
         qd = obs[:, 2 * n : 3 * n]
         tau = self._pfl(q, qd, v) if self.law == "pfl" else self._computed_torque(q, qd, v)
+        gains = self.model.actuator_gains
+        if gains is not None:  # command what makes the believed actuators produce tau
+            tau = tau / gains
         return limited(tau, pd, self.limits, self.fallbacks)
 
     __call__ = act
