@@ -13,6 +13,15 @@ first rows instead of ``DEFAULTS.realistic_noise_var``).
 
     python benchmarks/realistic_sensing.py --out docs/results/control/realistic_sensing.json
     python benchmarks/realistic_sensing.py --envs tldr_gym/Acrobot-v0 --learning savgol filtered-5 filtered-20
+
+``--feedback`` sweeps the error-dynamics bandwidth (rad/s; default realistic sensing's,
+``DEFAULTS.realistic_bandwidth``) for every model-based method; with ``--split train
+--first-seed 300000`` on validation episodes, how ``DEFAULTS.realistic_bandwidth`` was chosen:
+
+    python benchmarks/realistic_sensing.py --configs "full realistic" --feedback 5 10 20 30 40 60 \
+        --split train --first-seed 300000 --episodes 16 --learning filtered \
+        --envs tldr_gym/Pendulum-v0 tldr_gym/TwoLinkArm-v0 tldr_gym/Acrobot-v0 \
+        --methods oracle nominal regressor tldr-rb --out docs/results/control/realistic_bandwidth.json
 """
 
 from __future__ import annotations
@@ -77,9 +86,18 @@ def learning_bandwidth(name: str) -> float | None:
     raise ValueError(f"--learning {name!r} is invalid; valid entries are savgol, filtered, filtered-L (L in rad/s)")
 
 
-def run_cell(env_id: str, methods: list[str], levels: dict[str, Any], episodes: int, bandwidth: float | None) -> dict:
+def run_cell(
+    env_id: str,
+    methods: list[str],
+    levels: dict[str, Any],
+    episodes: int,
+    filter_bandwidth: float | None,
+    feedback: float | None = None,
+    split: str = "test",
+    first_seed: int = 0,
+) -> dict:
     """Median steady RMSE per method of one configuration (one vector env, one batch per method)."""
-    object.__setattr__(DEFAULTS, "filter_bandwidth", bandwidth)  # the builders read it when a policy is made
+    object.__setattr__(DEFAULTS, "filter_bandwidth", filter_bandwidth)  # the builders read it when a policy is made
     spec = env_spec(env_id)
     envs = gym.make_vec(
         env_id,
@@ -87,16 +105,17 @@ def run_cell(env_id: str, methods: list[str], levels: dict[str, Any], episodes: 
         vectorization_mode="vector_entry_point",
         autoreset_mode=AutoresetMode.DISABLED,
         max_episode_steps=spec.max_episode_steps,
-        split="test",
+        split=split,
         sensing="realistic",
         **levels,
     )
-    seeds = list(range(episodes))
+    seeds = list(range(first_seed, first_seed + episodes))
     dt = envs.unwrapped.envs[0].unwrapped.dt
     shots = default_shots(spec.rank)
     out = {}
     for method in methods:
-        policy = batched_policy(method, envs, seed=seeds, checkpoints="pretrained")  # the harness's noise variance
+        # the harness's noise variance; the bandwidth None: realistic sensing's default
+        policy = batched_policy(method, envs, seed=seeds, checkpoints="pretrained", bandwidth=feedback)
         ground_truth = get_method(method).needs == "ground_truth"
         measured = MeasuredBatchedPolicy(policy, transition_estimator(envs), ground_truth=ground_truth)
         episodes_run = rollout_batch(envs, measured, seeds, max_steps=spec.max_episode_steps)
@@ -109,21 +128,35 @@ def run_cell(env_id: str, methods: list[str], levels: dict[str, Any], episodes: 
     return out
 
 
-def table(results: list[dict[str, Any]], env_id: str, methods: list[str], learning: list[str]) -> str:
+def table(
+    results: list[dict[str, Any]],
+    env_id: str,
+    methods: list[str],
+    learning: list[str],
+    configs: list[str],
+    feedbacks: list[float | None],
+) -> str:
     rows = [r for r in results if r["env"] == env_id]
     columns = [(m, None) for m in methods if m not in LEAST_SQUARES] + [
         (m, lr) for lr in learning for m in methods if m in LEAST_SQUARES
     ]
     head = " | ".join(m if lr is None else f"{m} {lr}" for m, lr in columns)
     lines = [f"| {env_id} | {head} |", "|---" + "|---:" * len(columns) + "|"]
-    for config in CONFIGS:
-        cells = []
-        for m, lr in columns:
-            hit = [
-                r for r in rows if r["config"] == config and r["method"] == m and (lr is None or r["learning"] == lr)
-            ]
-            cells.append(f"{hit[0]['steady_rmse']:.2e}" if hit else "-")
-        lines.append(f"| {config} | " + " | ".join(cells) + " |")
+    for config in configs:
+        for fb in feedbacks:
+            cells = []
+            for m, lr in columns:
+                hit = [
+                    r
+                    for r in rows
+                    if r["config"] == config
+                    and r["feedback"] == fb
+                    and r["method"] == m
+                    and (lr is None or r["learning"] == lr)
+                ]
+                cells.append(f"{hit[0]['steady_rmse']:.2e}" if hit else "-")
+            label = config if len(feedbacks) == 1 else f"{config}, {fb if fb is not None else 'default'} rad/s"
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -133,6 +166,10 @@ def main() -> None:
     p.add_argument("--methods", nargs="+", default=list(METHODS))
     p.add_argument("--learning", nargs="+", default=["savgol", "filtered"])
     p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    p.add_argument("--feedback", nargs="+", type=float, default=[None], help="error-dynamics bandwidths (rad/s)")
+    p.add_argument("--split", default="test", choices=["train", "test", "ood"])
+    p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--estimate-noise", action="store_true", help="the noise variance from each episode's rows")
     p.add_argument("--out", default=None, help="a .json file; the markdown table goes beside it (.md)")
     args = p.parse_args()
@@ -143,20 +180,24 @@ def main() -> None:
     default_bandwidth = DEFAULTS.filter_bandwidth
     object.__setattr__(DEFAULTS, "estimate_noise", bool(args.estimate_noise))
     results: list[dict[str, Any]] = []
-    cells = [(e, c) for e in args.envs for c in CONFIGS]
+    cells = [(e, c, fb) for e in args.envs for c in args.configs for fb in args.feedback]
     t0 = time.perf_counter()
     try:
-        for env_id, config in tqdm(cells, desc="configurations"):
+        for env_id, config, feedback in tqdm(cells, desc="configurations"):
             fixed = [m for m in args.methods if m not in LEAST_SQUARES]
             learners = [m for m in args.methods if m in LEAST_SQUARES]
             for name, bandwidth in bandwidths.items():
                 methods = learners + (fixed if name == args.learning[0] else [])
-                for method, rmse in run_cell(env_id, methods, CONFIGS[config], args.episodes, bandwidth).items():
+                medians = run_cell(
+                    env_id, methods, CONFIGS[config], args.episodes, bandwidth, feedback, args.split, args.first_seed
+                )
+                for method, rmse in medians.items():
                     learned = method in LEAST_SQUARES
                     results.append(
                         {
                             "env": env_id,
                             "config": config,
+                            "feedback": feedback,
                             "method": method,
                             "learning": name if learned else None,
                             "steady_rmse": rmse,
@@ -165,7 +206,7 @@ def main() -> None:
     finally:
         object.__setattr__(DEFAULTS, "filter_bandwidth", default_bandwidth)
         object.__setattr__(DEFAULTS, "estimate_noise", False)
-    text = "\n\n".join(table(results, e, args.methods, args.learning) for e in args.envs)
+    text = "\n\n".join(table(results, e, args.methods, args.learning, args.configs, args.feedback) for e in args.envs)
     print(text)
     if args.out:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -173,7 +214,9 @@ def main() -> None:
             "commit": commit,
             "machine": platform.processor() or platform.machine(),
             "episodes": args.episodes,
-            "split": "test",
+            "split": args.split,
+            "first_seed": args.first_seed,
+            "feedback_default": DEFAULTS.realistic_bandwidth,
             "sensor_defaults": dataclasses.asdict(_DEFAULT),
             "filter_bandwidth_default": default_bandwidth,
             "estimate_noise": bool(args.estimate_noise),

@@ -216,7 +216,8 @@ def test_the_regressor_estimates_the_actuator_gains_and_the_oracle_knows_them(es
         object.__setattr__(DEFAULTS, "estimate_noise", estimate_noise)
         for method, with_gains in runs:
             object.__setattr__(DEFAULTS, "estimate_gains", with_gains)
-            ctrl = classical_controller(method, env)
+            # the ideal-sensing bandwidth, where feedback leaves the gain error to the model
+            ctrl = classical_controller(method, env, bandwidth=DEFAULTS.bandwidth)
             policy = MeasuredPolicy(ControllerPolicy(ctrl), transition_estimator(env), ground_truth=method == "oracle")
             ep = rollout(env, policy, seed=5)
             rmse[method, with_gains] = float(np.sqrt(np.mean(np.square(ep["tracking_error"][500:]))))

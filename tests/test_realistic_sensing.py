@@ -44,7 +44,8 @@ def test_estimated_transitions_match_the_true_ones_when_sensing_is_exact(delay):
     """No noise: the estimate is the env's own transition (the acceleration to the fit's accuracy on
     smooth closed-loop motion, the torques exactly, the actuation delay accounted for)."""
     env = gym.make("tldr_gym/TwoLinkArm-v0", actuation_delay=delay, **EXACT)
-    policy = ControllerPolicy(classical_controller("oracle", env))
+    # smooth motion: the ideal-sensing bandwidth (30 rad/s starts with transients a cubic fits less well)
+    policy = ControllerPolicy(classical_controller("oracle", env, bandwidth=5.0))
     estimator = transition_estimator(env)
     assert estimator.actuation_delay == delay and estimator.lag == 7
     obs, info = env.reset(seed=3)
@@ -152,8 +153,9 @@ def test_realistic_evaluation_batched_equals_one_at_a_time_and_scores_on_the_tru
         assert batched["torque_error"] == pytest.approx(single["torque_error"], rel=1e-6, abs=1e-12)
     oracle = [r for k, r in results[None].items() if k[0] == "oracle"]
     # the oracle's model is the true one: on the true transitions its torque error is round-off,
-    # though it tracks worse than in ideal sensing (actuator gain errors, noisy feedback)
-    assert all(r["torque_error"] < 1e-12 and r["steady_rmse"] > 1e-3 for r in oracle)
+    # though it tracks worse than in ideal sensing (actuator noise, noisy feedback: about 6e-4 rad at
+    # realistic sensing's 30 rad/s against 2e-5)
+    assert all(r["torque_error"] < 1e-12 and r["steady_rmse"] > 1e-4 for r in oracle)
 
 
 def test_realistic_sensing_floors_the_least_squares_models_noise_variance():

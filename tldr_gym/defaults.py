@@ -17,7 +17,14 @@ class ControlDefaults:
     """adaptation shots K = max(1, round(shots_per_rank x r)), r the env's true rank: K = r, the
     paper's "about r samples" """
     bandwidth: float = 5.0
-    """closed-loop bandwidth of the tracking error dynamics (rad/s)"""
+    """closed-loop bandwidth of the tracking error dynamics (rad/s) in ideal sensing"""
+    realistic_bandwidth: float = 30.0
+    """the same in realistic sensing (rad/s): the feedback designed for the sensor model. On
+    validation episodes (train split, seeds 300000 + i) every method's error fell monotonically
+    from 5 to 60 rad/s (the actuator noise is rejected by feedback, and the filtered velocity
+    noise does little harm), so the bandwidth is capped at a twentieth of the sampling rate
+    (2 pi / (20 dt) = 31 rad/s at dt = 10 ms), the digital-control rule of thumb: the simulator
+    has none of the structural modes and current-loop dynamics that limit gains on a robot"""
     forgetting: float = 0.995
     """RLS forgetting factor lambda in (0, 1]"""
     gravity: float = 9.81
@@ -48,6 +55,12 @@ class ControlDefaults:
 
 
 DEFAULTS = ControlDefaults()
+
+
+def default_bandwidth(sensing: str) -> float:
+    """The error-dynamics bandwidth for a sensing mode: ``DEFAULTS.bandwidth`` in ideal sensing,
+    ``DEFAULTS.realistic_bandwidth`` in realistic sensing."""
+    return DEFAULTS.realistic_bandwidth if sensing == "realistic" else DEFAULTS.bandwidth
 
 
 def default_shots(rank: int, shots_per_rank: float = DEFAULTS.shots_per_rank) -> int:

@@ -51,8 +51,9 @@ class SuiteConfig:
     """training steps per env of each RL baseline with retrain_rl (None: 4000; quick: 64)"""
     retrain_rl: bool = False
     """train the RL baselines (rl_steps each) instead of evaluating the policies shipped in the package"""
-    bandwidth: float = DEFAULTS.bandwidth
-    """error-dynamics bandwidth (rad/s)"""
+    bandwidth: float | None = None
+    """error-dynamics bandwidth (rad/s); default: each case's sensing mode's, 5 in ideal sensing and
+    30 in realistic (tldr_gym.defaults.default_bandwidth)"""
     n_jobs: int = 2
     """worker processes"""
     backend: str = "joblib"

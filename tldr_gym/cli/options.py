@@ -74,6 +74,8 @@ def add_episode_fields(parser: argparse.ArgumentParser, cls: type) -> None:
     """The options of :data:`EPISODE_FIELDS`, with the defaults and help of ``cls``."""
     for name in EPISODE_FIELDS:
         flag: dict[str, Any] = {"action": "store_true"} if name == "start_on_reference" else {}
+        if name == "bandwidth":
+            flag["type"] = float  # its default None means the sensing mode's
         add_field(parser, cls, name, **flag)
 
 

@@ -103,7 +103,7 @@ def rollout_command(args: argparse.Namespace) -> int:
     _check_int("--seed", args.seed, 0, 2**31 - 1)
     _check_int("--frame-skip", args.frame_skip, 1)
     _check_int("--size", args.size, 16, 4096)
-    if not (args.bandwidth > 0 and np.isfinite(args.bandwidth)):
+    if args.bandwidth is not None and not (args.bandwidth > 0 and np.isfinite(args.bandwidth)):
         raise ValueError(f"--bandwidth = {args.bandwidth} is invalid; valid range is (0, inf) rad/s")
     if not (0 < args.forgetting <= 1):
         raise ValueError(f"--forgetting = {args.forgetting} is invalid; valid range is (0, 1]")

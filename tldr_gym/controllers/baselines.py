@@ -18,7 +18,7 @@ from tldr_gym.controllers.adaptation import FixedModel, LinearRLSModel, OnlineMo
 from tldr_gym.controllers.estimation import env_sensing, estimator_for, realistic_learning, realistic_noise_var
 from tldr_gym.controllers.models import LinearPredictor
 from tldr_gym.controllers.tracking import TrackingController
-from tldr_gym.defaults import DEFAULTS, default_shots
+from tldr_gym.defaults import DEFAULTS, default_bandwidth, default_shots
 
 CLASSICAL_METHODS = ("oracle", "nominal", "pd", "regressor")
 
@@ -35,13 +35,16 @@ def weight_prior(system: Any, n_samples: int = 2000, seed: int = 0) -> tuple[np.
 
 
 def make_controller(
-    env: Any, model: OnlineModel | None, bandwidth: float = DEFAULTS.bandwidth, **kwargs: Any
+    env: Any, model: OnlineModel | None, bandwidth: float | None = None, **kwargs: Any
 ) -> TrackingController:
     """A :class:`TrackingController` for a tldr-gym env and an online model. For an env in
     ``sensing="realistic"`` the controller senses realistically: it estimates its transitions
     from ``measured_info(info)`` with the env's :func:`~tldr_gym.controllers.estimation.estimator_for`
-    and refuses the ground truth."""
+    and refuses the ground truth. ``bandwidth`` (rad/s) defaults to the env's sensing mode's
+    (:func:`~tldr_gym.defaults.default_bandwidth`: 5 ideal, 30 realistic)."""
     base = unwrapped(env)
+    if bandwidth is None:
+        bandwidth = default_bandwidth(env_sensing(env))
     kwargs.setdefault("sample_time", getattr(base, "dt", None))
     kwargs.setdefault("sensing", env_sensing(env))
     if kwargs["sensing"] == "realistic":
@@ -56,7 +59,7 @@ def classical_controller(
     env: Any,
     shots: int | None = None,
     forgetting: float = DEFAULTS.forgetting,
-    bandwidth: float = DEFAULTS.bandwidth,
+    bandwidth: float | None = None,
     noise_var: float | None = None,
 ) -> TrackingController:
     """The controller of one of :data:`CLASSICAL_METHODS` for ``env`` (reset it with the env's

@@ -80,7 +80,7 @@ def adaptive_controller(
     env: Any,
     learner: MetaLearner,
     shots: int | None = None,
-    bandwidth: float = DEFAULTS.bandwidth,
+    bandwidth: float | None = None,
     forgetting: float = DEFAULTS.forgetting,
     noise_var: float | None = None,
 ) -> TrackingController:

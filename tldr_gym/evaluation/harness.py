@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tldr_gym.defaults import DEFAULTS, default_shots
+from tldr_gym.defaults import DEFAULTS, default_bandwidth, default_shots
 from tldr_gym.evaluation.episode import EpisodeJob, batch_key, check_scenario, check_sensing, run_batch, run_job
 from tldr_gym.policies.methods import (
     adaptive_methods,
@@ -77,8 +77,9 @@ class EvaluateConfig:
     (motions never trained on)"""
     checkpoints: str | None = None
     """directory with <method>/ checkpoints for learned and RL methods"""
-    bandwidth: float = DEFAULTS.bandwidth
-    """closed-loop bandwidth of the error dynamics (rad/s)"""
+    bandwidth: float | None = None
+    """closed-loop bandwidth of the error dynamics (rad/s); default: the sensing mode's, 5 in ideal
+    sensing and 30 in realistic (tldr_gym.defaults.default_bandwidth)"""
     forgetting: float = DEFAULTS.forgetting
     """RLS forgetting factor in (0, 1]"""
     seed: int | None = None
@@ -225,8 +226,8 @@ def validate(cfg: EvaluateConfig) -> EvaluateConfig:
         _check_int("shots", k, 1, 999)
     if cfg.seed is not None:
         _check_int("seed", cfg.seed, 0, 2**31 - 1 - cfg.episodes)
-    if not (isinstance(cfg.bandwidth, (int, float)) and 0 < cfg.bandwidth < float("inf")):
-        raise ValueError(f"bandwidth = {cfg.bandwidth!r} is invalid; valid range is (0, inf) rad/s")
+    if cfg.bandwidth is not None and not (isinstance(cfg.bandwidth, (int, float)) and 0 < cfg.bandwidth < float("inf")):
+        raise ValueError(f"bandwidth = {cfg.bandwidth!r} is invalid; valid range is (0, inf) rad/s, or None")
     if not (isinstance(cfg.forgetting, (int, float)) and 0 < cfg.forgetting <= 1):
         raise ValueError(f"forgetting = {cfg.forgetting!r} is invalid; valid range is (0, 1]")
     for name in ("scheduler_timeout", "worker_wait"):
@@ -239,6 +240,11 @@ def validate(cfg: EvaluateConfig) -> EvaluateConfig:
     if cfg.backend == "dask":
         check_scheduler(cfg.scheduler, cfg.scheduler_timeout)  # type: ignore[arg-type]
     return cfg
+
+
+def episode_bandwidth(cfg: EvaluateConfig) -> float:
+    """The bandwidth the episodes of ``cfg`` run at: its own, or its sensing mode's default."""
+    return cfg.bandwidth if cfg.bandwidth is not None else default_bandwidth(cfg.sensing)
 
 
 def main_shots(cfg: EvaluateConfig) -> int:
@@ -275,7 +281,7 @@ def make_jobs(cfg: EvaluateConfig) -> list[EpisodeJob]:
                         base_seed + i,
                         k,
                         scenario=cfg.scenario,
-                        bandwidth=cfg.bandwidth,
+                        bandwidth=episode_bandwidth(cfg),
                         forgetting=cfg.forgetting,
                         checkpoint=ckpt,
                         checkpoint_sha256=digest,
@@ -301,6 +307,8 @@ def identity(config: dict[str, Any]) -> dict[str, Any]:
             pass
     if d["seed"] is None:
         d["seed"] = SPLIT_SEEDS.get(d["split"])
+    if d["bandwidth"] is None:
+        d["bandwidth"] = default_bandwidth(d["sensing"])
     return {k: d[k] for k in IDENTITY_FIELDS}
 
 
@@ -623,7 +631,7 @@ def _run_and_report(
         "reference": cfg.reference,
         "start_on_reference": cfg.start_on_reference,
         "shots": shots,
-        "bandwidth": cfg.bandwidth,
+        "bandwidth": episode_bandwidth(cfg),
         "results": [{k: v for k, v in r.items() if k not in ("trace", "job", "digest")} for r in main],
         "summary": summary,
         "ran": len(todo),

@@ -72,8 +72,8 @@ class MethodContext:
     """its registry spec"""
     shots: int
     """adaptation shots K"""
-    bandwidth: float = DEFAULTS.bandwidth
-    """error-dynamics bandwidth (rad/s)"""
+    bandwidth: float | None = None
+    """error-dynamics bandwidth (rad/s); None: the env's sensing mode's (5 ideal, 30 realistic)"""
     forgetting: float = DEFAULTS.forgetting
     """RLS forgetting factor"""
     checkpoint: Path | None = None
@@ -433,7 +433,7 @@ def make_policy(
     env: Any,
     shots: int | None = None,
     checkpoints: str | Path | None = None,
-    bandwidth: float = DEFAULTS.bandwidth,
+    bandwidth: float | None = None,
     forgetting: float = DEFAULTS.forgetting,
     checkpoint: str | Path | None = None,
     seed: int = 0,
@@ -445,7 +445,8 @@ def make_policy(
     Methods that need a checkpoint load ``checkpoint`` (that method's own directory) if given,
     else ``<checkpoints>/<method>``; it is validated against the method and the env first.
     ``shots`` defaults to K = r; ``noise_var`` floors the least-squares models' noise variance
-    (what realistic sensing sets).
+    (what realistic sensing sets); ``bandwidth`` defaults to the env's sensing mode's
+    (:func:`~tldr_gym.defaults.default_bandwidth`: 5 rad/s ideal, 30 realistic).
     """
     from tldr_gym.defaults import default_shots
 
@@ -462,7 +463,7 @@ def batched_policy(
     vector_env: Any,
     shots: int | None = None,
     checkpoints: str | Path | None = None,
-    bandwidth: float = DEFAULTS.bandwidth,
+    bandwidth: float | None = None,
     forgetting: float = DEFAULTS.forgetting,
     checkpoint: str | Path | None = None,
     seed: int | Sequence[int] = 0,

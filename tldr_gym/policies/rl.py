@@ -141,6 +141,7 @@ class RLInterfaceState:
 
     def __init__(self, interface: RLInterface, env: Any, n: int = 1):
         from tldr_gym.controllers.baselines import classical_controller
+        from tldr_gym.defaults import DEFAULTS
         from tldr_gym.policies.batched import BatchedTrackingController
 
         base = _single(env)
@@ -156,7 +157,8 @@ class RLInterfaceState:
         # row, the batched one for a batch; the two agree to round-off (measured 6e-17 of the limits)
         self.nominal: Any = None
         if interface.residual:
-            nominal = classical_controller("nominal", base)
+            # the base it was trained with: the ideal-sensing design, in either sensing mode
+            nominal = classical_controller("nominal", base, bandwidth=DEFAULTS.bandwidth)
             self.nominal = nominal if self.n == 1 else BatchedTrackingController.from_controller(nominal, self.n)
         self._inv = 1.0 / (self.dt * interface.acc_scale)
         self._entry = interface.entry_dim(self.n_dof, len(self.limits))
