@@ -262,3 +262,32 @@ def test_a_bad_gain_prior_is_refused_by_name(gain_std):
         LinearRLSModel(system.features, mean, cov, shots=7, actuated=[0, 1], gain_std=gain_std)
     with pytest.raises(ValueError, match="needs the actuated joints .actuated., at least two"):
         LinearRLSModel(system.features, mean, cov, shots=7, gain_std=0.03)
+
+
+@pytest.mark.parametrize("estimate_noise", [False, True])
+def test_a_fit_that_cannot_be_made_keeps_the_prior_warns_once_and_batches_alike(estimate_noise):
+    from tldr_gym.policies.batched import BatchedLinearRLS
+
+    env = gym.make("tldr_gym/TwoLinkArm-v0")
+    system = env.unwrapped.system
+    mean, cov = weight_prior(system)
+    model = LinearRLSModel(
+        system.features, mean, cov, shots=3, row_filter=RegressionFilter(10.0, 0.01), estimate_noise=estimate_noise
+    )
+    batched = BatchedLinearRLS(model, 2)
+    x = np.array([0.1, 0.2, 0.9, 0.95, 0.3, -0.2, 1.0, -1.0])
+    huge = np.concatenate([x[:4], [1e200, -1e200, 1e200, 1e200]])  # finite, but its features overflow
+    y = np.array([1.0, -1.0])
+    with (
+        pytest.warns(RuntimeWarning, match="fit on 3 transitions is not finite.*stays at its prior") as caught,
+        np.errstate(all="ignore"),  # the features' own overflow (NumPy's warnings, not the model's)
+    ):
+        for _ in range(6):
+            model.observe(huge, y)
+            batched.observe(np.stack([huge, huge]), np.stack([y, y]), np.ones(2, dtype=bool), {})
+    fit_warnings = [w for w in caught if "is not finite" in str(w.message)]
+    assert len(fit_warnings) == 2  # once per episode: the single model's and the batch's
+    assert not model.adapted and not batched.adapted.any()
+    np.testing.assert_array_equal(model.predictor.weights, mean)
+    np.testing.assert_array_equal(batched.weights, np.stack([mean, mean]))
+    assert np.isfinite(model.predict_unchecked(x)).all()

@@ -28,6 +28,7 @@ transitions, adapts:
 from __future__ import annotations
 
 import math
+import warnings
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -73,6 +74,12 @@ def evidence_noise_var(a: np.ndarray, b: np.ndarray, prior_weights: np.ndarray, 
     total = np.maximum(g, 0.0)[:, None, :] + s[:, :, None]  # (B, G, N)
     log_evidence = -0.5 * (np.log(total) + c2[:, None, :] / total).sum(axis=-1)
     return s[np.arange(len(s)), np.argmax(log_evidence, axis=1)]
+
+
+FIT_FAILED = (
+    "the least-squares fit on {rows} transitions is not finite (transitions too large or degenerate); the "
+    "model stays at its prior and tries again with each further transition (warned once per episode)"
+)
 
 
 def gains_of(theta: np.ndarray, basis: np.ndarray) -> np.ndarray:
@@ -408,6 +415,7 @@ class LinearRLSModel(OnlineModel):
         self._xs: list[np.ndarray] = []  # the rows collected for the first fit: inputs, or filtered V(x)
         self._ys: list[np.ndarray] = []
         self._adapted = False
+        self._fit_warned = False
         if self.row_filter is not None:
             self.row_filter.reset(1)
 
@@ -512,20 +520,30 @@ class LinearRLSModel(OnlineModel):
         prior_rhs = self._precision_prior @ self._w0
         rhs = (prior_rhs * scale if self.estimate_noise else prior_rhs) + a.T @ b
         try:
-            w = np.linalg.solve(precision, rhs)
-            p = np.linalg.inv(precision)
+            with np.errstate(all="ignore"):
+                w = np.linalg.solve(precision, rhs)
+                p = np.linalg.inv(precision)
         except np.linalg.LinAlgError:
-            return
-        if np.all(np.isfinite(w)):
+            w = p = np.full(1, np.nan)
+        if np.all(np.isfinite(w)) and np.all(np.isfinite(p)):
             self._model.weights = w[: self.rank]
             self._state.fitted(0, w, p)
             self._adapted = True
+        elif not self._fit_warned:
+            self._fit_warned = True
+            warnings.warn(FIT_FAILED.format(rows=len(ys)), RuntimeWarning, stacklevel=2)
 
     def noise_prior_scale(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Per regression of a batch (rows ``a`` (B, N, r), targets ``b`` (B, N)): the factor
         ``noise_var / s`` of the evidence's noise variance ``s`` (floored at ``noise_var``), by
         which the prior precision in noise units is multiplied."""
-        s = evidence_noise_var(a, b, self._w0, self._p_prior * self.noise_var)
+        s = np.full(len(a), self.noise_var)  # where the evidence cannot be evaluated: the floor
+        try:
+            with np.errstate(all="ignore"):
+                found = evidence_noise_var(a, b, self._w0, self._p_prior * self.noise_var)
+            s = np.where(np.isfinite(found), found, s)
+        except np.linalg.LinAlgError:  # rows so large that their Gram matrix overflows
+            pass
         return self.noise_var / np.maximum(s, self.noise_var)
 
     def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:

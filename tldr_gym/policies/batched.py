@@ -26,12 +26,14 @@ in one ``predict``) are batched in :mod:`tldr_gym.policies.batched_learned`.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from tldr_gym.controllers.adaptation import (
+    FIT_FAILED,
     FixedModel,
     LinearRLSModel,
     OnlineModel,
@@ -251,6 +253,7 @@ class BatchedLinearRLS(BatchedModel):
         self._count = np.zeros(n, dtype=np.int64)
         self._adapted = np.zeros(n, dtype=bool)
         self._all_adapted = False
+        self._fit_warned = np.zeros(n, dtype=bool)
         if self.row_filter is not None:
             self.row_filter.reset(n)
 
@@ -380,8 +383,9 @@ class BatchedLinearRLS(BatchedModel):
                 precision = self._precision_prior * scale[:, None, None] + _mT(a) @ a
                 rhs = self._prior_rhs * scale[:, None] + (_mT(a) @ b[:, :, None])[:, :, 0]
             try:
-                w = np.linalg.solve(precision, rhs[:, :, None])[:, :, 0]
-                p = np.linalg.inv(precision)
+                with np.errstate(all="ignore"):
+                    w = np.linalg.solve(precision, rhs[:, :, None])[:, :, 0]
+                    p = np.linalg.inv(precision)
                 ok = np.isfinite(w).all(axis=1)
             except np.linalg.LinAlgError:  # one singular system fails the batch: solve them one by one
                 w = np.zeros((b_n, rhs.shape[1]))
@@ -394,6 +398,11 @@ class BatchedLinearRLS(BatchedModel):
                         ok[j] = bool(np.isfinite(w[j]).all())
                     except np.linalg.LinAlgError:
                         pass
+            ok &= np.isfinite(p).all(axis=(1, 2))
+            failed = idx[~ok & ~self._fit_warned[idx]]
+            if failed.size:  # once per episode; counted for every episode of the batch, as the vectorised maths'
+                self._fit_warned[failed] = True
+                warnings.warn(FIT_FAILED.format(rows=c), RuntimeWarning, stacklevel=2)
             done = idx[ok]
             self._state.fitted(done, w[ok], p[ok])
             self._adapted[done] = True
