@@ -293,3 +293,19 @@ def test_gradient_adaptation_that_fits_worse_is_rejected():
     for _ in range(3):
         model.observe(np.zeros(4), np.ones(1))
     assert model.predictor is good and model.n_updates == 1
+
+
+def test_the_textbook_friction_regressor_is_exact_in_an_env_with_coulomb_friction():
+    """The classical answer to friction: the true regressor plus a Coulomb column per joint. The
+    env's friction law is in that model class, so it adapts to the oracle's floor (one seeded
+    episode: measured 2.3e-5 against the oracle's 2.3e-5 and the plain regressor's 3.8e-2)."""
+    from tldr_gym.envs.scenarios import DEFAULT_FRICTION
+    from tldr_gym.evaluation.loop import rollout
+    from tldr_gym.policies.methods import make_policy
+
+    env = gym.make("tldr_gym/TwoLinkArm-v0", friction=DEFAULT_FRICTION)
+    steady = {}
+    for method in ("oracle", "regressor", "regressor-friction"):
+        ep = rollout(env, make_policy(method, env), seed=2)
+        steady[method] = float(np.sqrt(np.mean(np.square(ep["tracking_error"][500:]))))
+    assert steady["regressor-friction"] < 2 * steady["oracle"] < 0.01 * steady["regressor"]

@@ -5,7 +5,11 @@
 - ``nominal``: the true features at the training-mean parameters, never adapted;
 - ``pd``: PD alone;
 - ``regressor``: classical adaptive computed torque: the true regressor ``V*`` with the nominal
-  weights as prior, least squares after K shots, then RLS with forgetting.
+  weights as prior, least squares after K shots, then RLS with forgetting;
+- ``regressor-friction``: the same with a Coulomb column per joint beside ``V*``'s viscous
+  damping (the smooth law ``tanh(q'_j / v_s)`` of :func:`~tldr_gym.controllers.adaptation.with_friction`,
+  coefficient prior ``N(0, FRICTION_PRIOR_STD^2)``): what a control engineer adds for a robot
+  with friction.
 """
 
 from __future__ import annotations
@@ -20,7 +24,11 @@ from tldr_gym.controllers.models import LinearPredictor
 from tldr_gym.controllers.tracking import TrackingController
 from tldr_gym.defaults import DEFAULTS, default_bandwidth, default_shots
 
-CLASSICAL_METHODS = ("oracle", "nominal", "pd", "regressor")
+CLASSICAL_METHODS = ("oracle", "nominal", "pd", "regressor", "regressor-friction")
+
+FRICTION_PRIOR_STD = 0.5
+"""prior std of each joint's Coulomb coefficient in ``regressor-friction`` (N m): the top of the
+suggested range :data:`~tldr_gym.envs.scenarios.DEFAULT_FRICTION`"""
 
 
 def unwrapped(env: Any) -> Any:
@@ -88,8 +96,16 @@ def classical_controller(
         model = FixedModel(LinearPredictor(system.features, nominal_w))
     else:
         _, cov = weight_prior(system)
+        features = system.features
+        if method == "regressor-friction":  # Coulomb columns, coefficients 0 +- FRICTION_PRIOR_STD
+            n = system.n_dof
+            features = with_friction(system.features, n)
+            nominal_w = np.concatenate([nominal_w, np.zeros(n)])
+            cov = np.block(
+                [[cov, np.zeros((len(cov), n))], [np.zeros((n, len(cov))), FRICTION_PRIOR_STD**2 * np.eye(n)]]
+            )
         model = LinearRLSModel(
-            system.features,
+            features,
             nominal_w,
             cov,
             shots if shots is not None else default_shots(system.rank),

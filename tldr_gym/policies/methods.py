@@ -300,6 +300,15 @@ register_method(
         description="true regressor V*, least squares after K shots, then RLS",
     )
 )
+register_method(
+    MethodSpec(
+        "regressor-friction",
+        _classical("regressor-friction"),
+        adaptive=True,
+        group="classical",
+        description="the true regressor plus a Coulomb column per joint, adapted as the regressor",
+    )
+)
 
 
 def _load_learner(path: Path, method: str, env_id: str) -> Any:
