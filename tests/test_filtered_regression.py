@@ -291,3 +291,38 @@ def test_a_fit_that_cannot_be_made_keeps_the_prior_warns_once_and_batches_alike(
     np.testing.assert_array_equal(model.predictor.weights, mean)
     np.testing.assert_array_equal(batched.weights, np.stack([mean, mean]))
     assert np.isfinite(model.predict_unchecked(x)).all()
+
+
+def test_the_predictive_interval_of_a_realistic_model_is_calibrated_and_batches_alike():
+    from tldr_gym.evaluation.loop import rollout, rollout_batch
+    from tldr_gym.policies.measured import MeasuredBatchedPolicy, MeasuredPolicy, transition_estimator
+    from tldr_gym.policies.methods import batched_policy, make_policy
+    from tldr_gym.policies.policy import ControllerPolicy
+
+    env = gym.make("tldr_gym/TwoLinkArm-v0", sensing="realistic")
+    ctrl = classical_controller("regressor", env)
+    rollout(env, MeasuredPolicy(ControllerPolicy(ctrl), transition_estimator(env)), seed=3)
+    single = ctrl.model
+    # seeded noise, so a measured value (0.974 on this episode; 0.945-0.983 over 20 test episodes in
+    # benchmarks/calibration.py): a calibrated 2-std interval holds 95% of the rows; the fixed noise
+    # variance's interval held 100%, an evidence estimate's 47-63%
+    assert 0.92 < single.interval_coverage < 0.995
+    assert single.predictive_std.shape == (2,) and np.all(single.predictive_std > 0)
+
+    from gymnasium.vector import AutoresetMode
+
+    envs = gym.make_vec(
+        "tldr_gym/TwoLinkArm-v0",
+        2,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=AutoresetMode.DISABLED,
+        sensing="realistic",
+    )
+    policy = batched_policy("regressor", envs, seed=[3, 4])
+    rollout_batch(envs, MeasuredBatchedPolicy(policy, transition_estimator(envs)), [3, 4], max_steps=1000)
+    batched = policy.controller.model
+    # the same elementwise arithmetic on the same innovations (the batch's RLS is the episode's, to
+    # round-off: measured equal): equal to 1e-9
+    np.testing.assert_allclose(batched.predictive_std[0], single.predictive_std, rtol=1e-9)
+    assert batched.interval_coverage[0] == pytest.approx(single.interval_coverage, abs=0.01)
+    assert make_policy("regressor", gym.make("tldr_gym/TwoLinkArm-v0")).controller.model.predictive_std is None

@@ -76,6 +76,10 @@ def evidence_noise_var(a: np.ndarray, b: np.ndarray, prior_weights: np.ndarray, 
     return s[np.arange(len(s)), np.argmax(log_evidence, axis=1)]
 
 
+RESIDUAL_WEIGHT = 0.02
+"""the weight of the newest squared innovation in a filtering model's running residual variance
+(:attr:`LinearRLSModel.predictive_std`): about the last 50 rows"""
+
 FIT_FAILED = (
     "the least-squares fit on {rows} transitions is not finite (transitions too large or degenerate); the "
     "model stays at its prior and tries again with each further transition (warned once per episode)"
@@ -416,6 +420,8 @@ class LinearRLSModel(OnlineModel):
         self._ys: list[np.ndarray] = []
         self._adapted = False
         self._fit_warned = False
+        self._residual_var: np.ndarray | None = None
+        self._interval = np.zeros(2, dtype=np.int64)  # innovations inside +-2 std, innovations checked
         if self.row_filter is not None:
             self.row_filter.reset(1)
 
@@ -546,9 +552,30 @@ class LinearRLSModel(OnlineModel):
             pass
         return self.noise_var / np.maximum(s, self.noise_var)
 
+    @property
+    def predictive_std(self) -> np.ndarray | None:
+        """A filtering model's (realistic sensing's) predictive std per output (m,): the root of a
+        running mean (weight :data:`RESIDUAL_WEIGHT`) of the squared a-priori innovations of the
+        rows it learned from by RLS, so that ``prediction +- 2 std`` is an empirical 95% interval
+        of its rows (measured 96-97% in ``benchmarks/calibration.py``). None before the first RLS
+        row, and for a model without a filter."""
+        return None if self._residual_var is None else np.sqrt(self._residual_var)
+
+    @property
+    def interval_coverage(self) -> float | None:
+        """The share of this episode's a-priori innovations that fell inside ``+-2`` :attr:`predictive_std`
+        as it stood before each (the calibration of the interval); None before any was checked."""
+        return float(self._interval[0] / self._interval[1]) if self._interval[1] else None
+
     def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:
         """One RLS step on ``V(x)`` (m, r) and the innovation ``y - b(x) - V(x) w`` (m,): the
         batch of one of :meth:`RLSState.step`."""
+        if self.row_filter is not None and np.all(np.isfinite(innovation)):
+            e2 = innovation * innovation
+            rv = self._residual_var
+            if rv is not None:
+                self._interval += (int(np.sum(e2 <= 4.0 * rv)), e2.size)
+            self._residual_var = e2 if rv is None else (1.0 - RESIDUAL_WEIGHT) * rv + RESIDUAL_WEIGHT * e2
         self._state.step(_FIRST, v[None], innovation[None])
         self._hand_over_weights()
 

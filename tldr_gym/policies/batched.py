@@ -34,6 +34,7 @@ import numpy as np
 
 from tldr_gym.controllers.adaptation import (
     FIT_FAILED,
+    RESIDUAL_WEIGHT,
     FixedModel,
     LinearRLSModel,
     OnlineModel,
@@ -254,6 +255,8 @@ class BatchedLinearRLS(BatchedModel):
         self._adapted = np.zeros(n, dtype=bool)
         self._all_adapted = False
         self._fit_warned = np.zeros(n, dtype=bool)
+        self._residual_var: np.ndarray | None = None  # (n, m), NaN until an episode's first RLS row
+        self._interval = np.zeros((n, 2), dtype=np.int64)  # per episode: inside +-2 std, checked
         if self.row_filter is not None:
             self.row_filter.reset(n)
 
@@ -348,7 +351,36 @@ class BatchedLinearRLS(BatchedModel):
         if linear is None:  # with the state's weights: the gains' deviations too, if any
             w = self._state.w
             linear = (v @ (w if every else w[idx])[:, :, None])[:, :, 0]
-        self._state.step(idx, v, y - linear)  # the per-episode model's compiled RLS step
+        innovation = y - linear
+        if self.row_filter is not None:
+            self._track_residuals(idx, innovation)
+        self._state.step(idx, v, innovation)  # the per-episode model's compiled RLS step
+
+    def _track_residuals(self, idx: np.ndarray, innovation: np.ndarray) -> None:
+        """The per-episode model's running residual variance, for the episodes ``idx``."""
+        if self._residual_var is None:
+            self._residual_var = np.full((self.n, innovation.shape[1]), np.nan)
+        e2 = innovation * innovation
+        rv = self._residual_var[idx]
+        new = np.where(np.isnan(rv), e2, (1.0 - RESIDUAL_WEIGHT) * rv + RESIDUAL_WEIGHT * e2)
+        finite = np.isfinite(innovation).all(axis=1)
+        checked = finite & ~np.isnan(rv).any(axis=1)
+        self._interval[idx[checked], 0] += np.sum(e2[checked] <= 4.0 * rv[checked], axis=1)
+        self._interval[idx[checked], 1] += e2.shape[1]
+        self._residual_var[idx[finite]] = new[finite]
+
+    @property
+    def predictive_std(self) -> np.ndarray | None:
+        """(n, m): each episode's :attr:`~tldr_gym.controllers.adaptation.LinearRLSModel.predictive_std`
+        (NaN before its first RLS row); None without a filter."""
+        return None if self._residual_var is None else np.sqrt(self._residual_var)
+
+    @property
+    def interval_coverage(self) -> np.ndarray:
+        """(n,): each episode's :attr:`~tldr_gym.controllers.adaptation.LinearRLSModel.interval_coverage`
+        (NaN before any innovation was checked)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self._interval[:, 0] / self._interval[:, 1]
 
     def _record(self, idx: np.ndarray, x: np.ndarray, y: np.ndarray) -> None:
         if self._xs is None or self._ys is None:
