@@ -5,6 +5,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import EXACT_SENSING
 
 import tldr_gym  # noqa: F401
 from tldr_gym.controllers.adaptation import LinearRLSModel
@@ -14,15 +15,7 @@ from tldr_gym.controllers.filtering import RegressionFilter
 from tldr_gym.envs.sensing import measured_info
 from tldr_gym.policies.measured import MODEL_KEYS
 
-#: realistic sensing with every error off (32-bit encoders): the measurements are the state
-EXACT = {
-    "sensing": "realistic",
-    "encoder_bits": 32,
-    "angle_noise": 0.0,
-    "velocity_noise": 0.0,
-    "torque_gain_error": 0.0,
-    "torque_noise": 0.0,
-}
+EXACT = EXACT_SENSING
 
 
 def oracle_run(levels, steps, seed=3):

@@ -6,6 +6,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import EXACT_SENSING
 
 import tldr_gym  # noqa: F401
 from tldr_gym.controllers.baselines import classical_controller
@@ -16,15 +17,7 @@ from tldr_gym.evaluation.loop import rollout
 from tldr_gym.policies.measured import MODEL_KEYS, MeasuredPolicy, transition_estimator
 from tldr_gym.policies.policy import BasePolicy, ControllerPolicy
 
-#: realistic sensing with every error off but the one-step actuation delay (32-bit encoders)
-EXACT = {
-    "sensing": "realistic",
-    "encoder_bits": 32,
-    "angle_noise": 0.0,
-    "velocity_noise": 0.0,
-    "torque_gain_error": 0.0,
-    "torque_noise": 0.0,
-}
+EXACT = EXACT_SENSING  # the actuation delay is each test's own
 
 
 @pytest.mark.numeric  # pinv: LAPACK's SVD
