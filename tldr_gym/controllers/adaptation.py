@@ -80,6 +80,23 @@ RESIDUAL_WEIGHT = 0.02
 """the weight of the newest squared innovation in a filtering model's running residual variance
 (:attr:`LinearRLSModel.predictive_std`): about the last 50 rows"""
 
+
+def track_residuals(residual_var: np.ndarray, interval: np.ndarray, rows: np.ndarray, innovation: np.ndarray) -> None:
+    """One step of the running residual variance behind ``predictive_std``, for the episodes
+    ``rows`` (B,) with a-priori innovations ``innovation`` (B, m): ``residual_var`` (n, m), NaN until
+    an episode's first finite innovation, and ``interval`` (n, 2), the innovations inside ``+-2``
+    std as it stood before them and the innovations checked, change in place. An innovation that
+    is not finite is skipped."""
+    e2 = innovation * innovation
+    rv = residual_var[rows]
+    finite = np.isfinite(innovation).all(axis=1)
+    checked = finite & ~np.isnan(rv).any(axis=1)
+    interval[rows[checked], 0] += np.sum(e2[checked] <= 4.0 * rv[checked], axis=1)
+    interval[rows[checked], 1] += e2.shape[1]
+    new = np.where(np.isnan(rv), e2, (1.0 - RESIDUAL_WEIGHT) * rv + RESIDUAL_WEIGHT * e2)
+    residual_var[rows[finite]] = new[finite]
+
+
 FIT_FAILED = (
     "the least-squares fit on {rows} transitions is not finite (transitions too large or degenerate); the "
     "model stays at its prior and tries again with each further transition (warned once per episode)"
@@ -307,6 +324,7 @@ class LinearRLSModel(OnlineModel):
         self.rank = r
         self.prior_weights = w0
         self.actuated: np.ndarray | None = None
+        self.gain_basis: np.ndarray | None = None
         if gain_std is not None:
             if not (isinstance(gain_std, (int, float)) and 0 < gain_std < 1):
                 raise ValueError(f"gain_std = {gain_std!r} is invalid; valid range is (0, 1) (a fraction)")
@@ -358,7 +376,7 @@ class LinearRLSModel(OnlineModel):
 
     @property
     def actuator_gains(self) -> np.ndarray | None:
-        if self.actuated is None:
+        if self.gain_basis is None:
             return None
         return gains_of(self._state.w[0, self.rank :], self.gain_basis)
 
@@ -420,8 +438,8 @@ class LinearRLSModel(OnlineModel):
         self._ys: list[np.ndarray] = []
         self._adapted = False
         self._fit_warned = False
-        self._residual_var: np.ndarray | None = None
-        self._interval = np.zeros(2, dtype=np.int64)  # innovations inside +-2 std, innovations checked
+        self._residual_var: np.ndarray | None = None  # (1, m): track_residuals' state, from the first RLS row
+        self._interval = np.zeros((1, 2), dtype=np.int64)
         if self.row_filter is not None:
             self.row_filter.reset(1)
 
@@ -517,14 +535,12 @@ class LinearRLSModel(OnlineModel):
         """The regularised least-squares fit on rows ``V`` (K, m, r) and bias-free torques (K, m)."""
         a = v.reshape(-1, v.shape[-1])
         b = ys.reshape(-1)
-        precision_prior = self._precision_prior
+        scale = 1.0  # the prior precision's factor: an estimated noise variance's (x 1.0 is exact)
         if self.estimate_noise:
             scale = self.noise_prior_scale(a[None], b[None])[0]
-            precision_prior = precision_prior * scale
             self._state.set_noise(0, self.noise_var / scale, self._p_prior / scale)
-        precision = precision_prior + a.T @ a
-        prior_rhs = self._precision_prior @ self._w0
-        rhs = (prior_rhs * scale if self.estimate_noise else prior_rhs) + a.T @ b
+        precision = self._precision_prior * scale + a.T @ a
+        rhs = (self._precision_prior @ self._w0) * scale + a.T @ b
         try:
             with np.errstate(all="ignore"):
                 w = np.linalg.solve(precision, rhs)
@@ -559,23 +575,23 @@ class LinearRLSModel(OnlineModel):
         rows it learned from by RLS, so that ``prediction +- 2 std`` is an empirical 95% interval
         of its rows (measured 96-97% in ``benchmarks/calibration.py``). None before the first RLS
         row, and for a model without a filter."""
-        return None if self._residual_var is None else np.sqrt(self._residual_var)
+        rv = self._residual_var
+        return None if rv is None or np.isnan(rv[0]).any() else np.sqrt(rv[0])
 
     @property
     def interval_coverage(self) -> float | None:
         """The share of this episode's a-priori innovations that fell inside ``+-2`` :attr:`predictive_std`
         as it stood before each (the calibration of the interval); None before any was checked."""
-        return float(self._interval[0] / self._interval[1]) if self._interval[1] else None
+        inside, checked = self._interval[0]
+        return float(inside / checked) if checked else None
 
     def _rls(self, v: np.ndarray, innovation: np.ndarray) -> None:
         """One RLS step on ``V(x)`` (m, r) and the innovation ``y - b(x) - V(x) w`` (m,): the
         batch of one of :meth:`RLSState.step`."""
-        if self.row_filter is not None and np.all(np.isfinite(innovation)):
-            e2 = innovation * innovation
-            rv = self._residual_var
-            if rv is not None:
-                self._interval += (int(np.sum(e2 <= 4.0 * rv)), e2.size)
-            self._residual_var = e2 if rv is None else (1.0 - RESIDUAL_WEIGHT) * rv + RESIDUAL_WEIGHT * e2
+        if self.row_filter is not None:
+            if self._residual_var is None:
+                self._residual_var = np.full((1, innovation.shape[0]), np.nan)
+            track_residuals(self._residual_var, self._interval, _FIRST, innovation[None])
         self._state.step(_FIRST, v[None], innovation[None])
         self._hand_over_weights()
 

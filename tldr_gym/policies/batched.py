@@ -34,12 +34,12 @@ import numpy as np
 
 from tldr_gym.controllers.adaptation import (
     FIT_FAILED,
-    RESIDUAL_WEIGHT,
     FixedModel,
     LinearRLSModel,
     OnlineModel,
     TrueModel,
     gains_of,
+    track_residuals,
     true_weights_of,
 )
 from tldr_gym.controllers.estimation import TransitionEstimator, check_measured
@@ -201,7 +201,7 @@ class BatchedLinearRLS(BatchedModel):
         self.prior_weights = model.prior_weights.copy()
         self.rank = model.rank
         self.actuated = model.actuated
-        self._gain_basis = getattr(model, "gain_basis", None)
+        self._gain_basis = model.gain_basis
         self._augment = model.augment  # [V(x) | -diag(u)] when the model estimates gains
         self._precision_prior = model._precision_prior.copy()
         self._prior_rhs = self._precision_prior @ model._w0
@@ -231,7 +231,7 @@ class BatchedLinearRLS(BatchedModel):
     @property
     def actuator_gains(self) -> np.ndarray | None:
         """(n, n_actuated): each episode's estimated actuator gains (None: 1)."""
-        if self.actuated is None or self._gain_basis is None:
+        if self._gain_basis is None:
             return None
         return gains_of(self._state.w[:, self.rank :], self._gain_basis)
 
@@ -360,14 +360,7 @@ class BatchedLinearRLS(BatchedModel):
         """The per-episode model's running residual variance, for the episodes ``idx``."""
         if self._residual_var is None:
             self._residual_var = np.full((self.n, innovation.shape[1]), np.nan)
-        e2 = innovation * innovation
-        rv = self._residual_var[idx]
-        new = np.where(np.isnan(rv), e2, (1.0 - RESIDUAL_WEIGHT) * rv + RESIDUAL_WEIGHT * e2)
-        finite = np.isfinite(innovation).all(axis=1)
-        checked = finite & ~np.isnan(rv).any(axis=1)
-        self._interval[idx[checked], 0] += np.sum(e2[checked] <= 4.0 * rv[checked], axis=1)
-        self._interval[idx[checked], 1] += e2.shape[1]
-        self._residual_var[idx[finite]] = new[finite]
+        track_residuals(self._residual_var, self._interval, idx, innovation)
 
     @property
     def predictive_std(self) -> np.ndarray | None:
@@ -406,14 +399,12 @@ class BatchedLinearRLS(BatchedModel):
                 v = self._xs[idx, :c].reshape(b_n * c, *self._xs.shape[2:])
             a = v.reshape(b_n, c * v.shape[1], v.shape[2])
             b = self._ys[idx, :c].reshape(b_n, -1)
-            if self._noise_prior_scale is None:
-                precision = self._precision_prior + _mT(a) @ a
-                rhs = self._prior_rhs + (_mT(a) @ b[:, :, None])[:, :, 0]
-            else:  # each episode's prior in the units of its estimated noise variance
+            scale = np.ones(b_n)  # each episode's prior precision factor (x 1.0 is exact)
+            if self._noise_prior_scale is not None:  # the prior in the units of its estimated noise variance
                 scale = self._noise_prior_scale(a, b)
                 self._state.set_noise(idx, self.noise_var / scale, self._p_prior / scale[:, None, None])
-                precision = self._precision_prior * scale[:, None, None] + _mT(a) @ a
-                rhs = self._prior_rhs * scale[:, None] + (_mT(a) @ b[:, :, None])[:, :, 0]
+            precision = self._precision_prior * scale[:, None, None] + _mT(a) @ a
+            rhs = self._prior_rhs * scale[:, None] + (_mT(a) @ b[:, :, None])[:, :, 0]
             try:
                 with np.errstate(all="ignore"):
                     w = np.linalg.solve(precision, rhs[:, :, None])[:, :, 0]
