@@ -76,41 +76,47 @@ def classical_controller(
     regressor's torque-noise variance (default 1e-4, the simulator's exact transitions;
     ``DEFAULTS.realistic_noise_var`` for an env in realistic sensing, as the harness; the floor of
     the estimated one with ``DEFAULTS.estimate_noise``)."""
+    return make_controller(env, classical_model(method, env, shots, forgetting, noise_var), bandwidth)
+
+
+def classical_model(
+    method: str,
+    env: Any,
+    shots: int | None = None,
+    forgetting: float = DEFAULTS.forgetting,
+    noise_var: float | None = None,
+) -> OnlineModel | None:
+    """The online model of one of :data:`CLASSICAL_METHODS` for ``env`` (None for ``pd``), as
+    :func:`classical_controller` drives it."""
     base = unwrapped(env)
     noise_var = realistic_noise_var(env, noise_var)
     system = base.system
     if method not in CLASSICAL_METHODS:
         raise ValueError(f"unknown classical method {method!r}; valid methods are {', '.join(CLASSICAL_METHODS)}")
     if method == "pd":
-        return make_controller(env, None, bandwidth)
+        return None
     nominal_w = system.weights(system.distribution.mean())
-    model: OnlineModel
     if method == "oracle":
         w = base.true_weights if base.true_weights is not None else nominal_w
         if getattr(base, "friction_range", None) is not None:  # the true model includes the friction law
             coef = getattr(base, "friction_coef", np.zeros(system.n_dof))
-            model = TrueModel(with_friction(system.features, system.n_dof), np.concatenate([w, coef]), friction=True)
-        else:
-            model = TrueModel(system.features, w)
-    elif method == "nominal":
-        model = FixedModel(LinearPredictor(system.features, nominal_w))
-    else:
-        _, cov = weight_prior(system)
-        features = system.features
-        if method == "regressor-friction":  # Coulomb columns, coefficients 0 +- FRICTION_PRIOR_STD
-            n = system.n_dof
-            features = with_friction(system.features, n)
-            nominal_w = np.concatenate([nominal_w, np.zeros(n)])
-            cov = np.block(
-                [[cov, np.zeros((len(cov), n))], [np.zeros((n, len(cov))), FRICTION_PRIOR_STD**2 * np.eye(n)]]
-            )
-        model = LinearRLSModel(
-            features,
-            nominal_w,
-            cov,
-            shots if shots is not None else default_shots(system.rank),
-            forgetting=forgetting,
-            noise_var=max(1e-4, noise_var or 0.0),
-            **realistic_learning(env),
-        )
-    return make_controller(env, model, bandwidth)
+            return TrueModel(with_friction(system.features, system.n_dof), np.concatenate([w, coef]), friction=True)
+        return TrueModel(system.features, w)
+    if method == "nominal":
+        return FixedModel(LinearPredictor(system.features, nominal_w))
+    _, cov = weight_prior(system)
+    features = system.features
+    if method == "regressor-friction":  # Coulomb columns, coefficients 0 +- FRICTION_PRIOR_STD
+        n = system.n_dof
+        features = with_friction(system.features, n)
+        nominal_w = np.concatenate([nominal_w, np.zeros(n)])
+        cov = np.block([[cov, np.zeros((len(cov), n))], [np.zeros((n, len(cov))), FRICTION_PRIOR_STD**2 * np.eye(n)]])
+    return LinearRLSModel(
+        features,
+        nominal_w,
+        cov,
+        shots if shots is not None else default_shots(system.rank),
+        forgetting=forgetting,
+        noise_var=max(1e-4, noise_var or 0.0),
+        **realistic_learning(env),
+    )

@@ -238,25 +238,7 @@ class TrackingController:
 
         In realistic sensing ``info`` is ``measured_info`` of the step's: the transition fed is
         the estimator's (``window // 2`` steps back; None while its window fills)."""
-        if self.estimator is not None:
-            check_measured(info, self.allowed_truth, "this controller (sensing='realistic')")
-            if self.model is None:
-                return None
-            transition = self.estimator.observe_info(info)
-            if transition is None or info.get("diverged", False):
-                return None
-            x, y = transition
-        else:
-            # a diverged step's transition (a huge or NaN acceleration) is not data
-            if self.model is None or info.get("diverged", False):
-                return None
-            if "model_input" not in info or "measured_q" in info:
-                raise ValueError(_not_ideal(info))
-            x, y = info["model_input"], info["joint_torque"]
-        if predict:
-            return self.model.predict_and_observe(x, y, info)
-        self.model.observe(x, y, info)
-        return None
+        return feed_transition(self.model, self.estimator, self.allowed_truth, info, predict)
 
     # -- control ---------------------------------------------------------------------------
     def act(self, q: np.ndarray, qd: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -356,6 +338,40 @@ class TrackingController:
                 break
         self._a1 = a
         return np.array([ya[1]])
+
+
+def feed_transition(
+    model: OnlineModel | None,
+    estimator: TransitionEstimator | None,
+    allowed_truth: Sequence[str],
+    info: Mapping[str, Any],
+    predict: bool = False,
+) -> np.ndarray | None:
+    """Feed the transition of the last env step (its ``info``) to ``model``: from the env's exact
+    transition in ideal sensing (``estimator`` None), from ``estimator``'s estimate of the
+    measurements in realistic sensing (``info`` is then ``measured_info`` of the step's; any
+    ground truth but ``allowed_truth`` is refused). With ``predict``, the model's prediction of the
+    step's torques made before it learns from them, or None when the step is not fed (no model,
+    a diverged step, the estimator's window still filling). What every controller's ``observe`` does."""
+    if estimator is not None:
+        check_measured(info, allowed_truth, "this controller (sensing='realistic')")
+        if model is None:
+            return None
+        transition = estimator.observe_info(info)
+        if transition is None or info.get("diverged", False):
+            return None
+        x, y = transition
+    else:
+        # a diverged step's transition (a huge or NaN acceleration) is not data
+        if model is None or info.get("diverged", False):
+            return None
+        if "model_input" not in info or "measured_q" in info:
+            raise ValueError(_not_ideal(info))
+        x, y = info["model_input"], info["joint_torque"]
+    if predict:
+        return model.predict_and_observe(x, y, info)
+    model.observe(x, y, info)
+    return None
 
 
 def _not_ideal(info: Mapping[str, Any]) -> str:

@@ -20,6 +20,14 @@ from tldr_gym.envs.pendulum import PendulumEnv
 from tldr_gym.envs.reference import ReferenceSpec
 from tldr_gym.envs.scenarios import DEFAULT_DISTURBANCE, DEFAULT_FRICTION, friction_torque
 from tldr_gym.envs.sensing import SENSING_MODES, SensorModel, measured_info
+from tldr_gym.envs.swingup import (
+    SWINGUP_ENVS,
+    AcrobotSwingupEnv,
+    PendulumSwingupEnv,
+    SwingupEnv,
+    register_swingup_envs,
+    swingup_spec,
+)
 from tldr_gym.envs.tracking_env import TrackingEnv, state_from_observation, wrap_angle
 from tldr_gym.envs.two_link import AcrobotEnv, TwoLinkArmEnv
 from tldr_gym.envs.wrappers import ObserveParams
@@ -178,6 +186,7 @@ def register_envs() -> None:
 
 
 register_envs()
+register_swingup_envs()
 
 #: The registered ids (a view of :data:`ENVS` for code that only needs the names).
 ENV_IDS = ENVS
@@ -189,11 +198,15 @@ __all__ = [
     "ENV_IDS",
     "MAX_EPISODE_STEPS",
     "SENSING_MODES",
+    "SWINGUP_ENVS",
     "AcrobotEnv",
+    "AcrobotSwingupEnv",
     "ObserveParams",
     "PendulumEnv",
+    "PendulumSwingupEnv",
     "ReferenceSpec",
     "SensorModel",
+    "SwingupEnv",
     "TrackingEnv",
     "TrackingEnvSpec",
     "TwoLinkArmEnv",
@@ -205,6 +218,8 @@ __all__ = [
     "measured_info",
     "register_env",
     "register_envs",
+    "register_swingup_envs",
     "state_from_observation",
+    "swingup_spec",
     "wrap_angle",
 ]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from tldr_gym.envs.reference import ReferenceSpec
 from tldr_gym.envs.simulation import Link
 from tldr_gym.envs.tracking_env import TrackingEnv, parameter_docs
@@ -139,7 +141,7 @@ class AcrobotEnv(TrackingEnv[TwoLinkParams]):
     )
 
     joint_names = ("shoulder", "elbow")
-    tracked_joints = (1,)
+    tracked_joints: ClassVar[tuple[int, ...]] = (1,)
     torque_limits = (30.0,)
     default_reference = ReferenceSpec(offset=0.3, amplitude=0.8, min_frequency=0.1, max_frequency=0.5)
 
