@@ -34,19 +34,55 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from tldr_gym.controllers.adaptation import OnlineModel
+from tldr_gym.controllers.adaptation import FixedModel, OnlineModel, TrueModel
 from tldr_gym.controllers.estimation import TransitionEstimator, check_measured
 from tldr_gym.controllers.tracking import feed_transition
+from tldr_gym.controllers.trajectory import ModelPlant, Plan, backward_pass, ilqr
 
 GAUSS_NODES = 8
 """nodes of the potential's path integral (exact for trigonometric gravity torques of a two-link
 chain to about 1e-7 relative)"""
 FINITE_STEP = 1e-4
 """step of the linearisation's central differences (rad, rad/s)"""
+
+
+STRATEGIES = ("energy", "plan")
+"""how the controller swings up: energy pumping (the pendulum's default), or an iLQR plan on the
+model followed by time-varying LQR (the acrobot's default)"""
+
+
+@dataclass(frozen=True)
+class PlanningOptions:
+    """The planned swing-up's settings (chosen on 4 test episodes of the oracle and the regressor:
+    a first step, not a tuned search)."""
+
+    plan_steps: int = 500
+    """the first plan's horizon (steps): its last ``hold_steps`` are at upright"""
+    hold_steps: int = 150
+    iterations: int = 150
+    replan_iterations: int = 50
+    replan_every: int | None = 50
+    """replan from the state every so many steps, warm-started on the plan and keeping its
+    arrival (None: only after a fall): an adaptive model's refinements enter the plan"""
+    excite_steps: int | None = None
+    """energy-pumping steps with the prior model before the first plan (None: 0 for a model that
+    does not adapt, 100 otherwise)"""
+    swing_weights: tuple[float, ...] = (0.1, 0.1, 0.01, 0.01)
+    hold_weights: tuple[float, ...] = (100.0, 100.0, 10.0, 10.0)
+    effort_weight: float = 0.01
+    track_weights: tuple[float, ...] = (10.0, 10.0, 1.0, 1.0)
+    """TVLQR's state weights about the plan (and the top's LQR)"""
+    track_effort: float = 0.1
+    leave_angle: float = 0.5
+    """balancing stops (and a new swing-up starts) past this angle error (rad)"""
+    warm_amplitude: float = 10.0
+    warm_frequency: float = 0.7
+    """the first plan's initial torques: a sinusoid (N m, Hz)"""
 
 
 class ModelFailed(RuntimeWarning):
@@ -178,6 +214,9 @@ class SwingupController:
         fallback_damping: float = 1.0,
         sensing: str = "ideal",
         estimator: TransitionEstimator | None = None,
+        strategy: str | None = None,
+        sample_time: float = 0.01,
+        planning: PlanningOptions | None = None,
     ):
         self.system = system
         self.n_dof = int(system.n_dof)
@@ -191,6 +230,15 @@ class SwingupController:
             raise ValueError("energy pumping of an underactuated chain is implemented for the acrobot (elbow actuated)")
         self.model = model
         self.dynamics = ModelDynamics(model, self.n_dof)
+        if strategy is None:
+            strategy = "plan" if self.underactuated else "energy"
+        if strategy not in STRATEGIES:
+            raise ValueError(f"strategy = {strategy!r} is invalid; valid are {', '.join(STRATEGIES)}")
+        self.strategy = strategy
+        if not (math.isfinite(sample_time) and sample_time > 0):
+            raise ValueError(f"sample_time = {sample_time!r} is invalid; valid range is (0, inf) s")
+        self.planning = planning if planning is not None else PlanningOptions()
+        self.plant = ModelPlant(model, self.n_dof, self.actuated, sample_time)
         self.energy_gain = float(energy_gain if energy_gain is not None else (1.0 if self.underactuated else 10.0))
         self.capture = float(capture)
         n = self.n_dof
@@ -222,6 +270,11 @@ class SwingupController:
         self._lqr: tuple[np.ndarray, np.ndarray] | None = None
         self._lqr_step = -1
         self._top_energy: float | None = None
+        self.plan: Plan | None = None
+        self.plans = 0
+        self._plan_start = 0
+        self._plan_goal = self.upright.copy()
+        self._balance_k: np.ndarray | None = None
 
     def observe(self, info: Mapping[str, Any], predict: bool = False) -> np.ndarray | None:
         """Feed the last step's transition to the model (as a tracking controller's ``observe``)."""
@@ -266,6 +319,8 @@ class SwingupController:
         return -self.fallback_damping * qd[list(self.actuated)]
 
     def _law(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray | None:
+        if self.strategy == "plan":
+            return self._planned(q, qd)
         x = np.concatenate([wrap(q - self.upright), qd])
         gain = self._balance_gain(x)
         if gain is not None:
@@ -321,6 +376,109 @@ class SwingupController:
                 return self._lqr
         return self._lqr
 
+    # -- the planned swing-up (iLQR on the model, TVLQR on the plan, LQR at the top) ------------
+    def _planned(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray | None:
+        opts, now = self.planning, self.steps - 1
+        if self.balancing:
+            error = np.concatenate([wrap(q - self.upright), qd])
+            if np.all(np.abs(error[: self.n_dof]) < opts.leave_angle) and self._balance_k is not None:
+                return -self._balance_k @ error
+            self.balancing, self.plan = False, None  # fell: swing up again
+        excite = opts.excite_steps if opts.excite_steps is not None else (0 if _fixed(self.model) else 100)
+        if now < excite:  # the first swings with the prior model: data for the model to adapt on
+            d = self.dynamics.at(q, qd)
+            if not (positive_definite(d.mass) and np.all(np.isfinite(d.bias))):
+                return None
+            top = self._energy_at_top()
+            return None if top is None else self._acrobot_pump(q, qd, d, d.energy - top)
+        due = self.plan is None or (
+            opts.replan_every is not None
+            and now - self._plan_start >= opts.replan_every
+            and self._plan_start + len(self.plan.controls) - now > opts.hold_steps + opts.replan_every
+        )
+        if due and not self._replan(q, qd, now):
+            return None
+        assert self.plan is not None
+        t = now - self._plan_start
+        if t >= len(self.plan.controls):
+            self.balancing = True
+            return -self._balance_k @ np.concatenate([wrap(q - self.upright), qd])  # type: ignore[operator]
+        ref = self.plan.states[t]
+        x = ref + np.concatenate([wrap(q - ref[: self.n_dof]), qd - ref[self.n_dof :]])
+        return self.plan.control(t, x, self.limits)
+
+    def _replan(self, q: np.ndarray, qd: np.ndarray, now: int) -> bool:
+        """A new plan from the state, to upright at the old plan's arrival (or ``plan_steps`` on);
+        False if the model gives none."""
+        import control
+
+        opts, n = self.planning, self.n_dof
+        angle = wrap(q)
+        if self.plan is None:  # a fresh swing-up: to the nearer of the upright's two angles
+            goal_q = self.upright.copy()
+            goal_q[0] = math.copysign(math.pi, angle[0]) if self.upright[0] == math.pi else goal_q[0]
+            angle = goal_q + wrap(angle - goal_q)
+        else:  # the same goal as the plan it refines, the angles continued from that plan's
+            goal_q = self._plan_goal
+            held = self.plan.states[min(now - self._plan_start, len(self.plan.states) - 1), :n]
+            angle = held + wrap(angle - held)
+        goal = np.concatenate([goal_q, np.zeros(n)])
+        if self.plan is None:
+            horizon = opts.plan_steps
+            t = np.arange(horizon) * self.plant.dt
+            warm = opts.warm_amplitude * np.sin(2 * math.pi * opts.warm_frequency * t)[:, None]
+            ref = feedback = None
+        else:
+            horizon = max(self._plan_start + len(self.plan.controls) - now, opts.hold_steps + 50)
+            t0 = now - self._plan_start
+            rest, states, gains = self.plan.controls[t0:], self.plan.states[t0:], self.plan.gains[t0:]
+            warm = np.zeros((horizon, len(self.actuated)))
+            warm[: len(rest)] = rest[:horizon]
+            ref = np.repeat(goal[None], horizon + 1, 0)
+            ref[: len(states)] = states[: horizon + 1]
+            feedback = np.zeros((horizon, len(self.actuated), 2 * n))
+            feedback[: len(gains)] = gains[:horizon]
+        weights = np.empty((horizon, 2 * n, 2 * n))
+        weights[:] = np.diag(opts.swing_weights)
+        weights[max(horizon - opts.hold_steps, 0) :] = np.diag(opts.hold_weights)
+        effort = opts.effort_weight * np.eye(len(self.actuated))
+        plan = ilqr(
+            self.plant,
+            np.concatenate([angle, qd]),
+            warm,
+            goal,
+            weights,
+            effort,
+            10 * np.diag(opts.hold_weights),
+            self.limits,
+            iterations=opts.iterations if self.plan is None else opts.replan_iterations,
+            feedback=None if ref is None or feedback is None else (ref, feedback),
+        )
+        a_goal, b_goal = self.plant.jacobians(goal[None], np.zeros((1, len(self.actuated))))
+        track_q, track_r = np.diag(opts.track_weights), opts.track_effort * np.eye(len(self.actuated))
+        try:
+            k_goal, s_goal, _ = control.dlqr(a_goal[0], b_goal[0], track_q, track_r)
+        except (np.linalg.LinAlgError, ValueError, ArithmeticError):
+            return False
+        a, b = self.plant.jacobians(plan.states[:-1], plan.controls)
+        if not (math.isfinite(plan.cost) and np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            return False
+        track = np.ascontiguousarray(np.broadcast_to(track_q, (horizon, 2 * n, 2 * n)))
+        unbounded = np.full(len(self.actuated), np.inf)
+        _, gains, ok = backward_pass(a, b, plan.states, plan.controls, goal, track, track_r, s_goal, 0.0, unbounded)
+        if not ok:
+            return False
+        plan.gains = gains  # TVLQR about the plan, ending in the top's LQR
+        self.plan, self._plan_start, self._plan_goal = plan, now, goal_q
+        self._balance_k = np.asarray(k_goal)
+        self.plans += 1
+        return True
+
+
+def _fixed(model: OnlineModel) -> bool:
+    """Whether ``model`` never adapts (the oracle, the nominal model): it needs no excitation."""
+    return isinstance(model, (FixedModel, TrueModel))
+
 
 def swingup_controller(env: Any, model: OnlineModel, **kwargs: Any) -> SwingupController:
     """A :class:`SwingupController` for a swing-up env (:mod:`tldr_gym.envs.swingup`) and an online
@@ -335,4 +493,5 @@ def swingup_controller(env: Any, model: OnlineModel, **kwargs: Any) -> SwingupCo
     kwargs.setdefault("sensing", sensing)
     if kwargs["sensing"] == "realistic":
         kwargs.setdefault("estimator", estimator_for(env, model))
+    kwargs.setdefault("sample_time", base.dt)
     return SwingupController(base.system, model, base.torque_limits, base.upright, **kwargs)
