@@ -1,6 +1,7 @@
 """Numba's compiled kernels: which are cached, and a one-line notice the first time they compile.
 
 The control loop's kernels (:mod:`tldr_gym.controllers.law_kernels`, :mod:`tldr_gym.controllers.rls`,
+the swing-up planner's backward pass in :mod:`tldr_gym.controllers.trajectory`,
 TLDR's network pass in :mod:`tldr_gym.meta.nets`, the batched env step in
 :mod:`tldr_gym.envs.vector_kernels`) are compiled on their first call and cached on disk
 (Numba's ``cache=True``: beside the sources, or under ``NUMBA_CACHE_DIR``). A fresh install
@@ -22,6 +23,7 @@ from typing import Any
 KERNEL_MODULES = (
     "tldr_gym.controllers.law_kernels",
     "tldr_gym.controllers.rls",
+    "tldr_gym.controllers.trajectory",
     "tldr_gym.meta.nets",
     "tldr_gym.envs.vector_kernels",
     "tldr_gym.policies.rl_actor",

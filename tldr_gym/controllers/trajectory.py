@@ -21,7 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from tldr_gym.compiled import notice_compilation
 from tldr_gym.controllers.adaptation import OnlineModel
+
+notice_compilation()  # a line on stderr when the backward pass compiles (Numba's cache is cold)
 
 STEP_SIZES = np.array([1.0, 0.5, 0.25, 0.1, 0.03, 0.01])
 """the line search's step sizes, rolled out together"""
@@ -88,7 +91,10 @@ class ModelPlant:
             us[2 * (d + j) + 1, :, j] -= h
         f = self.step(xs.reshape(-1, d), us.reshape(-1, m)).reshape(k, t, d)
         diff = (f[0::2] - f[1::2]) / (2 * h)  # (d + m, T, d)
-        return np.transpose(diff[:d], (1, 2, 0)), np.transpose(diff[d:], (1, 2, 0))
+        return (
+            np.ascontiguousarray(np.transpose(diff[:d], (1, 2, 0))),
+            np.ascontiguousarray(np.transpose(diff[d:], (1, 2, 0))),
+        )
 
 
 @dataclass
@@ -123,14 +129,15 @@ def backward_pass(a, b, x, u, goal, q, r, qf, mu, limits):  # pragma: no cover -
     vxx = qf.copy()
     eye = np.eye(m)
     for t in range(t_len - 1, -1, -1):
-        at, bt = a[t], b[t]
-        qx = q[t] @ (x[t] - goal) + at.T @ vx
-        qu = r @ u[t] + bt.T @ vx
+        at, bt = a[t].copy(), b[t].copy()  # C-contiguous copies: Numba's fast matrix products
+        at_t, bt_t = at.T.copy(), bt.T.copy()
+        qx = q[t] @ (x[t] - goal) + at_t @ vx
+        qu = r @ u[t] + bt_t @ vx
         va = vxx @ at
         vb = vxx @ bt
-        qxx = q[t] + at.T @ va
-        quu = r + bt.T @ vb
-        qux = bt.T @ va
+        qxx = q[t] + at_t @ va
+        quu = r + bt_t @ vb
+        qux = bt_t @ va
         reg = quu + mu * eye
         for i in range(m):
             if reg[i, i] <= 0.0:
@@ -139,14 +146,14 @@ def backward_pass(a, b, x, u, goal, q, r, qf, mu, limits):  # pragma: no cover -
             if not reg[0, 0] > 0.0:
                 return k, gains, False
             kt = -qu / reg[0, 0]
-            kk = -qux / reg[0, 0]
+            kk = np.ascontiguousarray(-qux / reg[0, 0])
         else:
             try:
                 np.linalg.cholesky(reg)
             except Exception:  # Numba raises a generic error
                 return k, gains, False
             kt = -np.linalg.solve(reg, qu)
-            kk = -np.linalg.solve(reg, qux)
+            kk = np.ascontiguousarray(-np.linalg.solve(reg, qux))
         for i in range(m):
             target = u[t, i] + kt[i]
             if target >= limits[i] or target <= -limits[i]:
@@ -154,9 +161,10 @@ def backward_pass(a, b, x, u, goal, q, r, qf, mu, limits):  # pragma: no cover -
                 kk[i, :] = 0.0
         k[t] = kt
         gains[t] = kk
-        vx = qx + kk.T @ quu @ kt + kk.T @ qu + qux.T @ kt
-        vxx = qxx + kk.T @ quu @ kk + kk.T @ qux + qux.T @ kk
-        vxx = 0.5 * (vxx + vxx.T)
+        kk_t, qux_t = kk.T.copy(), qux.T.copy()
+        vx = qx + kk_t @ quu @ kt + kk_t @ qu + qux_t @ kt
+        vxx = qxx + kk_t @ quu @ kk + kk_t @ qux + qux_t @ kk
+        vxx = np.ascontiguousarray(0.5 * (vxx + vxx.T))
     return k, gains, True
 
 

@@ -16,7 +16,8 @@ def warm_up(progress: bool = True) -> float:
     """Compile every kernel with the argument types the benchmark uses: per env, a short episode
     under the regressor (computed torque / PFL + RLS), the shipped TLDR model (its NumPy network
     pass) and the shipped residual PPO policy (its float64 actor), then a batched evaluation of the
-    same (the vector env, the batched laws and RLS, the model scores). Returns the seconds it took."""
+    same (the vector env, the batched laws and RLS, the model scores); and a tiny swing-up plan
+    (the planner's backward pass). Returns the seconds it took."""
     import tempfile
 
     import gymnasium as gym
@@ -52,6 +53,19 @@ def warm_up(progress: bool = True) -> float:
                     progress=False,
                 )
             )
+        # the swing-up planner's backward pass: a few steps of a tiny plan on the acrobot
+        from tldr_gym.controllers.swingup import PlanningOptions, swingup_controller
+        from tldr_gym.evaluation.swingup import swingup_method_model
+
+        env = gym.make("tldr_gym/AcrobotSwingup-v0")
+        tiny = PlanningOptions(plan_steps=20, hold_steps=5, iterations=2, excite_steps=0)
+        controller = swingup_controller(env, swingup_method_model("regressor", env), planning=tiny)
+        obs, info = env.reset(seed=0)
+        controller.reset(info)
+        for _ in range(3):
+            obs, *_, info = env.step(controller(obs))
+            controller.observe(info)
+        env.close()
     return time.perf_counter() - t0
 
 
