@@ -73,13 +73,15 @@ def test_the_oracle_swings_the_pendulum_up_and_balances():
     assert 0 < result["median_time_to_upright"] < 8
 
 
-def test_a_model_without_usable_dynamics_gets_the_damping_law_never_nan():
-    env = gym.make("tldr_gym/PendulumSwingup-v0")
+@pytest.mark.parametrize("env_id", ["tldr_gym/PendulumSwingup-v0", "tldr_gym/AcrobotSwingup-v0"])
+def test_a_model_without_usable_dynamics_gets_the_damping_law_never_nan(env_id):
+    env = gym.make(env_id)
     base = env.unwrapped
-    nan_model = FixedModel(TorqueFunction(lambda x: np.full((len(x), 1), np.nan)))
-    negative = FixedModel(TorqueFunction(lambda x: -x[:, 3:4]))  # M = -1: not positive definite
+    n = base.n_dof
+    nan_model = FixedModel(TorqueFunction(lambda x: np.full((len(x), n), np.nan)))
+    negative = FixedModel(TorqueFunction(lambda x: -x[:, 3 * n :]))  # M = -I: not positive definite
     for model in (nan_model, negative):
-        ctrl = SwingupController(base.system, model, base.torque_limits, base.upright)
+        ctrl = SwingupController(base.system, model, base.torque_limits, base.upright, sample_time=base.dt)
         obs, info = env.reset(seed=0)
         ctrl.reset(info)
         with pytest.warns(ModelFailed) as caught:

@@ -14,13 +14,15 @@ method (:class:`ModelDynamics`):
 - the linearisation at upright (finite differences of ``g`` and of ``h`` in ``q'``) for LQR, whose
   gains python-control's ``lqr`` designs.
 
-The pumping laws: the pendulum's is Astrom and Furuta's (2000), ``tau = sat(k (E_top - E) q')``
-plus the model's damping torque, with a kick at rest; the acrobot's is Spong's collocated energy
-law (1996; Xin and Kaneda's form): the elbow acceleration ``a2`` that makes
-``V = (E - E_top)^2 / 2 + kp q2^2 / 2 + kd q2'^2 / 2`` decrease (``dV/dt = -kv q2'^2``), through
-partial feedback linearisation, ``tau = alpha a2 + beta`` from the passive row. Near upright
-(the LQR cost ``x' S x`` below :attr:`SwingupController.capture`) the controller switches to
-LQR, designed from the model at that moment; it goes back to pumping if the state leaves.
+Two strategies. ``"energy"`` (the pendulum's): Astrom and Furuta's (2000) pumping,
+``tau = sat(k (E_top - E) q')`` plus the model's damping torque, with a kick at rest; near upright
+(the LQR cost ``x' S x`` below :attr:`SwingupController.capture`) LQR designed from the model at
+that moment, back to pumping if the state leaves. ``"plan"`` (the acrobot's, whose LQR captures
+only a few hundredths of a radian within its torque limit, docs/swingup.md): an iLQR plan on the
+model (:mod:`tldr_gym.controllers.trajectory`) to upright with a hold at the end, time-varying
+LQR about it ending in the top's discrete LQR, replans that keep its arrival; an adaptive model
+first swings on the collocated energy law (``a2 = -kp q2 - kd q2' + k q1' (E - E_top)`` through
+partial feedback linearisation, ``tau = alpha a2 + beta`` from the passive row) with its prior.
 
 The model adapts online from the episode's transitions as in tracking (``observe``): the first
 swings are made with the prior model and excite it. A model whose mass matrix is not positive
@@ -83,6 +85,11 @@ class PlanningOptions:
     warm_amplitude: float = 10.0
     warm_frequency: float = 0.7
     """the first plan's initial torques: a sinusoid (N m, Hz)"""
+
+
+RETRY_STEPS = 50
+"""after a plan the model could not give, steps before the next attempt (the damping law, or the
+old plan, acts meanwhile)"""
 
 
 class ModelFailed(RuntimeWarning):
@@ -198,6 +205,13 @@ class SwingupController:
     sensing, estimator
         As :class:`~tldr_gym.controllers.tracking.TrackingController`'s: realistic sensing learns
         from the estimator's transitions of the measurements.
+    strategy
+        ``"energy"`` (energy pumping, then LQR: the pendulum's default) or ``"plan"`` (iLQR on the
+        model, TVLQR, LQR at the top: the acrobot's default); :data:`STRATEGIES`.
+    sample_time
+        The env's step (s): the planner steps the model's dynamics as the env does.
+    planning
+        The planned swing-up's settings (:class:`PlanningOptions`).
     """
 
     def __init__(
@@ -275,6 +289,7 @@ class SwingupController:
         self._plan_start = 0
         self._plan_goal = self.upright.copy()
         self._balance_k: np.ndarray | None = None
+        self._failed_at = -RETRY_STEPS
 
     def observe(self, info: Mapping[str, Any], predict: bool = False) -> np.ndarray | None:
         """Feed the last step's transition to the model (as a tracking controller's ``observe``)."""
@@ -396,9 +411,10 @@ class SwingupController:
             and now - self._plan_start >= opts.replan_every
             and self._plan_start + len(self.plan.controls) - now > opts.hold_steps + opts.replan_every
         )
-        if due and not self._replan(q, qd, now):
+        if due and now - self._failed_at >= RETRY_STEPS and not self._replan(q, qd, now):
+            self._failed_at = now  # the model gave no plan: keep the old one, retry later
+        if self.plan is None:
             return None
-        assert self.plan is not None
         t = now - self._plan_start
         if t >= len(self.plan.controls):
             self.balancing = True
@@ -413,6 +429,8 @@ class SwingupController:
         import control
 
         opts, n = self.planning, self.n_dof
+        if not positive_definite(self.dynamics.at(q, qd).mass):  # no physical plant to plan on
+            return False
         angle = wrap(q)
         if self.plan is None:  # a fresh swing-up: to the nearer of the upright's two angles
             goal_q = self.upright.copy()
