@@ -27,9 +27,9 @@ def test_help_lists_the_commands(capsys):
 def test_envs_lists_ids_parameters_and_ranges_per_split(capsys):
     assert main(["envs"]) == 0
     out = capsys.readouterr().out
-    for env_id in ALL_ENV_IDS:
+    for env_id in (*ALL_ENV_IDS, "tldr_gym/PendulumSwingup-v0", "tldr_gym/AcrobotSwingup-v0"):
         assert env_id in out
-    assert "mass2" in out and "[0.8, 1.2]" in out and "[0.5, 0.8) U (1.2, 1.6]" in out
+    assert "swing-up and balance" in out and "mass2" in out and "[0.8, 1.2]" in out and "[0.5, 0.8) U (1.2, 1.6]" in out
 
 
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])

@@ -12,13 +12,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def list_envs(args: argparse.Namespace) -> int:
-    from tldr_gym.envs import ENV_IDS, env_class
+    from tldr_gym.envs import ENV_IDS, SWINGUP_ENVS, env_class
 
-    for env_id in ENV_IDS:
-        cls = env_class(env_id)
+    tasks = [(e, env_class(e), f"tracks joints {list(env_class(e).tracked_joints)}") for e in ENV_IDS]
+    tasks += [(s.id, s.env_cls, "swing-up and balance, from hanging") for s in SWINGUP_ENVS.values()]
+    for env_id, cls, task in tasks:
         dist = cls.make_system(9.81).distribution
         limits = ", ".join(f"{t:g}" for t in cls.torque_limits)
-        print(f"{env_id}  ({cls.__name__}; torque limits [{limits}] N m; tracks joints {list(cls.tracked_joints)})")
+        print(f"{env_id}  ({cls.__name__}; torque limits [{limits}] N m; {task})")
         if args.markdown:
             print(dist.table())
         else:
