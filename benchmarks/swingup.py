@@ -7,7 +7,7 @@ transitions, then RLS). Success is the env's (RealAIGym's): the goal tolerance r
 the tip above 0.9 of the reach since. Each finished cell is written at once, and a rerun with the
 same configuration resumes from them; another configuration in the same file is refused.
 
-    python benchmarks/swingup.py --out docs/results/swingup/swingup.json
+    python benchmarks/swingup.py --envs tldr_gym/PendulumSwingup-v0 --out docs/results/swingup/pendulum.json
 """
 
 from __future__ import annotations
