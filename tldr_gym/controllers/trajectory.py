@@ -91,10 +91,7 @@ class ModelPlant:
             us[2 * (d + j) + 1, :, j] -= h
         f = self.step(xs.reshape(-1, d), us.reshape(-1, m)).reshape(k, t, d)
         diff = (f[0::2] - f[1::2]) / (2 * h)  # (d + m, T, d)
-        return (
-            np.ascontiguousarray(np.transpose(diff[:d], (1, 2, 0))),
-            np.ascontiguousarray(np.transpose(diff[d:], (1, 2, 0))),
-        )
+        return np.transpose(diff[:d], (1, 2, 0)), np.transpose(diff[d:], (1, 2, 0))
 
 
 @dataclass
@@ -129,31 +126,30 @@ def backward_pass(a, b, x, u, goal, q, r, qf, mu, limits):  # pragma: no cover -
     vxx = qf.copy()
     eye = np.eye(m)
     for t in range(t_len - 1, -1, -1):
-        at, bt = a[t].copy(), b[t].copy()  # C-contiguous copies: Numba's fast matrix products
-        at_t, bt_t = at.T.copy(), bt.T.copy()
-        qx = q[t] @ (x[t] - goal) + at_t @ vx
-        qu = r @ u[t] + bt_t @ vx
+        # the operands' layouts as they come (strided views): Numba multiplies contiguous and
+        # strided arrays by different routines that round differently, and a swing-up plan
+        # amplifies the last bit; the committed acrobot results are this arithmetic's
+        at, bt = a[t], b[t]
+        qx = q[t] @ (x[t] - goal) + at.T @ vx
+        qu = r @ u[t] + bt.T @ vx
         va = vxx @ at
         vb = vxx @ bt
-        qxx = q[t] + at_t @ va
-        quu = r + bt_t @ vb
-        qux = bt_t @ va
+        qxx = q[t] + at.T @ va
+        quu = r + bt.T @ vb
+        qux = bt.T @ va
         reg = quu + mu * eye
-        for i in range(m):
-            if reg[i, i] <= 0.0:
-                return k, gains, False
         if m == 1:
             if not reg[0, 0] > 0.0:
                 return k, gains, False
             kt = -qu / reg[0, 0]
-            kk = np.ascontiguousarray(-qux / reg[0, 0])
+            kk = -qux / reg[0, 0]
         else:
             try:
                 np.linalg.cholesky(reg)
             except Exception:  # Numba raises a generic error
                 return k, gains, False
             kt = -np.linalg.solve(reg, qu)
-            kk = np.ascontiguousarray(-np.linalg.solve(reg, qux))
+            kk = -np.linalg.solve(reg, qux)
         for i in range(m):
             target = u[t, i] + kt[i]
             if target >= limits[i] or target <= -limits[i]:
@@ -161,10 +157,9 @@ def backward_pass(a, b, x, u, goal, q, r, qf, mu, limits):  # pragma: no cover -
                 kk[i, :] = 0.0
         k[t] = kt
         gains[t] = kk
-        kk_t, qux_t = kk.T.copy(), qux.T.copy()
-        vx = qx + kk_t @ quu @ kt + kk_t @ qu + qux_t @ kt
-        vxx = qxx + kk_t @ quu @ kk + kk_t @ qux + qux_t @ kk
-        vxx = np.ascontiguousarray(0.5 * (vxx + vxx.T))
+        vx = qx + kk.T @ quu @ kt + kk.T @ qu + qux.T @ kt
+        vxx = qxx + kk.T @ quu @ kk + kk.T @ qux + qux.T @ kk
+        vxx = 0.5 * (vxx + vxx.T)
     return k, gains, True
 
 
