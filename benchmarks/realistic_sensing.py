@@ -28,16 +28,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import platform
-import subprocess
 import time
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
+from provenance import provenance, write_results
 from tqdm import tqdm
 
 import tldr_gym  # noqa: F401  (registers the envs)
@@ -46,7 +44,6 @@ from tldr_gym.envs import env_spec
 from tldr_gym.envs.sensing import SensorModel
 from tldr_gym.evaluation.loop import rollout_batch
 from tldr_gym.evaluation.metrics import episode_metrics
-from tldr_gym.outputs import write_json, write_text
 from tldr_gym.policies.measured import MeasuredBatchedPolicy, transition_estimator
 from tldr_gym.policies.methods import batched_policy, get_method
 
@@ -209,10 +206,8 @@ def main() -> None:
     text = "\n\n".join(table(results, e, args.methods, args.learning, args.configs, args.feedback) for e in args.envs)
     print(text)
     if args.out:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
         doc = {
-            "commit": commit,
-            "machine": platform.processor() or platform.machine(),
+            **provenance(),
             "episodes": args.episodes,
             "split": args.split,
             "first_seed": args.first_seed,
@@ -223,8 +218,7 @@ def main() -> None:
             "wall_time_s": time.perf_counter() - t0,
             "results": results,
         }
-        write_json(args.out, doc)
-        write_text(Path(args.out).with_suffix(".md"), text + "\n")
+        write_results(args.out, doc, text)
 
 
 if __name__ == "__main__":

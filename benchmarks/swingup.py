@@ -14,20 +14,19 @@ from __future__ import annotations
 
 import argparse
 import math
-import platform
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import torch
+from provenance import provenance, write_results
 from tqdm import tqdm
 
 import tldr_gym  # noqa: F401  (registers the envs)
 from tldr_gym.envs import SWINGUP_ENVS
 from tldr_gym.evaluation.swingup import SWINGUP_METHODS, evaluate_swingup
-from tldr_gym.outputs import check_same, read_json, write_json, write_text
+from tldr_gym.outputs import check_same, read_json
 
 
 def table(rows: list[dict[str, Any]]) -> str:
@@ -59,7 +58,7 @@ def main() -> None:
     if args.episodes < 1:
         p.error(f"--episodes {args.episodes} is invalid; valid range is >= 1")
     torch.set_num_threads(1)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    where = provenance()
     config = {"episodes": args.episodes, "first_seed": args.first_seed, "sensing": args.sensing}
     out = Path(args.out)
     rows: list[dict[str, Any]] = []
@@ -74,11 +73,10 @@ def main() -> None:
         env = gym.make(env_id, split=split, sensing=args.sensing)
         started = time.perf_counter()
         result = evaluate_swingup(env, method, args.episodes, first_seed=args.first_seed)
-        result.update(env=env_id, split=split, method=method, commit=commit, wall_time_s=time.perf_counter() - started)
+        result.update(env=env_id, split=split, method=method, commit=where["commit"])
+        result["wall_time_s"] = time.perf_counter() - started
         rows.append(result)
-        write_json(out, {"commit": commit, "machine": platform.processor() or platform.machine(), "config": config,
-                         "results": rows})  # fmt: skip
-        write_text(out.with_suffix(".md"), table(rows) + "\n")
+        write_results(out, {**where, "config": config, "results": rows}, table(rows))
         tqdm.write(f"{env_id} {split} {method}: {100 * result['success_rate']:.0f}% ({time.perf_counter() - t0:.0f} s)")
     print(table(rows))
 

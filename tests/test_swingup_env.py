@@ -127,6 +127,17 @@ def test_bad_arguments_are_refused_by_name(env_id, kwargs, named):
         gym.make(env_id, **kwargs)
 
 
+@pytest.mark.parametrize("env_id", SWINGUP_IDS)
+def test_bad_reset_options_and_early_calls_are_refused(env_id):
+    env = gym.make(env_id)
+    with pytest.raises(ValueError, match="options"):
+        env.reset(seed=0, options=5)
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(seed=0, options={"reference": None})
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.unwrapped.tip_height()
+
+
 def test_pendulum_limit_is_below_every_training_gravity_torque():
     env = gym.make("tldr_gym/PendulumSwingup-v0")
     ranges = env.unwrapped.system.distribution.ranges

@@ -45,6 +45,7 @@ from tldr_gym.controllers.adaptation import FixedModel, OnlineModel, TrueModel
 from tldr_gym.controllers.estimation import TransitionEstimator, check_measured
 from tldr_gym.controllers.tracking import feed_transition
 from tldr_gym.controllers.trajectory import ModelPlant, Plan, backward_pass, ilqr
+from tldr_gym.envs.tracking_env import wrap_angle
 
 GAUSS_NODES = 8
 """nodes of the potential's path integral (exact for trigonometric gravity torques of a two-link
@@ -109,10 +110,6 @@ class Dynamics(NamedTuple):
     """q'^T M q' / 2 + P(q), P from hanging along the straight path"""
 
 
-def wrap(a: np.ndarray) -> np.ndarray:
-    return (np.asarray(a, dtype=np.float64) + math.pi) % (2 * math.pi) - math.pi
-
-
 class ModelDynamics:
     """What energy shaping and LQR need, read off an inverse-dynamics model (module docstring)."""
 
@@ -132,7 +129,7 @@ class ModelDynamics:
 
     def at(self, q: np.ndarray, qd: np.ndarray) -> Dynamics:
         """M, h, g and the energy at ``(q, q')`` (``q`` wrapped first), from one model call."""
-        n, q = self.n, wrap(q)
+        n, q = self.n, wrap_angle(np.asarray(q, dtype=np.float64))
         eye = np.eye(n)
         zeros = np.zeros((1, n))
         path = self._nodes[:, None] * q
@@ -294,7 +291,8 @@ class SwingupController:
     def observe(self, info: Mapping[str, Any], predict: bool = False) -> np.ndarray | None:
         """Feed the last step's transition to the model (as a tracking controller's ``observe``)."""
         out = feed_transition(self.model, self.estimator, self.allowed_truth, info, predict)
-        self._top_energy = None  # the model may have changed
+        if not _fixed(self.model):
+            self._top_energy = None  # the model may have changed
         return out
 
     # -- control ---------------------------------------------------------------------------
@@ -336,7 +334,7 @@ class SwingupController:
     def _law(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray | None:
         if self.strategy == "plan":
             return self._planned(q, qd)
-        x = np.concatenate([wrap(q - self.upright), qd])
+        x = np.concatenate([wrap_angle(q - self.upright), qd])
         gain = self._balance_gain(x)
         if gain is not None:
             k, s = gain
@@ -364,7 +362,7 @@ class SwingupController:
         alpha = m[1, 1] - m[1, 0] * m[0, 1] / m[0, 0]
         beta = h[1] - m[1, 0] * h[0] / m[0, 0]
         kp, kd = self.spring
-        a2 = -kp * float(wrap(q[1])) - kd * qd[1] + self.energy_gain * qd[0] * error
+        a2 = -kp * float(wrap_angle(q[1])) - kd * qd[1] + self.energy_gain * qd[0] * error
         return np.array([alpha * a2 + beta])
 
     def _energy_at_top(self) -> float | None:
@@ -395,7 +393,7 @@ class SwingupController:
     def _planned(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray | None:
         opts, now = self.planning, self.steps - 1
         if self.balancing:
-            error = np.concatenate([wrap(q - self.upright), qd])
+            error = np.concatenate([wrap_angle(q - self.upright), qd])
             if np.all(np.abs(error[: self.n_dof]) < opts.leave_angle) and self._balance_k is not None:
                 return -self._balance_k @ error
             self.balancing, self.plan = False, None  # fell: swing up again
@@ -418,9 +416,9 @@ class SwingupController:
         t = now - self._plan_start
         if t >= len(self.plan.controls):
             self.balancing = True
-            return -self._balance_k @ np.concatenate([wrap(q - self.upright), qd])  # type: ignore[operator]
+            return -self._balance_k @ np.concatenate([wrap_angle(q - self.upright), qd])  # type: ignore[operator]
         ref = self.plan.states[t]
-        x = ref + np.concatenate([wrap(q - ref[: self.n_dof]), qd - ref[self.n_dof :]])
+        x = ref + np.concatenate([wrap_angle(q - ref[: self.n_dof]), qd - ref[self.n_dof :]])
         return self.plan.control(t, x, self.limits)
 
     def _replan(self, q: np.ndarray, qd: np.ndarray, now: int) -> bool:
@@ -431,15 +429,15 @@ class SwingupController:
         opts, n = self.planning, self.n_dof
         if not positive_definite(self.dynamics.at(q, qd).mass):  # no physical plant to plan on
             return False
-        angle = wrap(q)
+        angle = wrap_angle(q)
         if self.plan is None:  # a fresh swing-up: to the nearer of the upright's two angles
             goal_q = self.upright.copy()
             goal_q[0] = math.copysign(math.pi, angle[0]) if self.upright[0] == math.pi else goal_q[0]
-            angle = goal_q + wrap(angle - goal_q)
+            angle = goal_q + wrap_angle(angle - goal_q)
         else:  # the same goal as the plan it refines, the angles continued from that plan's
             goal_q = self._plan_goal
             held = self.plan.states[min(now - self._plan_start, len(self.plan.states) - 1), :n]
-            angle = held + wrap(angle - held)
+            angle = held + wrap_angle(angle - held)
         goal = np.concatenate([goal_q, np.zeros(n)])
         if self.plan is None:
             horizon = opts.plan_steps

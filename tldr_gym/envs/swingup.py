@@ -16,7 +16,6 @@ tolerance :data:`GOAL_TOLERANCE` of upright (wrapped angles 0.1 rad, velocities 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, ClassVar
@@ -26,7 +25,7 @@ import numpy as np
 
 from tldr_gym.envs.pendulum import PendulumEnv
 from tldr_gym.envs.reference import UserReference
-from tldr_gym.envs.tracking_env import TrackingEnv, _Episode, _real_number, parameter_docs
+from tldr_gym.envs.tracking_env import TrackingEnv, _Episode, _real_number, parameter_docs, wrap_angle
 from tldr_gym.envs.two_link import AcrobotEnv
 
 GOAL_TOLERANCE = (0.1, 0.5)
@@ -82,8 +81,8 @@ class SwingupEnv(TrackingEnv):
         qpos[self._tracked] -= episode.table[0, 0]  # hanging plus the start offsets, not upright plus them
         return episode._replace(qpos=qpos)
 
-    def reset(self, *, seed: int | None = None, options: Mapping[str, Any] | None = None):
-        obs, info = super().reset(seed=seed, options=dict(options) if options is not None else None)
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = super().reset(seed=seed, options=options)
         self._progress = SwingupProgress(self.swingup_time)
         info.update(self._progress.info())
         return obs, info
@@ -92,22 +91,30 @@ class SwingupEnv(TrackingEnv):
         obs, reward, terminated, truncated, info = super().step(action)
         q, qd = self.data.qpos, self.data.qvel
         goal_angle, goal_speed = GOAL_TOLERANCE
-        error = np.abs((q - np.asarray(self.upright) + math.pi) % (2 * math.pi) - math.pi)
+        error = np.abs(wrap_angle(q - np.asarray(self.upright)))
         at_goal = bool(np.all(error < goal_angle) and np.all(np.abs(qd) < goal_speed))
         self._progress.update(self._step_count * self.dt, at_goal, self.tip_height() >= BALANCE_HEIGHT * self.reach())
         info.update(self._progress.info())
         return obs, reward, terminated, truncated, info
 
+    def _apply_params(self, params: Any) -> None:
+        super()._apply_params(params)
+        self._lengths = [link.length for link in self.links(params)]  # read by every step's tip height
+
     def reach(self) -> float:
         """The chain's summed link length this episode (m)."""
-        assert self.params is not None
-        return float(sum(link.length for link in self.links(self.params)))
+        return float(sum(self._episode_lengths()))
 
     def tip_height(self) -> float:
         """The tip's height above the base (m; ``reach()`` upright, ``-reach()`` hanging)."""
-        assert self.params is not None
+        lengths = self._episode_lengths()
         phi = np.cumsum(self.data.qpos)
-        return float(-sum(link.length * math.cos(a) for link, a in zip(self.links(self.params), phi)))
+        return float(-sum(length * math.cos(a) for length, a in zip(lengths, phi)))
+
+    def _episode_lengths(self) -> list[float]:
+        if self.params is None:
+            raise RuntimeError("call reset() before reach() or tip_height()")
+        return self._lengths
 
     def _observation(self, ref, q, qd, ref_rows=None):
         return super()._observation(ref, q, qd, ref_rows)[: 3 * self.n_dof]

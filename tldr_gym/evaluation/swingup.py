@@ -18,7 +18,7 @@ import numpy as np
 
 from tldr_gym.controllers.adaptation import OnlineModel
 from tldr_gym.controllers.baselines import CLASSICAL_METHODS, classical_model
-from tldr_gym.controllers.estimation import realistic_learning, realistic_noise_var
+from tldr_gym.controllers.estimation import env_sensing, realistic_learning, realistic_noise_var
 from tldr_gym.controllers.swingup import ModelFailed, SwingupController, swingup_controller
 from tldr_gym.defaults import DEFAULTS, default_shots
 from tldr_gym.envs.sensing import measured_info
@@ -63,7 +63,7 @@ def swingup_method_model(
 def run_swingup_episode(env: Any, controller: SwingupController, seed: int) -> dict[str, Any]:
     """One seeded episode: ``success``, ``time_to_upright`` (s, inf if never), ``effort`` (the
     integrated absolute torque, N m s, RealAIGym's), ``fallbacks`` and ``steps``."""
-    realistic = getattr(env.unwrapped, "sensor", None) is not None
+    realistic = env_sensing(env) == "realistic"
     obs, info = env.reset(seed=seed)
     controller.reset(measured_info(info) if realistic else info)
     effort = 0.0
@@ -90,16 +90,15 @@ def run_swingup_episode(env: Any, controller: SwingupController, seed: int) -> d
     }
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """The Wilson score interval of a success share (95% by default): defined at 0 and n, unlike
-    the normal approximation."""
+def wilson_interval(successes: int, n: int) -> tuple[float, float]:
+    """The 95% Wilson score interval of a success share (SciPy's; defined at 0 and n, unlike the
+    normal approximation)."""
     if n <= 0:
         raise ValueError(f"n = {n!r} is invalid; a success share needs at least one episode")
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    low = 0.0 if successes == 0 else max(0.0, centre - half)
-    return low, 1.0 if successes == n else min(1.0, centre + half)
+    from scipy.stats import binomtest
+
+    interval = binomtest(successes, n).proportion_ci(0.95, method="wilson")
+    return float(interval.low), float(interval.high)
 
 
 def summarise(episodes: Sequence[dict[str, Any]]) -> dict[str, Any]:
